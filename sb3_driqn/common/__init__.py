@@ -1,0 +1,1 @@
+"""Shared building blocks of sb3-driqn."""

@@ -1,0 +1,1 @@
+"""Experiments: presets, sweeps, tables and figures."""
