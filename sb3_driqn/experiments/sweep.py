@@ -1,0 +1,529 @@
+"""Resumable sweeps: many independent run units, each in its own directory, on a local process pool or on Ray.
+
+A *run unit* (:class:`SweepUnit`) is one cell of an experiment grid, typically one (method, setting, seed)
+triple. It has a ``run_id`` (a relative path such as ``DRIQN/gaussian+poisson-0.6/seed_2``, which is also its
+directory under the sweep's output directory) and a JSON-serialisable ``config`` that the run function reads.
+:func:`run_sweep` executes a run function on every unit and keeps, per run directory:
+
+``unit.json``
+    the unit (run id and config), written before the run starts; a later sweep into the same directory with a
+    different config for the same run id is refused instead of silently mixing results.
+``status.json``
+    ``state`` (``running``, ``done`` or ``failed``), the attempt number, start/end time and duration.
+``result.json``
+    what the run function returned (a JSON-serialisable mapping, or ``null``).
+``done``
+    the completion marker, written last: a run is finished if and only if this file exists.
+``error.txt``
+    the traceback of the last failed attempt (earlier ones are kept as ``error.attempt<k>.txt``).
+
+Every file is written atomically (:mod:`sb3_driqn.common.io`), so a crash, a killed worker or a Ctrl-C loses
+at most the runs that were in progress. Re-running the same sweep skips finished runs and starts the others
+again (unfinished runs from the beginning, or from whatever checkpoint the run function finds in its
+directory). A run that raises is reported (traceback file, ``sweep.json`` summary, console) and does not stop
+the other runs.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+import time
+import traceback
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+from pathlib import Path, PurePosixPath
+from typing import Any
+
+from sb3_driqn.common.io import atomic_write_json, atomic_write_text, to_jsonable
+
+__all__ = [
+    "BACKENDS",
+    "SweepUnit",
+    "SweepSummary",
+    "RunOutcome",
+    "run_sweep",
+    "run_unit",
+    "unit_state",
+    "load_results",
+    "remove_run",
+]
+
+BACKENDS = ("local", "ray")
+DONE_MARKER = "done"
+UNIT_FILE = "unit.json"
+STATUS_FILE = "status.json"
+RESULT_FILE = "result.json"
+ERROR_FILE = "error.txt"
+SUMMARY_FILE = "sweep.json"
+
+RunFunction = Callable[["SweepUnit", Path], Mapping[str, Any] | None]
+
+
+@dataclass(frozen=True)
+class SweepUnit:
+    """One run of a sweep.
+
+    :param run_id: relative POSIX path of the run's directory under the sweep's output directory; unique in a
+        sweep (e.g. ``"DQN/gaussian+poisson-0.6/seed_0"``)
+    :param config: JSON-serialisable parameters the run function reads (method, noise setting, seed, budget...)
+    """
+
+    run_id: str
+    config: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        path = PurePosixPath(self.run_id)
+        if not self.run_id or path.is_absolute() or any(part in ("", ".", "..") for part in self.run_id.split("/")):
+            raise ValueError(
+                f"run_id={self.run_id!r} must be a non-empty relative path without '.', '..' or empty parts "
+                "(e.g. 'DRIQN/gaussian+poisson-0.6/seed_0')"
+            )
+        try:
+            json.dumps(to_jsonable(self.config))
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"config of run {self.run_id!r} must be JSON-serialisable: {error}") from error
+
+    def to_json(self) -> dict[str, Any]:
+        """The unit as stored in ``unit.json``."""
+        return {"run_id": self.run_id, "config": to_jsonable(self.config)}
+
+
+@dataclass
+class RunOutcome:
+    """What happened to one unit in this sweep.
+
+    :param run_id: the unit's run id
+    :param status: ``"done"`` (finished now), ``"skipped"`` (already finished before), ``"failed"`` or
+        ``"not_run"`` (the sweep was interrupted before it finished)
+    :param elapsed_s: duration of this attempt in seconds (0 when skipped)
+    :param error: one-line description of the failure
+    :param traceback_path: the traceback file of a failed run
+    :param result: what the run function returned (or the stored result of a skipped run)
+    """
+
+    run_id: str
+    status: str
+    elapsed_s: float = 0.0
+    error: str | None = None
+    traceback_path: str | None = None
+    result: Any = None
+
+
+@dataclass
+class SweepSummary:
+    """The result of :func:`run_sweep`, also written to ``<output_dir>/sweep.json``.
+
+    :param output_dir: the sweep's output directory
+    :param outcomes: one :class:`RunOutcome` per unit, in the order of the units
+    :param interrupted: the sweep was stopped (Ctrl-C) before every run finished
+    :param elapsed_s: wall time of this invocation
+    """
+
+    output_dir: Path
+    outcomes: list[RunOutcome]
+    interrupted: bool = False
+    elapsed_s: float = 0.0
+
+    def by_status(self, status: str) -> list[RunOutcome]:
+        """The outcomes with the given status."""
+        return [outcome for outcome in self.outcomes if outcome.status == status]
+
+    @property
+    def failed(self) -> list[RunOutcome]:
+        """The runs that raised."""
+        return self.by_status("failed")
+
+    @property
+    def complete(self) -> bool:
+        """Every unit has a result (finished now or before)."""
+        return all(outcome.status in ("done", "skipped") for outcome in self.outcomes)
+
+    def results(self) -> dict[str, Any]:
+        """``run_id -> result`` of the finished runs."""
+        return {o.run_id: o.result for o in self.outcomes if o.status in ("done", "skipped")}
+
+    def to_json(self) -> dict[str, Any]:
+        """The summary as stored in ``sweep.json`` (results are left in the run directories)."""
+        counts = {status: len(self.by_status(status)) for status in ("done", "skipped", "failed", "not_run")}
+        return {
+            "output_dir": str(self.output_dir),
+            "total": len(self.outcomes),
+            **counts,
+            "complete": self.complete,
+            "interrupted": self.interrupted,
+            "elapsed_s": round(self.elapsed_s, 3),
+            "failures": [
+                {"run_id": o.run_id, "error": o.error, "traceback": o.traceback_path, "elapsed_s": round(o.elapsed_s, 3)}
+                for o in self.failed
+            ],
+            "runs": [{"run_id": o.run_id, "status": o.status, "elapsed_s": round(o.elapsed_s, 3)} for o in self.outcomes],
+        }
+
+    def format(self) -> str:
+        """A few human-readable lines: counts, then one line per failure with its traceback file."""
+        summary = self.to_json()
+        lines = [
+            f"sweep {self.output_dir}: {summary['total']} runs, {summary['done']} finished now, "
+            f"{summary['skipped']} already done, {summary['failed']} failed, {summary['not_run']} not run"
+            + (" (interrupted)" if self.interrupted else "")
+            + f", {self.elapsed_s:.1f} s"
+        ]
+        for outcome in self.failed:
+            lines.append(f"  FAILED {outcome.run_id}: {outcome.error}  (traceback: {outcome.traceback_path})")
+        if not self.complete:
+            lines.append("  re-run the same command to retry the failed and unfinished runs (finished runs are skipped)")
+        return "\n".join(lines)
+
+
+def unit_state(run_dir: str | os.PathLike) -> str:
+    """State of a run directory: ``"done"``, ``"failed"`` (last attempt raised), ``"unfinished"`` or ``"new"``."""
+    run_dir = Path(run_dir)
+    if (run_dir / DONE_MARKER).is_file():
+        return "done"
+    if (run_dir / ERROR_FILE).is_file():
+        return "failed"
+    if (run_dir / UNIT_FILE).is_file():
+        return "unfinished"
+    return "new"
+
+
+def _read_json(path: Path) -> Any:
+    with open(path, encoding="utf-8") as handle:
+        return json.load(handle)
+
+
+def _read_status(run_dir: Path) -> dict[str, Any]:
+    try:
+        status = _read_json(run_dir / STATUS_FILE)
+        return status if isinstance(status, dict) else {}
+    except (OSError, ValueError):
+        return {}
+
+
+def load_results(output_dir: str | os.PathLike) -> dict[str, Any]:
+    """``run_id -> result`` for every finished run under ``output_dir`` (the contents of their ``result.json``)."""
+    output_dir = Path(output_dir)
+    results = {}
+    for marker in sorted(output_dir.rglob(DONE_MARKER)):
+        run_dir = marker.parent
+        if not (run_dir / UNIT_FILE).is_file():
+            continue
+        run_id = _read_json(run_dir / UNIT_FILE)["run_id"]
+        result_path = run_dir / RESULT_FILE
+        results[run_id] = _read_json(result_path) if result_path.is_file() else None
+    return results
+
+
+def _check_unit_file(unit: SweepUnit, run_dir: Path) -> None:
+    """Refuse to reuse a run directory that was made for a different configuration."""
+    stored_path = run_dir / UNIT_FILE
+    if not stored_path.is_file():
+        return
+    try:
+        stored = _read_json(stored_path)
+    except ValueError:
+        return  # unreadable (cannot happen with atomic writes; be lenient and overwrite it)
+    expected = json.loads(json.dumps(unit.to_json()))
+    if stored != expected:
+        differing = sorted(
+            key
+            for key in set(stored.get("config", {})) | set(expected["config"])
+            if stored.get("config", {}).get(key) != expected["config"].get(key)
+        )
+        raise ValueError(
+            f"run directory {run_dir} was made for a different configuration of run {unit.run_id!r} "
+            f"(differs in {differing or 'run_id'}); use another output directory or delete that run directory"
+        )
+
+
+def run_unit(run_function: RunFunction, unit: SweepUnit, run_dir: str | os.PathLike) -> RunOutcome:
+    """Execute one unit in ``run_dir`` and record the outcome there (never raises for errors of the run itself).
+
+    Writes ``unit.json`` and ``status.json`` first, then on success ``result.json`` and the ``done`` marker; on
+    an exception the traceback goes to ``error.txt`` and the outcome says ``failed``. ``KeyboardInterrupt`` and
+    ``SystemExit`` are not caught: the run stays unfinished and is restarted by the next sweep.
+
+    :param run_function: ``run_function(unit, run_dir) -> mapping | None``; picklable (module-level) for the
+        process-pool and Ray backends
+    :param unit: the unit to run
+    :param run_dir: its directory (created if needed)
+    """
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    previous = _read_status(run_dir)
+    attempt = int(previous.get("attempt", 0)) + 1
+    old_error = run_dir / ERROR_FILE
+    if old_error.is_file():
+        old_error.replace(run_dir / f"error.attempt{previous.get('attempt', attempt - 1)}.txt")
+    atomic_write_json(run_dir / UNIT_FILE, unit.to_json())
+    started = time.time()
+    status = {"state": "running", "attempt": attempt, "started": started, "host": os.uname().nodename, "pid": os.getpid()}
+    atomic_write_json(run_dir / STATUS_FILE, status)
+    try:
+        result = run_function(unit, run_dir)
+        result = to_jsonable(dict(result)) if result is not None else None
+        atomic_write_json(run_dir / RESULT_FILE, result)
+    except Exception as error:  # report and go on: one bad run must not stop the sweep
+        elapsed = time.time() - started
+        text = traceback.format_exc()
+        error_path = atomic_write_text(run_dir / ERROR_FILE, text)
+        atomic_write_json(run_dir / STATUS_FILE, {**status, "state": "failed", "finished": time.time(), "elapsed_s": elapsed})
+        message = f"{type(error).__name__}: {error}".splitlines()[0] if str(error) else type(error).__name__
+        return RunOutcome(unit.run_id, "failed", elapsed, message, str(error_path))
+    elapsed = time.time() - started
+    atomic_write_json(run_dir / STATUS_FILE, {**status, "state": "done", "finished": time.time(), "elapsed_s": elapsed})
+    atomic_write_text(run_dir / DONE_MARKER, f"{time.time()}\n")
+    return RunOutcome(unit.run_id, "done", elapsed, result=result)
+
+
+def _record_lost_worker(unit: SweepUnit, run_dir: Path, description: str, elapsed: float) -> RunOutcome:
+    """A worker died without reporting (killed, out of memory, segfault): write what we know in its directory."""
+    error_path = atomic_write_text(run_dir / ERROR_FILE, description + "\n")
+    status = _read_status(run_dir)
+    atomic_write_json(run_dir / STATUS_FILE, {**status, "state": "failed", "finished": time.time(), "elapsed_s": elapsed})
+    return RunOutcome(unit.run_id, "failed", elapsed, description.strip().splitlines()[-1], str(error_path))
+
+
+def _progress_bar(total: int, enabled: bool, description: str):
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=description, unit="run", disable=not enabled, dynamic_ncols=True, file=sys.stderr)
+
+
+def run_sweep(
+    units: Iterable[SweepUnit],
+    run_function: RunFunction,
+    output_dir: str | os.PathLike,
+    *,
+    backend: str = "local",
+    workers: int = 1,
+    ray_address: str | None = None,
+    num_cpus_per_run: float = 1.0,
+    ray_init_kwargs: Mapping[str, Any] | None = None,
+    progress: bool = True,
+    description: str = "sweep",
+) -> SweepSummary:
+    """Run every unit not finished yet; skip the finished ones; report failures without stopping.
+
+    :param units: the units (run ids must be unique)
+    :param run_function: ``run_function(unit, run_dir) -> mapping | None``; module-level (picklable) for
+        ``workers > 1`` and for Ray. Exceptions it raises are recorded as failures of that run.
+    :param output_dir: the sweep's directory; each unit runs in ``output_dir / unit.run_id``
+    :param backend: ``"local"`` (this machine; a process pool when ``workers > 1``) or ``"ray"`` (one Ray task
+        per run; the output directory must be on a file system the Ray workers share)
+    :param workers: number of parallel worker processes for the local backend (1: run in this process)
+    :param ray_address: address of an existing Ray cluster (``"auto"``, ``"ray://host:10001"``); ``None``
+        starts a local Ray instance (unless Ray is already initialised in this process)
+    :param num_cpus_per_run: CPUs Ray reserves for each run task
+    :param ray_init_kwargs: extra keyword arguments for ``ray.init`` (e.g. ``num_cpus``, ``include_dashboard``)
+    :param progress: show a progress bar over runs
+    :param description: the progress bar's label
+    :return: the summary, also written to ``output_dir/sweep.json``
+    :raises ValueError: for an unknown backend, ``workers < 1``, duplicate run ids, an unwritable output
+        directory, or a run directory that holds a run of a different configuration
+    :raises KeyboardInterrupt: after writing the summary, when interrupted
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend={backend!r} is not one of {BACKENDS}")
+    if int(workers) != workers or workers < 1:
+        raise ValueError(f"workers={workers!r} must be a positive integer")
+    if num_cpus_per_run <= 0:
+        raise ValueError(f"num_cpus_per_run={num_cpus_per_run!r} must be positive")
+    units = list(units)
+    seen: set[str] = set()
+    for unit in units:
+        if not isinstance(unit, SweepUnit):
+            raise ValueError(f"units must be SweepUnit instances, got {type(unit).__name__}")
+        if unit.run_id in seen:
+            raise ValueError(f"run_id={unit.run_id!r} appears twice in the sweep; run ids must be unique")
+        seen.add(unit.run_id)
+    output_dir = Path(output_dir)
+    _ensure_writable_directory(output_dir)
+
+    started = time.time()
+    outcomes: dict[str, RunOutcome] = {}
+    pending: list[SweepUnit] = []
+    for unit in units:
+        run_dir = output_dir / unit.run_id
+        _check_unit_file(unit, run_dir)
+        if unit_state(run_dir) == "done":
+            result_path = run_dir / RESULT_FILE
+            result = _read_json(result_path) if result_path.is_file() else None
+            outcomes[unit.run_id] = RunOutcome(unit.run_id, "skipped", result=result)
+        else:
+            pending.append(unit)
+
+    interrupted = False
+    bar = _progress_bar(len(pending), progress and bool(pending), description)
+
+    def record(outcome: RunOutcome) -> None:
+        outcomes[outcome.run_id] = outcome
+        bar.update(1)
+        failures = sum(o.status == "failed" for o in outcomes.values())
+        if failures:
+            bar.set_postfix(failed=failures)
+        if outcome.status == "failed":
+            bar.write(f"run {outcome.run_id} failed: {outcome.error} (traceback in {outcome.traceback_path})")
+
+    try:
+        if not pending:
+            pass
+        elif backend == "ray":
+            _run_on_ray(pending, run_function, output_dir, ray_address, num_cpus_per_run, ray_init_kwargs or {}, record)
+        elif workers == 1:
+            for unit in pending:
+                record(run_unit(run_function, unit, output_dir / unit.run_id))
+        else:
+            _run_on_process_pool(pending, run_function, output_dir, int(workers), record)
+    except KeyboardInterrupt:
+        interrupted = True
+        raise
+    finally:
+        bar.close()
+        ordered = [outcomes.get(unit.run_id, RunOutcome(unit.run_id, "not_run")) for unit in units]
+        summary = SweepSummary(output_dir, ordered, interrupted=interrupted, elapsed_s=time.time() - started)
+        atomic_write_json(output_dir / SUMMARY_FILE, summary.to_json())
+    return summary
+
+
+def _ensure_writable_directory(output_dir: Path) -> None:
+    try:
+        output_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise ValueError(f"output directory {output_dir} cannot be created: {error.strerror or error}") from error
+    if not output_dir.is_dir() or not os.access(output_dir, os.W_OK | os.X_OK):
+        raise ValueError(f"output directory {output_dir} is not a writable directory; choose another one")
+
+
+def _run_on_process_pool(
+    pending: Sequence[SweepUnit],
+    run_function: RunFunction,
+    output_dir: Path,
+    workers: int,
+    record: Callable[[RunOutcome], None],
+) -> None:
+    """Run on a pool of ``workers`` processes; a worker that dies fails only the run it held.
+
+    When a worker process dies (killed, out of memory), Python's pool breaks and every queued future fails with
+    it; the runs that had started are recorded as failed and the ones that had not are resubmitted to a new pool.
+    """
+    queue = list(pending)
+    sweep_started = time.time()
+    while queue:
+        # spawn, not fork: the parent may hold torch/OpenMP thread pools, which a forked child can deadlock on.
+        executor = ProcessPoolExecutor(max_workers=min(workers, len(queue)), mp_context=get_context("spawn"))
+        futures: dict[Future, tuple[SweepUnit, float]] = {}
+        not_started: list[SweepUnit] = []
+        try:
+            for unit in queue:
+                futures[executor.submit(run_unit, run_function, unit, output_dir / unit.run_id)] = (unit, time.time())
+            remaining = set(futures)
+            while remaining:
+                finished, remaining = wait(remaining, return_when=FIRST_COMPLETED)
+                for future in finished:
+                    unit, submitted = futures[future]
+                    try:
+                        record(future.result())
+                    except BrokenProcessPool as error:
+                        run_dir = output_dir / unit.run_id
+                        status = _read_status(run_dir)
+                        if status.get("state") == "running" and float(status.get("started", 0)) >= sweep_started:
+                            description = f"worker process running {unit.run_id!r} died without a result: {error!r}"
+                            record(_record_lost_worker(unit, run_dir, description, time.time() - submitted))
+                        else:
+                            not_started.append(unit)
+                    except Exception as error:  # e.g. the result could not be pickled back
+                        description = "".join(traceback.format_exception(type(error), error, error.__traceback__))
+                        record(_record_lost_worker(unit, output_dir / unit.run_id, description, time.time() - submitted))
+        except BaseException:
+            for future in futures:
+                future.cancel()
+            executor.shutdown(wait=False, cancel_futures=True)
+            _terminate_pool_processes(executor)
+            raise
+        executor.shutdown(wait=True)
+        if len(not_started) == len(queue):  # the pool broke before any run started: do not loop forever
+            for unit in not_started:
+                description = f"the worker pool broke before run {unit.run_id!r} started (could the workers start?)"
+                record(_record_lost_worker(unit, output_dir / unit.run_id, description, 0.0))
+            not_started = []
+        queue = not_started
+
+
+def _terminate_pool_processes(executor: ProcessPoolExecutor) -> None:
+    """Stop the pool's worker processes (on Ctrl-C), which are ours: the runs they held stay unfinished."""
+    processes = getattr(executor, "_processes", None) or {}
+    for process in list(processes.values()):
+        if process.is_alive():
+            process.terminate()
+    for process in list(processes.values()):
+        process.join(timeout=5)
+
+
+def _import_ray():
+    try:
+        import ray
+    except ImportError as error:  # pragma: no cover - depends on the installation
+        raise ImportError("the Ray backend needs Ray: pip install 'sb3-driqn[ray]'") from error
+    return ray
+
+
+def _run_on_ray(
+    pending: Sequence[SweepUnit],
+    run_function: RunFunction,
+    output_dir: Path,
+    ray_address: str | None,
+    num_cpus_per_run: float,
+    ray_init_kwargs: Mapping[str, Any],
+    record: Callable[[RunOutcome], None],
+) -> None:
+    ray = _import_ray()
+    started_here = False
+    if not ray.is_initialized():
+        init_kwargs = {"include_dashboard": False, **ray_init_kwargs}
+        ray.init(address=ray_address, **init_kwargs)
+        started_here = True
+    # max_retries=0: a run that crashes its worker is reported, not silently retried by Ray.
+    remote_run_unit = ray.remote(num_cpus=num_cpus_per_run, max_retries=0)(run_unit)
+    references = {}
+    try:
+        for unit in pending:
+            reference = remote_run_unit.remote(run_function, unit, str(output_dir / unit.run_id))
+            references[reference] = (unit, time.time())
+        remaining = list(references)
+        while remaining:
+            finished, remaining = ray.wait(remaining, num_returns=1)
+            for reference in finished:
+                unit, submitted = references[reference]
+                try:
+                    record(ray.get(reference))
+                except Exception as error:  # worker crashed, node lost, or the task could not be deserialised
+                    description = f"Ray task for {unit.run_id!r} ended without a result:\n{error}"
+                    record(_record_lost_worker(unit, output_dir / unit.run_id, description, time.time() - submitted))
+    except BaseException:
+        for reference in references:
+            try:
+                ray.cancel(reference, force=True)
+            except Exception:  # already finished or already gone
+                pass
+        raise
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+def remove_run(output_dir: str | os.PathLike, run_id: str) -> None:
+    """Delete one run's directory so that the next sweep runs it again from scratch.
+
+    :param output_dir: the sweep's output directory
+    :param run_id: the run to forget
+    """
+    run_dir = Path(output_dir) / SweepUnit(run_id).run_id
+    if run_dir.is_dir():
+        shutil.rmtree(run_dir)

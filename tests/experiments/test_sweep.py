@@ -1,0 +1,186 @@
+"""Sweeps: per-run directories, done markers, failure reports, resumption, process pool and Ray backends."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from sb3_driqn.experiments.sweep import SweepUnit, load_results, run_sweep, unit_state
+
+
+def double_or_fail(unit, run_dir):
+    """Cheap fake run: writes a file, fails on demand, otherwise returns twice its input."""
+    config = unit.config
+    (run_dir / "trace.txt").write_text("started\n")
+    gate = config.get("fail_unless_exists")
+    if config.get("fail") or (gate is not None and not Path(gate).exists()):
+        raise RuntimeError(f"boom in {unit.run_id}")
+    if config.get("die"):
+        os._exit(3)  # the worker process disappears without reporting anything
+    if config.get("interrupt"):
+        raise KeyboardInterrupt
+    time.sleep(config.get("sleep", 0.0))
+    return {"value": 2 * config["x"], "pid": os.getpid()}
+
+
+def make_units(n, extra=None):
+    extra = extra or {}
+    return [SweepUnit(f"m/setting/seed_{i}", {"x": i, **extra.get(i, {})}) for i in range(n)]
+
+
+def test_sequential_sweep_records_results_failures_and_resumes(tmp_path):
+    gate = tmp_path / "fixed"
+    units = make_units(3, {1: {"fail_unless_exists": str(gate)}})
+    summary = run_sweep(units, double_or_fail, tmp_path / "out", progress=False)
+
+    assert [o.status for o in summary.outcomes] == ["done", "failed", "done"]
+    assert summary.results() == {
+        "m/setting/seed_0": {"value": 0, "pid": os.getpid()},
+        "m/setting/seed_2": {"value": 4, "pid": os.getpid()},
+    }
+    run0, run1 = tmp_path / "out/m/setting/seed_0", tmp_path / "out/m/setting/seed_1"
+    assert unit_state(run0) == "done" and (run0 / "done").is_file()
+    assert json.loads((run0 / "result.json").read_text())["value"] == 0
+    assert json.loads((run0 / "unit.json").read_text()) == {"run_id": "m/setting/seed_0", "config": {"x": 0}}
+    assert unit_state(run1) == "failed" and not (run1 / "done").exists()
+    traceback_text = (run1 / "error.txt").read_text()
+    assert "RuntimeError: boom in m/setting/seed_1" in traceback_text and "double_or_fail" in traceback_text
+
+    stored = json.loads((tmp_path / "out/sweep.json").read_text())
+    assert (stored["total"], stored["done"], stored["failed"], stored["complete"]) == (3, 2, 1, False)
+    assert stored["failures"][0]["run_id"] == "m/setting/seed_1"
+    assert stored["failures"][0]["traceback"] == str(run1 / "error.txt")
+    assert "FAILED m/setting/seed_1" in summary.format()
+
+    # Re-run after fixing the cause: finished runs are skipped (not executed again), the failed one is retried.
+    (run0 / "trace.txt").unlink()
+    gate.touch()
+    again = run_sweep(units, double_or_fail, tmp_path / "out", progress=False)
+    assert [o.status for o in again.outcomes] == ["skipped", "done", "skipped"]
+    assert not (run0 / "trace.txt").exists(), "a finished run must not be executed again"
+    assert again.complete and again.results()["m/setting/seed_1"]["value"] == 2
+    assert unit_state(run1) == "done" and not (run1 / "error.txt").exists()
+    assert "boom" in (run1 / "error.attempt1.txt").read_text()
+    assert json.loads((run1 / "status.json").read_text())["attempt"] == 2
+    assert set(load_results(tmp_path / "out")) == {u.run_id for u in units}
+
+
+def test_interrupted_run_stays_unfinished_and_is_restarted(tmp_path):
+    units = make_units(3, {1: {"interrupt": True}})
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(units, double_or_fail, tmp_path, progress=False)
+    stored = json.loads((tmp_path / "sweep.json").read_text())
+    assert stored["interrupted"] and [r["status"] for r in stored["runs"]] == ["done", "not_run", "not_run"]
+    assert unit_state(tmp_path / "m/setting/seed_1") == "unfinished"
+    assert unit_state(tmp_path / "m/setting/seed_2") == "new"
+
+    units[1] = SweepUnit("m/setting/seed_1", {"x": 1, "interrupt": False})
+    with pytest.raises(ValueError, match="different configuration.*interrupt"):
+        run_sweep(units, double_or_fail, tmp_path, progress=False)
+    (tmp_path / "m/setting/seed_1/unit.json").unlink()  # forget the run's configuration: then it may change
+    units[1] = SweepUnit("m/setting/seed_1", {"x": 1})
+    summary = run_sweep(units, double_or_fail, tmp_path, progress=False)
+    assert [o.status for o in summary.outcomes] == ["skipped", "done", "done"]
+
+
+def test_bad_arguments_are_refused_with_clear_messages(tmp_path):
+    units = make_units(2)
+    with pytest.raises(ValueError, match="backend='slurm' is not one of"):
+        run_sweep(units, double_or_fail, tmp_path, backend="slurm")
+    with pytest.raises(ValueError, match="workers=0 must be a positive integer"):
+        run_sweep(units, double_or_fail, tmp_path, workers=0)
+    with pytest.raises(ValueError, match="appears twice"):
+        run_sweep(units + units[:1], double_or_fail, tmp_path)
+    with pytest.raises(ValueError, match="relative path"):
+        SweepUnit("../escape")
+    with pytest.raises(ValueError, match="JSON-serialisable"):
+        SweepUnit("a", {"x": object()})
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    with pytest.raises(ValueError, match="cannot be created"):
+        run_sweep(units, double_or_fail, blocker / "sub", progress=False)
+    if os.geteuid() != 0:  # root can write anywhere
+        locked = tmp_path / "locked"
+        locked.mkdir(mode=0o500)
+        with pytest.raises(ValueError, match="not a writable directory"):
+            run_sweep(units, double_or_fail, locked, progress=False)
+
+
+def test_process_pool_runs_in_parallel_and_survives_a_dying_worker(tmp_path):
+    units = make_units(4, {0: {"die": True}, 2: {"fail": True}})
+    summary = run_sweep(units, double_or_fail, tmp_path, workers=2, progress=False)
+    statuses = {o.run_id: o.status for o in summary.outcomes}
+    assert statuses == {
+        "m/setting/seed_0": "failed",
+        "m/setting/seed_1": "done",
+        "m/setting/seed_2": "failed",
+        "m/setting/seed_3": "done",
+    }
+    results = summary.results()
+    assert all(result["pid"] != os.getpid() for result in results.values()), "runs must execute in worker processes"
+    assert "died without a result" in (tmp_path / "m/setting/seed_0/error.txt").read_text()
+    assert "RuntimeError: boom" in (tmp_path / "m/setting/seed_2/error.txt").read_text()
+
+
+def test_sigkilled_sweep_loses_only_the_run_in_progress(tmp_path):
+    """A real crash: the sweep process is SIGKILLed in the middle of a run; the same command then resumes."""
+    out = tmp_path / "out"
+    script = tmp_path / "sweep_script.py"
+    script.write_text(
+        textwrap.dedent(
+            f"""
+            import sys, time
+            from pathlib import Path
+            from sb3_driqn.experiments.sweep import SweepUnit, run_sweep
+
+            def slow_on_two(unit, run_dir):
+                if unit.config["x"] == 2 and not Path({str(tmp_path / "resume")!r}).exists():
+                    Path({str(tmp_path / "in_run_2")!r}).touch()
+                    time.sleep(120)
+                return {{"value": unit.config["x"]}}
+
+            units = [SweepUnit(f"m/s/seed_{{i}}", {{"x": i}}) for i in range(4)]
+            summary = run_sweep(units, slow_on_two, {str(out)!r}, progress=False)
+            print([o.status for o in summary.outcomes])
+            """
+        )
+    )
+    process = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.time() + 60
+    while not (tmp_path / "in_run_2").exists():
+        assert process.poll() is None and time.time() < deadline, process.communicate()
+        time.sleep(0.05)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    assert [unit_state(out / f"m/s/seed_{i}") for i in range(4)] == ["done", "done", "unfinished", "new"]
+
+    (tmp_path / "resume").touch()
+    rerun = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=60)
+    assert rerun.returncode == 0, rerun.stderr
+    assert rerun.stdout.strip() == "['skipped', 'skipped', 'done', 'done']"
+    assert json.loads((out / "m/s/seed_2/status.json").read_text())["attempt"] == 2
+
+
+@pytest.mark.slow
+def test_ray_backend_runs_each_unit_as_a_task(tmp_path):
+    ray = pytest.importorskip("ray")
+    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the test module is not importable by workers
+    try:
+        units = make_units(3, {1: {"fail": True}})
+        init = {"num_cpus": 2, "include_dashboard": False, "log_to_driver": False}
+        summary = run_sweep(units, double_or_fail, tmp_path, backend="ray", ray_init_kwargs=init, progress=False)
+    finally:
+        ray.cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+    assert not ray.is_initialized(), "a Ray instance started by the sweep is shut down after it"
+    assert [o.status for o in summary.outcomes] == ["done", "failed", "done"]
+    results = summary.results()
+    assert results["m/setting/seed_2"]["value"] == 4
+    assert all(result["pid"] != os.getpid() for result in results.values())
+    assert "RuntimeError: boom" in (tmp_path / "m/setting/seed_1/error.txt").read_text()
+    assert json.loads((tmp_path / "sweep.json").read_text())["failures"][0]["run_id"] == "m/setting/seed_1"
