@@ -1,0 +1,408 @@
+"""The paper's experiment grid as data: methods, noise settings, tables and the ``paper`` / ``quick`` protocols.
+
+A :class:`ProtocolPreset` fixes the training budget, the seeds and the evaluation suite (METHOD section 6:
+1.5e6 steps, 9 seeds, an evaluation every 10,000 steps on 15 fixed scenarios with their noise). A
+:class:`TableSpec` says which methods, strategies, noise settings and columns make one of the paper's three
+tables. :func:`build_units` turns tables and a preset into the :class:`~sb3_driqn.experiments.sweep.SweepUnit`
+run units of a sweep, one per (method, noise setting, seed); runs that several tables share (DRIQN at
+gaussian+poisson 0.6 is in Tables 1 and 3) appear once.
+
+The planners (APF, BA) are not trained and are deterministic given the scenario and its noise, which the
+evaluation suite fixes: they get one run per noise setting (seed 0), not one per seed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from sb3_driqn.experiments.sweep import SweepUnit
+
+__all__ = [
+    "MAIN_CONDITIONS",
+    "FOUR_CONDITIONS",
+    "STRATEGIES",
+    "METHODS",
+    "PRESETS",
+    "TABLES",
+    "NoiseSetting",
+    "MethodSpec",
+    "TableSpec",
+    "ProtocolPreset",
+    "get_method",
+    "get_preset",
+    "get_table",
+    "build_units",
+    "run_id",
+]
+
+#: Noise conditions of the main tables (1 and 3): J = 2 groups.
+MAIN_CONDITIONS = ("gaussian", "poisson")
+#: Noise conditions of the four-type table (2): J = 4 groups.
+FOUR_CONDITIONS = ("gaussian", "poisson", "salt_and_pepper", "occlusion")
+#: Action-selection strategies of the risk-aware models (METHOD section 3).
+STRATEGIES = ("greedy", "adaptive")
+#: The noisy navigation environment all settings use (noise and level as keyword arguments).
+NOISY_ENV_ID = "usv_nav/MarineNavNoisy-v0"
+
+
+@dataclass(frozen=True)
+class NoiseSetting:
+    """Observation noise of an experiment: the conditions drawn per episode (one noise group each) and the level.
+
+    :param conditions: noise condition names of :mod:`usv_nav.noise`, one group per condition, drawn uniformly
+    :param level: the noise intensity (variance level)
+    """
+
+    conditions: tuple[str, ...]
+    level: float
+
+    def __post_init__(self) -> None:
+        if not self.conditions:
+            raise ValueError("conditions must name at least one noise condition")
+        object.__setattr__(self, "conditions", tuple(str(condition) for condition in self.conditions))
+        if not 0.0 <= float(self.level):
+            raise ValueError(f"level={self.level!r} must be >= 0")
+        object.__setattr__(self, "level", float(self.level))
+
+    @property
+    def name(self) -> str:
+        """Directory-friendly name, e.g. ``gaussian+poisson-0.6``."""
+        return f"{'+'.join(self.conditions)}-{self.level:g}"
+
+    @property
+    def label(self) -> str:
+        """Human-readable name, e.g. ``gaussian+poisson at 0.6``."""
+        return f"{' + '.join(self.conditions)} at {self.level:g}"
+
+    @property
+    def env_id(self) -> str:
+        return NOISY_ENV_ID
+
+    @property
+    def env_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of ``gymnasium.make(env_id, ...)`` (and of ``usv_nav.make_noisy_env``)."""
+        return {"noise": list(self.conditions), "level": self.level}
+
+    @property
+    def n_groups(self) -> int:
+        return len(self.conditions)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"conditions": list(self.conditions), "level": self.level}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> NoiseSetting:
+        return cls(tuple(data["conditions"]), float(data["level"]))
+
+    @classmethod
+    def parse(cls, text: str) -> NoiseSetting:
+        """Parse ``"gaussian+poisson-0.6"`` (the :attr:`name` format) or ``"gaussian+poisson:0.6"``."""
+        separator = ":" if ":" in text else "-"
+        conditions, _, level = text.rpartition(separator)
+        try:
+            return cls(tuple(part for part in conditions.split("+") if part), float(level))
+        except ValueError as error:
+            raise ValueError(
+                f"noise setting {text!r} is not of the form 'gaussian+poisson-0.6' (conditions joined by '+', "
+                f"then the level): {error}"
+            ) from error
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    """A row family of the tables: a planner or a learning algorithm with fixed extra arguments.
+
+    :param name: the name in the tables (``"DRIQN-W"``)
+    :param algo: ``"apf"``, ``"bug"`` (planners), ``"dqn"``, ``"iqn"`` or ``"driqn"``
+    :param strategies: the strategies it is evaluated with (``None`` for methods without one)
+    :param algo_kwargs: constructor arguments that define the method on top of the algorithm's hyperparameters
+    :param description: one line for listings
+    """
+
+    name: str
+    algo: str
+    strategies: tuple[str | None, ...]
+    algo_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    description: str = ""
+
+    @property
+    def trained(self) -> bool:
+        """Whether the method learns (planners do not)."""
+        return self.algo not in ("apf", "bug")
+
+    @property
+    def supports_cvar(self) -> bool:
+        return self.algo in ("iqn", "driqn")
+
+
+#: The methods of the paper, by table name.
+METHODS: dict[str, MethodSpec] = {
+    spec.name: spec
+    for spec in (
+        MethodSpec("APF", "apf", (None,), description="artificial potential field planner"),
+        MethodSpec("BA", "bug", (None,), description="Bug algorithm planner"),
+        MethodSpec("DQN", "dqn", ("greedy",), description="Stable-Baselines3 DQN"),
+        MethodSpec("IQN", "iqn", STRATEGIES, description="implicit quantile network"),
+        MethodSpec("DRIQN", "driqn", STRATEGIES, description="DRIQN, output-layer gradient substitution"),
+        MethodSpec(
+            "DRIQN-W",
+            "driqn",
+            STRATEGIES,
+            algo_kwargs={"substitution": "whole_network"},
+            description="DRIQN with whole-network gradient substitution (ablation)",
+        ),
+    )
+}
+
+
+@dataclass(frozen=True)
+class TableSpec:
+    """One of the paper's tables: which runs it needs and how it is laid out.
+
+    :param number: 1, 2 or 3
+    :param title: the paper's caption, shortened
+    :param settings: the noise settings, one column group each (Table 1: three levels)
+    :param rows: ``(method, strategy)`` pairs in the paper's order (``strategy`` is ``None`` for planners)
+    :param columns: the metrics shown
+    :param paper_key: the table's key in ``paper_results.json``
+    """
+
+    number: int
+    title: str
+    settings: tuple[NoiseSetting, ...]
+    rows: tuple[tuple[str, str | None], ...]
+    columns: tuple[str, ...]
+    paper_key: str
+
+    @property
+    def methods(self) -> tuple[str, ...]:
+        """The distinct methods of the rows, in order."""
+        return tuple(dict.fromkeys(method for method, _ in self.rows))
+
+    def strategies_of(self, method: str) -> tuple[str | None, ...]:
+        return tuple(strategy for name, strategy in self.rows if name == method)
+
+    def row_label(self, method: str, strategy: str | None) -> str:
+        """The row key used in ``paper_results.json`` (``"IQN-greedy"``; ``"DQN"`` in Table 2)."""
+        if strategy is None or len({s for _, s in self.rows if s is not None}) == 1:
+            return method
+        return f"{method}-{strategy}"
+
+    def with_levels(self, levels: Sequence[float]) -> TableSpec:
+        """The same table restricted or extended to other noise levels (same conditions)."""
+        conditions = self.settings[0].conditions
+        return replace(self, settings=tuple(NoiseSetting(conditions, level) for level in levels))
+
+
+def _main_settings(levels: Iterable[float]) -> tuple[NoiseSetting, ...]:
+    return tuple(NoiseSetting(MAIN_CONDITIONS, level) for level in levels)
+
+
+#: The paper's three tables (contents checked against ``reference/paper_results.json``).
+TABLES: dict[int, TableSpec] = {
+    1: TableSpec(
+        1,
+        "Overall performance by noise level (gaussian + poisson)",
+        _main_settings((0.6, 0.4, 0.2)),
+        (
+            ("APF", None),
+            ("BA", None),
+            ("DQN", "greedy"),
+            ("IQN", "greedy"),
+            ("IQN", "adaptive"),
+            ("DRIQN", "greedy"),
+            ("DRIQN", "adaptive"),
+        ),
+        ("SR", "CR", "TR", "FCR", "AT", "AE"),
+        "table1_overall_by_noise_level",
+    ),
+    2: TableSpec(
+        2,
+        "Multi-noise robustness: four noise types at level 0.5, greedy strategy",
+        (NoiseSetting(FOUR_CONDITIONS, 0.5),),
+        (("APF", None), ("BA", None), ("DQN", "greedy"), ("IQN", "greedy"), ("DRIQN", "greedy")),
+        ("SR", "CR", "TR", "FCR", "AT", "AE"),
+        "table2_four_noise_types_greedy",
+    ),
+    3: TableSpec(
+        3,
+        "Gradient substitution: output layer (DRIQN) vs whole network (DRIQN-W), gaussian + poisson at 0.6",
+        _main_settings((0.6,)),
+        (("DRIQN", "greedy"), ("DRIQN", "adaptive"), ("DRIQN-W", "greedy"), ("DRIQN-W", "adaptive")),
+        ("SR", "CR", "AT"),
+        "table3_gradient_substitution_noise_0.6",
+    ),
+}
+
+
+@dataclass(frozen=True)
+class ProtocolPreset:
+    """Training and evaluation protocol shared by every run of a reproduction.
+
+    :param name: ``"paper"`` or ``"quick"`` (or your own)
+    :param total_timesteps: training steps per run
+    :param n_seeds: number of training seeds (``0 .. n_seeds - 1``)
+    :param eval_freq: evaluate every this many training steps
+    :param n_eval_scenarios: size of the fixed evaluation suite
+    :param eval_suite_seed: seed the suite's scenarios (and their noise) are drawn from
+    :param hyperparam_overrides: per algorithm (``"dqn"``, ``"iqn"``, ``"driqn"``), values replacing those of
+        the packaged hyperparameter files (e.g. a shorter warm-up for short runs); empty for the paper preset
+    :param description: one line for listings
+    """
+
+    name: str
+    total_timesteps: int
+    n_seeds: int
+    eval_freq: int
+    n_eval_scenarios: int = 15
+    eval_suite_seed: int = 20_240_601
+    hyperparam_overrides: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        for argument in ("total_timesteps", "n_seeds", "eval_freq", "n_eval_scenarios"):
+            value = getattr(self, argument)
+            if int(value) != value or value < 1:
+                raise ValueError(f"{argument}={value!r} must be a positive integer (preset {self.name!r})")
+
+    @property
+    def seeds(self) -> tuple[int, ...]:
+        return tuple(range(self.n_seeds))
+
+    def with_overrides(
+        self,
+        *,
+        n_seeds: int | None = None,
+        total_timesteps: int | None = None,
+        eval_freq: int | None = None,
+        n_eval_scenarios: int | None = None,
+    ) -> ProtocolPreset:
+        """A copy with some fields replaced (``None`` keeps the preset's value)."""
+        changes = {
+            key: value
+            for key, value in {
+                "n_seeds": n_seeds,
+                "total_timesteps": total_timesteps,
+                "eval_freq": eval_freq,
+                "n_eval_scenarios": n_eval_scenarios,
+            }.items()
+            if value is not None
+        }
+        return replace(self, **changes)
+
+
+# Short runs keep the paper's hyperparameters except the ones expressed in absolute steps, which would otherwise
+# exceed the whole budget (learning starts 10,000; hard target update every 10,000; a 1e6 buffer).
+_SHORT_RUN_OVERRIDES = {"learning_starts": 1_000, "target_update_interval": 1_000, "buffer_size": 100_000}
+
+#: The protocols. ``paper``: METHOD section 6. ``quick``: the same grid and evaluation suite in minutes.
+PRESETS: dict[str, ProtocolPreset] = {
+    "paper": ProtocolPreset(
+        "paper",
+        total_timesteps=1_500_000,
+        n_seeds=9,
+        eval_freq=10_000,
+        description="the paper's protocol: 1.5e6 steps, 9 seeds, evaluation every 10,000 steps on 15 scenarios",
+    ),
+    "quick": ProtocolPreset(
+        "quick",
+        total_timesteps=30_000,
+        n_seeds=2,
+        eval_freq=10_000,
+        hyperparam_overrides={algo: dict(_SHORT_RUN_OVERRIDES) for algo in ("dqn", "iqn", "driqn")},
+        description="the paper's grid in minutes: 30,000 steps, 2 seeds, same 15-scenario evaluation suite",
+    ),
+}
+
+
+def get_preset(name: str) -> ProtocolPreset:
+    """The preset of that name; ``ValueError`` listing the known ones otherwise."""
+    if name not in PRESETS:
+        raise ValueError(f"preset={name!r} is not a known preset; choose one of {sorted(PRESETS)}")
+    return PRESETS[name]
+
+
+def get_table(number: int | str) -> TableSpec:
+    """Table 1, 2 or 3; ``ValueError`` otherwise."""
+    try:
+        key = int(number)
+    except (TypeError, ValueError):
+        key = -1
+    if key not in TABLES:
+        raise ValueError(f"table={number!r} is not one of the paper's tables; choose one of {sorted(TABLES)}")
+    return TABLES[key]
+
+
+def get_method(name: str) -> MethodSpec:
+    """The method of that table name (``"DRIQN-W"``); ``ValueError`` listing the known ones otherwise."""
+    if name not in METHODS:
+        raise ValueError(f"method={name!r} is not a known method; choose one of {list(METHODS)}")
+    return METHODS[name]
+
+
+def run_id(method: str, setting: NoiseSetting, seed: int) -> str:
+    """The run's directory relative to the sweep's output directory: ``<method>/<setting>/seed_<seed>``."""
+    return f"{method}/{setting.name}/seed_{seed}"
+
+
+def build_units(
+    tables: Iterable[int | str | TableSpec],
+    preset: ProtocolPreset,
+    *,
+    methods: Iterable[str] | None = None,
+    levels: Sequence[float] | None = None,
+) -> list[SweepUnit]:
+    """The run units the given tables need under ``preset``, without duplicates.
+
+    Each unit's config holds everything the run needs and nothing else (so that changing the budget of a
+    reproduction is detected as a different run, see :mod:`sb3_driqn.experiments.sweep`): the method, its
+    algorithm and extra arguments, the noise setting, the seed, the training budget, the evaluation protocol,
+    the strategies to evaluate, and the preset's hyperparameter overrides for that algorithm.
+
+    :param tables: table numbers or specs
+    :param preset: the protocol
+    :param methods: keep only these methods (default: all of the tables')
+    :param levels: replace the noise levels of the tables' settings (Table 1 and 3; Table 2 keeps 0.5 unless
+        given explicitly)
+    """
+    specs = [table if isinstance(table, TableSpec) else get_table(table) for table in tables]
+    if not specs:
+        raise ValueError("tables must name at least one table (1, 2 or 3)")
+    wanted = None if methods is None else set(methods)
+    if wanted is not None:
+        for name in wanted:
+            get_method(name)
+    if levels is not None:
+        specs = [spec.with_levels(levels) for spec in specs]
+
+    units: dict[str, SweepUnit] = {}
+    for spec in specs:
+        for setting in spec.settings:
+            for method_name in spec.methods:
+                if wanted is not None and method_name not in wanted:
+                    continue
+                method = get_method(method_name)
+                seeds = preset.seeds if method.trained else (0,)
+                for seed in seeds:
+                    identifier = run_id(method.name, setting, seed)
+                    units[identifier] = SweepUnit(
+                        identifier,
+                        {
+                            "method": method.name,
+                            "algo": method.algo,
+                            "algo_kwargs": dict(method.algo_kwargs),
+                            "setting": setting.to_json(),
+                            "seed": seed,
+                            "trained": method.trained,
+                            "total_timesteps": preset.total_timesteps if method.trained else 0,
+                            "eval_freq": preset.eval_freq,
+                            "n_eval_scenarios": preset.n_eval_scenarios,
+                            "eval_suite_seed": preset.eval_suite_seed,
+                            # every strategy the method has, so that any table can reuse the run
+                            "strategies": list(method.strategies),
+                            "hyperparam_overrides": dict(preset.hyperparam_overrides.get(method.algo, {})),
+                        },
+                    )
+    return list(units.values())

@@ -1,0 +1,105 @@
+"""Presets: the grid of the paper's tables and the two protocols."""
+
+import json
+
+import pytest
+
+from sb3_driqn.experiments.presets import (
+    FOUR_CONDITIONS,
+    METHODS,
+    NoiseSetting,
+    build_units,
+    get_method,
+    get_preset,
+    get_table,
+)
+
+
+def test_paper_preset_is_the_protocol_of_method_section_6(shared_reference):
+    paper = get_preset("paper")
+    setting = json.loads((shared_reference / "paper_results.json").read_text())["setting"]
+    assert paper.total_timesteps == setting["train_timesteps"] == 1_500_000
+    assert paper.n_seeds == setting["seeds"] == 9
+    assert paper.eval_freq == setting["eval_every_steps"] == 10_000
+    assert paper.n_eval_scenarios == setting["eval_scenarios"] == 15
+    assert paper.hyperparam_overrides == {}
+    assert [s.level for s in get_table(1).settings] == setting["noise_levels"]
+    assert list(get_table(1).settings[0].conditions) == setting["noise_types_main"]
+    assert list(get_table(2).settings[0].conditions) == setting["noise_types_multi"]
+
+
+def test_quick_preset_keeps_the_grid_and_the_evaluation_suite():
+    paper, quick = get_preset("paper"), get_preset("quick")
+    assert quick.total_timesteps < paper.total_timesteps and quick.n_seeds < paper.n_seeds
+    assert (quick.n_eval_scenarios, quick.eval_suite_seed) == (paper.n_eval_scenarios, paper.eval_suite_seed)
+    assert quick.hyperparam_overrides["driqn"]["learning_starts"] < quick.total_timesteps
+    paper_ids = {u.run_id.rsplit("/", 1)[0] for u in build_units([1, 2, 3], paper)}
+    quick_ids = {u.run_id.rsplit("/", 1)[0] for u in build_units([1, 2, 3], quick)}
+    assert paper_ids == quick_ids, "same (method, setting) grid"
+
+
+@pytest.mark.parametrize("number", [1, 2, 3])
+def test_tables_match_the_rows_and_columns_of_the_paper(shared_reference, number):
+    paper_tables = json.loads((shared_reference / "paper_results.json").read_text())
+    spec = get_table(number)
+    reference = paper_tables[spec.paper_key]
+    assert list(spec.columns) == reference["columns"]
+    assert [spec.row_label(method, strategy) for method, strategy in spec.rows] == list(reference["rows"])
+    if "levels" in reference:
+        assert [f"{s.level:g}" for s in spec.settings] == reference["levels"]
+
+
+def test_table_contents():
+    assert get_table(2).settings == (NoiseSetting(FOUR_CONDITIONS, 0.5),)
+    assert {strategy for _, strategy in get_table(2).rows} == {None, "greedy"}
+    assert get_table(3).methods == ("DRIQN", "DRIQN-W")
+    assert get_method("DRIQN-W").algo_kwargs == {"substitution": "whole_network"}
+    assert get_method("DRIQN-W").algo == "driqn"
+    assert not get_method("APF").trained and get_method("DQN").strategies == ("greedy",)
+
+
+def test_units_of_table_1_under_the_paper_preset():
+    units = build_units([1], get_preset("paper"))
+    # 3 levels x (3 trained methods x 9 seeds + 2 planners x 1 run)
+    assert len(units) == 3 * (3 * 9 + 2)
+    by_id = {u.run_id: u for u in units}
+    unit = by_id["DRIQN/gaussian+poisson-0.4/seed_8"]
+    assert unit.config["setting"] == {"conditions": ["gaussian", "poisson"], "level": 0.4}
+    assert unit.config["total_timesteps"] == 1_500_000 and unit.config["strategies"] == ["greedy", "adaptive"]
+    assert by_id["APF/gaussian+poisson-0.6/seed_0"].config["total_timesteps"] == 0
+    assert "APF/gaussian+poisson-0.6/seed_1" not in by_id
+
+
+def test_units_shared_between_tables_appear_once_and_can_be_filtered():
+    quick = get_preset("quick")
+    table1, table3 = build_units([1], quick), build_units([3], quick)
+    both = build_units([1, 3], quick)
+    assert len(both) == len({u.run_id for u in table1} | {u.run_id for u in table3})
+    assert len(both) == len(table1) + quick.n_seeds  # only the DRIQN-W runs are new
+    only = build_units([1], quick, methods=["DQN"], levels=[0.6])
+    assert [u.run_id for u in only] == [f"DQN/gaussian+poisson-0.6/seed_{s}" for s in quick.seeds]
+    assert build_units([1], quick.with_overrides(n_seeds=1, total_timesteps=500))[3].config["total_timesteps"] == 500
+
+
+def test_noise_setting_names_round_trip():
+    setting = NoiseSetting(("gaussian", "poisson"), 0.6)
+    assert setting.name == "gaussian+poisson-0.6"
+    assert NoiseSetting.parse(setting.name) == setting == NoiseSetting.parse("gaussian+poisson:0.6")
+    assert NoiseSetting.from_json(setting.to_json()) == setting
+    assert setting.env_kwargs == {"noise": ["gaussian", "poisson"], "level": 0.6}
+
+
+def test_wrong_names_are_refused_with_the_allowed_values():
+    with pytest.raises(ValueError, match=r"preset='full' is not a known preset; choose one of \['paper', 'quick'\]"):
+        get_preset("full")
+    with pytest.raises(ValueError, match="table=4 is not one of the paper's tables"):
+        get_table(4)
+    with pytest.raises(ValueError, match="method='PPO' is not a known method"):
+        build_units([1], get_preset("quick"), methods=["PPO"])
+    with pytest.raises(ValueError, match="at least one table"):
+        build_units([], get_preset("quick"))
+    with pytest.raises(ValueError, match="n_seeds=0 must be a positive integer"):
+        get_preset("quick").with_overrides(n_seeds=0)
+    with pytest.raises(ValueError, match="is not of the form"):
+        NoiseSetting.parse("gaussian")
+    assert set(METHODS) == {"APF", "BA", "DQN", "IQN", "DRIQN", "DRIQN-W"}
