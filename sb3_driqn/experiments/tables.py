@@ -1,0 +1,369 @@
+"""Paper-style results tables (markdown and LaTeX): mean +- std, best in bold, runner-up underlined, Improvement row.
+
+A table is a mapping ``row name -> column -> cell``. Row names follow the paper: ``"APF"``, ``"BA"``,
+``"DQN-greedy"``, ``"IQN-adaptive"``, ``"DRIQN-greedy"``...; a ``-greedy``/``-adaptive`` suffix becomes the
+Strategy column. A column holds one cell per noise level (a sequence aligned with ``levels``, or a mapping
+``level -> cell``) or, without levels, one cell. A cell is a number, ``None``/NaN (undefined: printed
+``"n/a"``), a ``(mean, std)`` pair or a mapping with ``"mean"`` and optionally ``"std"`` (as made by
+:func:`rows_from_summaries` from per-seed summaries).
+
+Marks and the Improvement row follow METHOD section 6: per column, **bold** is the best row (all ties);
+underlined is the runner-up, the best row that is not DRIQN (when that row is itself the best, the next
+distinct value is underlined instead). Improvement compares the best DRIQN row (either strategy) with the
+runner-up: ``100 * (driqn - runner_up) / |runner_up|`` for SR and FCR, ``100 * (runner_up - driqn) /
+|runner_up|`` for CR, TR, AT, AE, so positive always means DRIQN is better; positive values are bold.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from sb3_driqn.common.io import atomic_write_text
+from sb3_driqn.common.metrics import HIGHER_IS_BETTER, METRIC_NAMES, aggregate_summaries, is_missing
+
+__all__ = [
+    "COLUMN_TITLES",
+    "best_and_runner_up",
+    "cell_mean",
+    "improvement_row",
+    "load_paper_table",
+    "results_table",
+    "rows_from_summaries",
+    "save_results_table",
+    "split_row_name",
+]
+
+#: Column titles of the paper's tables, with the direction arrow.
+COLUMN_TITLES = {
+    "SR": "Success Rate ↑",
+    "CR": "Collision Rate ↓",
+    "TR": "Timeout Rate ↓",
+    "FCR": "Final Reward ↑",
+    "AT": "Avg Time ↓",
+    "AE": "Avg Energy ↓",
+}
+_LATEX_ARROWS = {"↑": r"$\uparrow$", "↓": r"$\downarrow$"}
+_STRATEGY_SUFFIXES = ("greedy", "adaptive")
+
+
+def split_row_name(row_name: str) -> tuple[str, str]:
+    """``"IQN-greedy" -> ("IQN", "Greedy")``; ``"APF" -> ("APF", "")`` (a row without a strategy)."""
+    method, _, suffix = row_name.rpartition("-")
+    if method and suffix.lower() in _STRATEGY_SUFFIXES:
+        return method, suffix.capitalize()
+    return row_name, ""
+
+
+def _default_is_driqn(row_name: str) -> bool:
+    return split_row_name(row_name)[0].upper().startswith("DRIQN")
+
+
+def cell_mean(cell: Any) -> float | None:
+    """The mean of a cell (number, ``(mean, std)``, ``{"mean": ...}``); ``None`` when undefined."""
+    if isinstance(cell, Mapping):
+        cell = cell.get("mean")
+    elif isinstance(cell, tuple | list):
+        if len(cell) != 2:
+            raise ValueError(f"a cell given as a sequence must be (mean, std), got {cell!r}")
+        cell = cell[0]
+    if is_missing(cell):
+        return None
+    return float(cell)
+
+
+def _cell_std(cell: Any) -> float | None:
+    if isinstance(cell, Mapping):
+        std = cell.get("std")
+    elif isinstance(cell, tuple | list):
+        std = cell[1]
+    else:
+        return None
+    return None if is_missing(std) else float(std)
+
+
+def _column_cells(
+    rows: Mapping[str, Mapping[str, Any]], column: str, levels: Sequence[str] | None
+) -> list[tuple[str | None, dict[str, Any]]]:
+    """``[(level, {row: cell})]`` for one column (one entry with level ``None`` when there are no levels)."""
+    if levels is None:
+        return [(None, {row: values.get(column) for row, values in rows.items()})]
+    result = []
+    for position, level in enumerate(levels):
+        cells = {}
+        for row, values in rows.items():
+            per_level = values.get(column)
+            if per_level is None:
+                cells[row] = None
+            elif isinstance(per_level, Mapping) and "mean" not in per_level:
+                cells[row] = per_level.get(str(level), per_level.get(level))
+            elif isinstance(per_level, Sequence) and not isinstance(per_level, str):
+                if len(per_level) != len(levels):
+                    raise ValueError(
+                        f"row {row!r} column {column!r} has {len(per_level)} values for {len(levels)} levels {list(levels)}"
+                    )
+                cells[row] = per_level[position]
+            else:
+                raise ValueError(
+                    f"row {row!r} column {column!r} must hold one value per level {list(levels)}, got {per_level!r}"
+                )
+        result.append((level, cells))
+    return result
+
+
+def best_and_runner_up(
+    cells: Mapping[str, Any], column: str, is_driqn: Callable[[str], bool] = _default_is_driqn
+) -> tuple[set[str], set[str], float | None, float | None]:
+    """Rows to mark in one column: ``(bold rows, underlined rows, best DRIQN mean, runner-up mean)``.
+
+    :param cells: ``{row name: cell}`` of one column (and level)
+    :param column: the metric, for its direction
+    :param is_driqn: which rows are DRIQN rows
+    """
+    if column not in HIGHER_IS_BETTER:
+        raise ValueError(f"column={column!r} is not a metric; allowed: {', '.join(METRIC_NAMES)}")
+    sign = 1.0 if HIGHER_IS_BETTER[column] else -1.0
+    means = {row: cell_mean(cell) for row, cell in cells.items()}
+    defined = {row: sign * mean for row, mean in means.items() if mean is not None}
+    if not defined:
+        return set(), set(), None, None
+    best_score = max(defined.values())
+    bold = {row for row, score in defined.items() if score == best_score}
+    driqn_scores = [score for row, score in defined.items() if is_driqn(row)]
+    other_scores = [score for row, score in defined.items() if not is_driqn(row)]
+    best_driqn = sign * max(driqn_scores) if driqn_scores else None
+    runner_up = sign * max(other_scores) if other_scores else None
+    if other_scores and max(other_scores) != best_score:
+        underline_score = max(other_scores)
+    else:
+        lower = [score for score in defined.values() if score < best_score]
+        underline_score = max(lower) if lower else None
+    underline = {row for row, score in defined.items() if underline_score is not None and score == underline_score}
+    return bold, underline, best_driqn, runner_up
+
+
+def _improvement(column: str, driqn: float | None, runner_up: float | None) -> float | None:
+    if driqn is None or runner_up is None or runner_up == 0.0:
+        return None
+    if HIGHER_IS_BETTER[column]:
+        return 100.0 * (driqn - runner_up) / abs(runner_up)
+    return 100.0 * (runner_up - driqn) / abs(runner_up)
+
+
+def improvement_row(
+    rows: Mapping[str, Mapping[str, Any]],
+    columns: Sequence[str] = METRIC_NAMES,
+    levels: Sequence[str] | None = None,
+    is_driqn: Callable[[str], bool] = _default_is_driqn,
+) -> dict[str, dict[str | None, float | None]]:
+    """The Improvement row (percent) per column and level: ``{column: {level: value or None}}``.
+
+    ``None`` where there is no DRIQN row, no other row, or the runner-up is 0 (the ratio is undefined).
+    """
+    result: dict[str, dict[str | None, float | None]] = {}
+    for column in columns:
+        result[column] = {}
+        for level, cells in _column_cells(rows, column, levels):
+            _, _, best_driqn, runner_up = best_and_runner_up(cells, column, is_driqn)
+            result[column][level] = _improvement(column, best_driqn, runner_up)
+    return result
+
+
+def rows_from_summaries(
+    runs: Mapping[str, Mapping[str | None, Sequence[Mapping[str, Any]] | Mapping[str, Any]]],
+    columns: Sequence[str] = METRIC_NAMES,
+) -> tuple[dict[str, dict[str, Any]], list[str] | None]:
+    """Table rows (mean and std over runs) from per-run summaries of :func:`~sb3_driqn.common.metrics.summarize_episodes`.
+
+    :param runs: ``{row name: {level: [summary per seed] or one summary}}``; use the level key ``None`` for a
+        table without levels
+    :param columns: the metrics to take
+    :return: ``(rows, levels)`` for :func:`results_table` (``levels`` is ``None`` for a table without levels)
+    """
+    level_keys: list[str | None] = []
+    for per_level in runs.values():
+        for level in per_level:
+            if level not in level_keys:
+                level_keys.append(level)
+    without_levels = level_keys == [None]
+    if None in level_keys and not without_levels:
+        raise ValueError("mix of level None and named levels; use None only for a table without levels")
+    rows: dict[str, dict[str, Any]] = {}
+    for row, per_level in runs.items():
+        rows[row] = {column: ({} if not without_levels else None) for column in columns}
+        for level, summaries in per_level.items():
+            summaries = [summaries] if isinstance(summaries, Mapping) else list(summaries)
+            aggregated = aggregate_summaries(summaries, columns)
+            for column in columns:
+                cell = {"mean": aggregated[column]["mean"], "std": aggregated[column]["std"] if len(summaries) > 1 else None}
+                if without_levels:
+                    rows[row][column] = cell
+                else:
+                    rows[row][column][str(level)] = cell
+    return rows, (None if without_levels else [str(level) for level in level_keys])
+
+
+def load_paper_table(path: str | os.PathLike, table: str = "table1_overall_by_noise_level") -> tuple[dict, list[str] | None]:
+    """Read one table of ``paper_results.json`` as ``(rows, levels)`` for :func:`results_table`."""
+    data = json.loads(Path(path).read_text())
+    if table not in data:
+        tables = [key for key in data if key.startswith("table")]
+        raise ValueError(f"table={table!r} not in {path}; available: {tables}")
+    entry = data[table]
+    return entry["rows"], entry.get("levels")
+
+
+def _format_value(value: float | None, digits: int, missing: str) -> str:
+    return missing if value is None else f"{value:.{digits}f}"
+
+
+def _format_cell(cell: Any, digits: int, missing: str, show_std: bool, latex: bool) -> str:
+    mean = cell_mean(cell)
+    if mean is None:
+        return missing
+    text = f"{mean:.{digits}f}"
+    std = _cell_std(cell)
+    if show_std and std is not None:
+        text += (r" $\pm$ " if latex else " ± ") + f"{std:.{digits}f}"
+    return text
+
+
+def _mark(text: str, bold: bool, underline: bool, latex: bool) -> str:
+    if latex:
+        if underline:
+            text = rf"\underline{{{text}}}"
+        if bold:
+            text = rf"\textbf{{{text}}}"
+        return text
+    if underline:
+        text = f"<u>{text}</u>"
+    if bold:
+        text = f"**{text}**"
+    return text
+
+
+def results_table(
+    rows: Mapping[str, Mapping[str, Any]],
+    columns: Sequence[str] = METRIC_NAMES,
+    levels: Sequence[str] | None = None,
+    fmt: str = "markdown",
+    digits: int = 2,
+    show_std: bool = True,
+    improvement: bool = True,
+    is_driqn: Callable[[str], bool] = _default_is_driqn,
+    missing: str = "n/a",
+    caption: str | None = None,
+    label: str | None = None,
+) -> str:
+    """Render a results table in the paper's layout (Method, Strategy, then each metric per noise level).
+
+    :param rows: ``{row name: {column: cells}}`` (see the module docstring)
+    :param columns: the metric columns, in order
+    :param levels: the noise levels (sub-columns), or ``None`` for one value per metric
+    :param fmt: ``"markdown"`` or ``"latex"``
+    :param digits: decimals
+    :param show_std: print ``mean ± std`` where a std is given
+    :param improvement: add the Improvement (%) row (needs DRIQN rows and other rows)
+    :param is_driqn: which rows count as DRIQN (default: the method name starts with ``DRIQN``)
+    :param missing: the text of an undefined value
+    :param caption: LaTeX caption (LaTeX only)
+    :param label: LaTeX label (LaTeX only)
+    """
+    if fmt not in ("markdown", "latex"):
+        raise ValueError(f"fmt={fmt!r} is not a table format; allowed: 'markdown', 'latex'")
+    if not rows:
+        raise ValueError("rows is empty: a table needs at least one row")
+    for column in columns:
+        if column not in HIGHER_IS_BETTER:
+            raise ValueError(f"column={column!r} is not a metric; allowed: {', '.join(METRIC_NAMES)}")
+    latex = fmt == "latex"
+    levels = None if levels is None else [str(level) for level in levels]
+    sub_columns = [None] if levels is None else levels
+
+    texts: dict[str, list[str]] = {row: [] for row in rows}
+    improvements: list[str] = []
+    for column in columns:
+        for _level, cells in _column_cells(rows, column, levels):
+            bold, underline, best_driqn, runner_up = best_and_runner_up(cells, column, is_driqn)
+            for row, cell in cells.items():
+                text = _format_cell(cell, digits, missing, show_std, latex)
+                texts[row].append(_mark(text, row in bold, row in underline, latex) if text != missing else text)
+            value = _improvement(column, best_driqn, runner_up)
+            value_text = _format_value(value, digits, missing)
+            improvements.append(_mark(value_text, value is not None and value > 0, False, latex))
+
+    has_improvement = improvement and any(is_driqn(row) for row in rows) and any(not is_driqn(row) for row in rows)
+    if latex:
+        return _latex_table(rows, columns, sub_columns, texts, improvements if has_improvement else None, caption, label)
+    return _markdown_table(rows, columns, sub_columns, texts, improvements if has_improvement else None)
+
+
+def _markdown_table(rows, columns, sub_columns, texts, improvements) -> str:
+    header = ["Method", "Strategy"]
+    for column in columns:
+        for level in sub_columns:
+            header.append(COLUMN_TITLES[column] + ("" if level is None else f" ({level})"))
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join([":---", ":---"] + ["---:"] * (len(header) - 2)) + "|"]
+    for row in rows:
+        method, strategy = split_row_name(row)
+        lines.append("| " + " | ".join([method, strategy or "–"] + texts[row]) + " |")
+    if improvements is not None:
+        lines.append("| " + " | ".join(["**Improvement (%)**", ""] + improvements) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _latex_escape(text: str) -> str:
+    for character in ("&", "%", "_", "#"):
+        text = text.replace(character, "\\" + character)
+    return text
+
+
+def _latex_table(rows, columns, sub_columns, texts, improvements, caption, label) -> str:
+    per_metric = len(sub_columns)
+    spec = "ll|" + "|".join("c" * per_metric for _ in columns)
+    lines = [r"\begin{table*}[t]", r"\centering", rf"\begin{{tabular}}{{{spec}}}", r"\toprule"]
+    titles = []
+    for position, column in enumerate(columns):
+        title = COLUMN_TITLES[column]
+        for arrow, replacement in _LATEX_ARROWS.items():
+            title = title.replace(arrow, replacement)
+        name, _, arrow = title.rpartition(" ")
+        separator = "c|" if position < len(columns) - 1 else "c"
+        titles.append(rf"\multicolumn{{{per_metric}}}{{{separator}}}{{\textbf{{{name}}} {arrow}}}")
+    if sub_columns == [None]:
+        lines.append(r"\textbf{Method} & \textbf{Strategy} & " + " & ".join(titles) + r" \\")
+    else:
+        lines.append(r"\multirow{2}{*}{\textbf{Method}} & \multirow{2}{*}{\textbf{Strategy}} & " + " & ".join(titles) + r" \\")
+        lines.append(rf"\cmidrule(lr){{3-{2 + per_metric * len(columns)}}}")
+        level_cells = [rf"\textbf{{{_latex_escape(level)}}}" for _ in columns for level in sub_columns]
+        lines.append("& & " + " & ".join(level_cells) + r" \\")
+    lines.append(r"\midrule")
+    previous_method = None
+    for row in rows:
+        method, strategy = split_row_name(row)
+        if previous_method is not None and method != previous_method:
+            lines.append(r"\midrule")
+        method_cell = _latex_escape(method) if method != previous_method else ""
+        lines.append(" & ".join([method_cell, strategy or "--"] + texts[row]) + r" \\")
+        previous_method = method
+    if improvements is not None:
+        lines.append(r"\midrule")
+        lines.append(r"\multicolumn{2}{c|}{\textbf{Improvement (\%)}} & " + " & ".join(improvements) + r" \\")
+    lines.append(r"\bottomrule")
+    lines.append(r"\end{tabular}")
+    if caption:
+        lines.append(rf"\caption{{{caption}}}")
+    if label:
+        lines.append(rf"\label{{{label}}}")
+    lines.append(r"\end{table*}")
+    return "\n".join(lines) + "\n"
+
+
+def save_results_table(path: str | os.PathLike, *args: Any, **kwargs: Any) -> Path:
+    """Render :func:`results_table` (format from the suffix: ``.tex`` LaTeX, else markdown) and write it atomically."""
+    path = Path(path)
+    kwargs.setdefault("fmt", "latex" if path.suffix == ".tex" else "markdown")
+    return atomic_write_text(path, results_table(*args, **kwargs))
