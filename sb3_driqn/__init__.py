@@ -2,4 +2,6 @@
 
 __version__ = "0.1.0"
 
-__all__ = ["__version__"]
+from sb3_driqn.iqn import IQN  # noqa: E402
+
+__all__ = ["IQN", "__version__"]

@@ -1,0 +1,474 @@
+"""Implicit Quantile Network (IQN) as a Stable-Baselines3 off-policy algorithm, with CVaR risk-aware action selection.
+
+Dabney, Ostrovski, Silver & Munos, "Implicit Quantile Networks for Distributional Reinforcement Learning" (ICML 2018),
+as used for USV navigation by Lin, McConnell & Englot (IROS 2023). The arguments, the logging and save/load follow
+sb3-contrib's ``QRDQN``; the specification is ``METHOD.md`` section 3.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, Schedule
+from stable_baselines3.common.utils import LinearSchedule, get_parameters_by_name, polyak_update
+
+from sb3_driqn.common.risk import adaptive_cvar, check_cvar, check_strategy
+from sb3_driqn.iqn.policies import (
+    CnnPolicy,
+    ImplicitQuantileNetwork,
+    IQNPolicy,
+    MlpPolicy,
+    MultiInputPolicy,
+    NavigationPolicy,
+)
+
+__all__ = ["IQN", "quantile_huber_loss"]
+
+SelfIQN = TypeVar("SelfIQN", bound="IQN")
+
+
+def quantile_huber_loss(
+    current_quantiles: th.Tensor,
+    target_quantiles: th.Tensor,
+    fractions: th.Tensor,
+    kappa: float = 1.0,
+    reduction: str = "mean",
+) -> th.Tensor:
+    """
+    Quantile Huber loss of IQN (Dabney et al. 2018, eq. 3) at the SAMPLED fractions of the current quantiles:
+
+    ``delta_ij = target_j - current_i``, ``rho_ij = |tau_i - 1{delta_ij < 0}| * Huber_kappa(delta_ij) / kappa``,
+    summed over i, averaged over j, then (``reduction="mean"``) over the batch. ``kappa = 0`` gives the plain
+    quantile regression loss ``|tau_i - 1{delta_ij < 0}| * |delta_ij|``.
+
+    :param current_quantiles: quantiles of the taken action at ``fractions``, shape (batch, N)
+    :param target_quantiles: target quantiles (no gradient needed), shape (batch, N')
+    :param fractions: the fractions tau_i of ``current_quantiles``, shape (batch, N)
+    :param kappa: Huber threshold (>= 0)
+    :param reduction: "mean" (a scalar) or "none" (the loss of each sample, shape (batch,))
+    :return: the loss
+    """
+    if current_quantiles.ndim != 2 or target_quantiles.ndim != 2 or fractions.shape != current_quantiles.shape:
+        raise ValueError(
+            f"expected current_quantiles (batch, N), target_quantiles (batch, N') and fractions (batch, N); got "
+            f"{tuple(current_quantiles.shape)}, {tuple(target_quantiles.shape)} and {tuple(fractions.shape)}"
+        )
+    if current_quantiles.shape[0] != target_quantiles.shape[0]:
+        raise ValueError(
+            f"batch sizes differ: current_quantiles {current_quantiles.shape[0]}, target_quantiles {target_quantiles.shape[0]}"
+        )
+    if not kappa >= 0:
+        raise ValueError(f"kappa={kappa!r} must be >= 0 (0: plain quantile regression loss)")
+    if reduction not in ("mean", "none"):
+        raise ValueError(f"reduction={reduction!r}; allowed: 'mean', 'none'")
+    delta = target_quantiles.unsqueeze(1) - current_quantiles.unsqueeze(2)  # (batch, N, N'): target_j - current_i
+    abs_delta = delta.abs()
+    if kappa > 0:
+        huber = th.where(abs_delta <= kappa, 0.5 * delta.pow(2), kappa * (abs_delta - 0.5 * kappa)) / kappa
+    else:
+        huber = abs_delta
+    quantile_weight = (fractions.unsqueeze(2) - (delta.detach() < 0).to(delta.dtype)).abs()  # (batch, N, 1) vs N'
+    per_sample = (quantile_weight * huber).sum(dim=1).mean(dim=1)  # sum over i, mean over j: (batch,)
+    return per_sample.mean() if reduction == "mean" else per_sample
+
+
+class IQN(OffPolicyAlgorithm):
+    """
+    Implicit Quantile Network (IQN)
+    Paper: https://arxiv.org/abs/1806.06923
+    Default hyperparameters are those of the original navigation agent (Lin et al. 2023), except
+    ``learning_starts`` (100, as in SB3; the original waits 10,000 steps).
+
+    :param policy: The policy model to use (MlpPolicy, CnnPolicy, MultiInputPolicy, NavigationPolicy, ...)
+    :param env: The environment to learn from (if registered in Gym, can be str)
+    :param learning_rate: The learning rate, it can be a function of the current progress remaining (from 1 to 0)
+    :param buffer_size: size of the replay buffer
+    :param learning_starts: how many steps of the model to collect transitions for before learning starts
+    :param batch_size: Minibatch size for each gradient update
+    :param tau: the soft update coefficient ("Polyak update", between 0 and 1) default 1 for hard update
+    :param gamma: the discount factor
+    :param train_freq: Update the model every ``train_freq`` steps. Alternatively pass a tuple of frequency and unit
+        like ``(5, "step")`` or ``(2, "episode")``.
+    :param gradient_steps: How many gradient steps to do after each rollout. ``-1`` means as many gradient steps
+        as steps done in the environment during the rollout.
+    :param n_quantiles: number N of sampled fractions of the online network in the loss
+    :param n_target_quantiles: number N' of sampled fractions of the target network in the loss
+    :param n_policy_quantiles: number K of fractions averaged to pick actions (and the next action of the target)
+    :param n_cosines: number of cosine features embedding a fraction
+    :param huber_kappa: threshold kappa of the quantile Huber loss (0: plain quantile regression loss)
+    :param strategy: default risk strategy of ``predict``: "greedy" (CVaR level 1) or "adaptive" (level from the
+        nearest sonar reflection, Lin et al. 2023)
+    :param cvar: default fixed CVaR level in (0, 1] of ``predict``; ``None`` uses ``strategy``
+    :param sonar_slice: where the sonar points are in the observation, for the adaptive strategy; ``None`` reads
+        ``observation_channels["sonar"]`` from the environment if it has it, else ``slice(4, None)``
+    :param sonar_range: sonar range in metres for the adaptive strategy; ``None`` reads ``sonar_range`` from the
+        environment if it has it, else 10.0
+    :param replay_buffer_class: Replay buffer class to use (for instance ``HerReplayBuffer``).
+        If ``None``, it will be automatically selected.
+    :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation.
+    :param optimize_memory_usage: Enable a memory efficient variant of the replay buffer at a cost of more complexity.
+    :param n_steps: When n_step > 1, uses n-step return (with the NStepReplayBuffer) when updating the Q-value network.
+    :param target_update_interval: update the target network every ``target_update_interval`` environment steps.
+    :param exploration_fraction: fraction of entire training period over which the exploration rate is reduced
+    :param exploration_initial_eps: initial value of random action probability
+    :param exploration_final_eps: final value of random action probability
+    :param max_grad_norm: The maximum value for the gradient clipping (if None, no clipping)
+    :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
+        the reported success rate, mean episode length, and mean reward over
+    :param tensorboard_log: the log location for tensorboard (if None, no logging)
+    :param policy_kwargs: additional arguments to be passed to the policy on creation (``net_arch``,
+        ``activation_fn``, ``features_extractor_class``, ``cosine_index_start``, ``optimizer_kwargs``, ...)
+    :param verbose: the verbosity level: 0 no output, 1 info, 2 debug
+    :param seed: Seed for the pseudo random generators
+    :param device: Device (cpu, cuda, ...) on which the code should be run.
+        Setting it to auto, the code will be run on the GPU if possible.
+    :param _init_setup_model: Whether or not to build the network at the creation of the instance
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "MlpPolicy": MlpPolicy,
+        "CnnPolicy": CnnPolicy,
+        "MultiInputPolicy": MultiInputPolicy,
+        "NavigationPolicy": NavigationPolicy,
+    }
+    #: Marks models whose ``predict`` takes ``strategy=`` and ``cvar=`` (evaluation code checks it).
+    supports_cvar: ClassVar[bool] = True
+    # Linear schedule will be defined in `_setup_model()`
+    exploration_schedule: Schedule
+    quantile_net: ImplicitQuantileNetwork
+    quantile_net_target: ImplicitQuantileNetwork
+    policy: IQNPolicy
+
+    def __init__(
+        self,
+        policy: str | type[IQNPolicy],
+        env: GymEnv | str,
+        learning_rate: float | Schedule = 1e-4,
+        buffer_size: int = 1_000_000,  # 1e6
+        learning_starts: int = 100,
+        batch_size: int = 32,
+        tau: float = 1.0,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 4,
+        gradient_steps: int = 1,
+        n_quantiles: int = 8,
+        n_target_quantiles: int = 8,
+        n_policy_quantiles: int = 32,
+        n_cosines: int = 64,
+        huber_kappa: float = 1.0,
+        strategy: str = "greedy",
+        cvar: float | None = None,
+        sonar_slice: slice | None = None,
+        sonar_range: float | None = None,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        n_steps: int = 1,
+        target_update_interval: int = 10_000,
+        exploration_fraction: float = 0.1,
+        exploration_initial_eps: float = 1.0,
+        exploration_final_eps: float = 0.05,
+        max_grad_norm: float | None = 0.5,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ):
+        super().__init__(
+            policy,
+            env,
+            learning_rate,
+            buffer_size,
+            learning_starts,
+            batch_size,
+            tau,
+            gamma,
+            train_freq,
+            gradient_steps,
+            action_noise=None,  # No action noise
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            n_steps=n_steps,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            seed=seed,
+            sde_support=False,
+            supported_action_spaces=(spaces.Discrete,),
+            support_multi_env=True,
+        )
+        for name, value in (
+            ("n_quantiles", n_quantiles),
+            ("n_target_quantiles", n_target_quantiles),
+            ("n_policy_quantiles", n_policy_quantiles),
+            ("n_cosines", n_cosines),
+        ):
+            if not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f"{name}={value!r} must be a positive integer")
+        if not huber_kappa >= 0:
+            raise ValueError(f"huber_kappa={huber_kappa!r} must be >= 0 (0: plain quantile regression loss)")
+        # Work on a copy: the caller's dict is not ours to change.
+        self.policy_kwargs = dict(self.policy_kwargs)
+        for name, value in (("n_cosines", n_cosines), ("n_policy_quantiles", n_policy_quantiles)):
+            if name in self.policy_kwargs and self.policy_kwargs[name] != value:
+                raise ValueError(
+                    f"policy_kwargs[{name!r}]={self.policy_kwargs[name]!r} contradicts {name}={value!r}; "
+                    f"pass {name} to IQN only"
+                )
+
+        self.n_quantiles = int(n_quantiles)
+        self.n_target_quantiles = int(n_target_quantiles)
+        self.n_policy_quantiles = int(n_policy_quantiles)
+        self.n_cosines = int(n_cosines)
+        self.huber_kappa = float(huber_kappa)
+        self.strategy = check_strategy(strategy)
+        self.cvar = None if cvar is None else float(check_cvar(cvar))
+        self.sonar_slice = sonar_slice if sonar_slice is not None else self._environment_attribute_sonar_slice()
+        self.sonar_range = float(sonar_range) if sonar_range is not None else self._environment_attribute_sonar_range()
+        self.exploration_initial_eps = exploration_initial_eps
+        self.exploration_final_eps = exploration_final_eps
+        self.exploration_fraction = exploration_fraction
+        self.target_update_interval = target_update_interval
+        # For updating the target network with multiple envs:
+        self._n_calls = 0
+        self.max_grad_norm = max_grad_norm
+        # "epsilon" for the epsilon-greedy exploration
+        self.exploration_rate = 0.0
+        # Detached current quantiles (batch, N) of the last loss computation, for logging
+        self._last_current_quantiles: th.Tensor | None = None
+
+        if _init_setup_model:
+            self._setup_model()
+
+    def _environment_attribute(self, name: str) -> Any:
+        if self.env is None:
+            return None
+        try:
+            return self.env.get_attr(name, indices=[0])[0]
+        except AttributeError:
+            return None
+
+    def _environment_attribute_sonar_slice(self) -> slice:
+        channels = self._environment_attribute("observation_channels")
+        if isinstance(channels, dict) and isinstance(channels.get("sonar"), slice):
+            return channels["sonar"]
+        return slice(4, None)
+
+    def _environment_attribute_sonar_range(self) -> float:
+        sonar_range = self._environment_attribute("sonar_range")
+        return float(sonar_range) if isinstance(sonar_range, (int, float)) else 10.0
+
+    def _setup_model(self) -> None:
+        self.policy_kwargs.update(n_cosines=self.n_cosines, n_policy_quantiles=self.n_policy_quantiles)
+        super()._setup_model()
+        self._create_aliases()
+        # Copy running stats, see https://github.com/DLR-RM/stable-baselines3/issues/996
+        self.batch_norm_stats = get_parameters_by_name(self.quantile_net, ["running_"])
+        self.batch_norm_stats_target = get_parameters_by_name(self.quantile_net_target, ["running_"])
+        self.exploration_schedule = LinearSchedule(
+            self.exploration_initial_eps, self.exploration_final_eps, self.exploration_fraction
+        )
+
+        if self.n_envs > 1:
+            if self.n_envs > self.target_update_interval:
+                warnings.warn(
+                    "The number of environments used is greater than the target network "
+                    f"update interval ({self.n_envs} > {self.target_update_interval}), "
+                    "therefore the target network will be updated after each call to env.step() "
+                    f"which corresponds to {self.n_envs} steps.",
+                    stacklevel=2,
+                )
+
+    def _create_aliases(self) -> None:
+        self.quantile_net = self.policy.quantile_net
+        self.quantile_net_target = self.policy.quantile_net_target
+
+    def _on_step(self) -> None:
+        """
+        Update the exploration rate and target network if needed.
+        This method is called in ``collect_rollouts()`` after each step in the environment.
+        """
+        self._n_calls += 1
+        # Account for multiple environments: each call to step() corresponds to n_envs transitions
+        if self._n_calls % max(self.target_update_interval // self.n_envs, 1) == 0:
+            polyak_update(self.quantile_net.parameters(), self.quantile_net_target.parameters(), self.tau)
+            # Copy running stats, see https://github.com/DLR-RM/stable-baselines3/issues/996
+            polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+
+        self.exploration_rate = self.exploration_schedule(self._current_progress_remaining)
+        self.logger.record("rollout/exploration_rate", self.exploration_rate)
+
+    def _compute_quantile_loss(self, replay_data: ReplayBufferSamples, reduction: str = "mean") -> th.Tensor:
+        """
+        The IQN loss of one mini-batch: target quantiles (no gradient), current quantiles, quantile Huber loss.
+
+        Random numbers are drawn in a fixed order: the N online fractions, the K fractions that pick the next
+        action, then the N' target fractions (all uniform on [0, 1], from torch's generator).
+        After the call, ``self._last_current_quantiles`` holds the detached current quantiles (batch, N).
+
+        :param replay_data: a mini-batch from the replay buffer (``discounts`` of n-step buffers are used)
+        :param reduction: "mean" for the scalar loss, "none" for the loss of each sample (shape (batch,))
+        :return: the loss
+        """
+        if reduction not in ("mean", "none"):
+            raise ValueError(f"reduction={reduction!r}; allowed: 'mean', 'none'")
+        batch_size = replay_data.rewards.shape[0]
+        # For n-step replay, discount factor is gamma**n_steps (when no early termination)
+        discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
+        current_fractions = th.rand(batch_size, self.n_quantiles, device=self.device)
+        policy_fractions = th.rand(batch_size, self.n_policy_quantiles, device=self.device)
+        target_fractions = th.rand(batch_size, self.n_target_quantiles, device=self.device)
+
+        with th.no_grad():
+            next_features = self.quantile_net_target.extract_features(
+                replay_data.next_observations, self.quantile_net_target.features_extractor
+            )
+            # One pass of the target network for both sets of fractions: (batch, K + N', n_actions)
+            next_quantiles = self.quantile_net_target.quantiles_from_features(
+                next_features, th.cat((policy_fractions, target_fractions), dim=1)
+            )
+            # a* = argmax_a of the mean over the K fractions
+            next_actions = next_quantiles[:, : self.n_policy_quantiles].mean(dim=1).argmax(dim=1)  # (batch,)
+            next_actions = next_actions.view(batch_size, 1, 1).expand(batch_size, self.n_target_quantiles, 1)
+            next_quantiles = next_quantiles[:, self.n_policy_quantiles :].gather(dim=2, index=next_actions).squeeze(dim=2)
+            # TD target, (batch, N'); dones exclude timeouts (handled by the replay buffer)
+            target_quantiles = replay_data.rewards + (1 - replay_data.dones) * discounts * next_quantiles
+
+        current_quantiles = self.quantile_net(replay_data.observations, current_fractions)  # (batch, N, n_actions)
+        actions = replay_data.actions.long().view(batch_size, 1, 1).expand(batch_size, self.n_quantiles, 1)
+        current_quantiles = current_quantiles.gather(dim=2, index=actions).squeeze(dim=2)  # (batch, N)
+        self._last_current_quantiles = current_quantiles.detach()
+
+        return quantile_huber_loss(current_quantiles, target_quantiles, current_fractions, self.huber_kappa, reduction)
+
+    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        # Switch to train mode (this affects batch norm / dropout)
+        self.policy.set_training_mode(True)
+        # Update learning rate according to schedule
+        self._update_learning_rate(self.policy.optimizer)
+
+        losses, quantile_means, quantile_stds = [], [], []
+        for _ in range(gradient_steps):
+            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            loss = self._compute_quantile_loss(replay_data)
+
+            self.policy.optimizer.zero_grad()
+            loss.backward()
+            if self.max_grad_norm is not None:
+                th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+            self.policy.optimizer.step()
+
+            losses.append(loss.item())
+            quantiles = self._last_current_quantiles
+            quantile_means.append(quantiles.mean().item())
+            quantile_stds.append(quantiles.std(dim=1).mean().item() if quantiles.shape[1] > 1 else 0.0)
+
+        # Increase update counter
+        self._n_updates += gradient_steps
+
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/loss", np.mean(losses))
+        self.logger.record("train/quantile_mean", np.mean(quantile_means))
+        self.logger.record("train/quantile_std", np.mean(quantile_stds))
+
+    def risk_level(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        strategy: str | None = None,
+        cvar: float | np.ndarray | None = None,
+    ) -> float | np.ndarray:
+        """
+        The CVaR level ``predict`` uses: ``cvar`` if given, else that of ``strategy`` if given, else the model's
+        default (``self.cvar`` if set, else ``self.strategy``).
+
+        :param observation: the observation(s) passed to ``predict``
+        :param strategy: "greedy" (1.0) or "adaptive" (``adaptive_cvar`` of the observation)
+        :param cvar: a fixed level in (0, 1], or one per observation
+        :return: one level, or one per observation
+        """
+        if cvar is not None:
+            return check_cvar(cvar)
+        if strategy is None:
+            if self.cvar is not None:
+                return self.cvar
+            strategy = self.strategy
+        if check_strategy(strategy) == "greedy":
+            return 1.0
+        if isinstance(observation, dict):
+            raise ValueError("strategy='adaptive' needs flat observations with sonar points; got a dict observation")
+        return adaptive_cvar(observation, sonar_slice=self.sonar_slice, sonar_range=self.sonar_range)
+
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+        *,
+        strategy: str | None = None,
+        cvar: float | np.ndarray | None = None,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """
+        Get the action from an observation: epsilon-greedy unless ``deterministic``, then the action with the best
+        mean over CVaR-distorted fractions (evenly spaced if ``deterministic``, random otherwise).
+
+        :param observation: the input observation
+        :param state: unused (no recurrent state), returned as given
+        :param episode_start: unused
+        :param deterministic: no exploration and evenly spaced fractions (k + 0.5) / K (reproducible) if True
+        :param strategy: "greedy" (CVaR level 1) or "adaptive" (level from the nearest sonar reflection);
+            ``None``: the model's default
+        :param cvar: a fixed CVaR level in (0, 1] (or one per observation); overrides ``strategy``
+        :return: the model's action and the next hidden state (used in recurrent policies)
+        """
+        level = self.risk_level(observation, strategy=strategy, cvar=cvar)
+        if not deterministic and np.random.rand() < self.exploration_rate:
+            if self.policy.is_vectorized_observation(observation):
+                if isinstance(observation, dict):
+                    n_batch = observation[next(iter(observation.keys()))].shape[0]
+                else:
+                    n_batch = observation.shape[0]
+                action = np.array([self.action_space.sample() for _ in range(n_batch)])
+            else:
+                action = np.array(self.action_space.sample())
+        else:
+            action, state = self.policy.predict(observation, state, episode_start, deterministic, cvar=level)
+        return action, state
+
+    def learn(
+        self: SelfIQN,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "IQN",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfIQN:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def _excluded_save_params(self) -> list[str]:
+        return super()._excluded_save_params() + ["quantile_net", "quantile_net_target", "_last_current_quantiles"]  # noqa: RUF005
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts = ["policy", "policy.optimizer"]
+        return state_dicts, []

@@ -1,0 +1,272 @@
+"""IQN runs end to end (in the style of sb3-contrib's test_run.py): vector, image and dict observations, several
+environments, n-step returns, logging, risk-aware prediction and argument validation."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.logger import configure
+
+from sb3_driqn import IQN
+from sb3_driqn.iqn import CnnPolicy, IQNPolicy, MultiInputPolicy
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    threads = th.get_num_threads()
+    th.set_num_threads(1)
+    yield
+    th.set_num_threads(threads)
+
+
+FAST = dict(learning_starts=50, buffer_size=500, batch_size=16, train_freq=4, target_update_interval=50)
+
+
+class TinyImageEnv(gym.Env):
+    """36x36 single-channel images (the smallest NatureCNN accepts); reward 1 for action 1 on bright images."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self):
+        self.observation_space = spaces.Box(0, 255, shape=(36, 36, 1), dtype=np.uint8)
+        self.action_space = spaces.Discrete(2)
+        self._bright = False
+        self._steps = 0
+
+    def _observation(self):
+        return np.full((36, 36, 1), 200 if self._bright else 20, dtype=np.uint8)
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        self._steps = 0
+        self._bright = bool(self.np_random.integers(2))
+        return self._observation(), {}
+
+    def step(self, action):
+        reward = float(int(action) == int(self._bright))
+        self._steps += 1
+        self._bright = bool(self.np_random.integers(2))
+        return self._observation(), reward, False, self._steps >= 20, {}
+
+
+class TinyDictEnv(gym.Env):
+    """Dict observations {"position": Box(2), "target": Box(2)}; 3 actions."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self):
+        box = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+        self.observation_space = spaces.Dict({"position": box, "target": box})
+        self.action_space = spaces.Discrete(3)
+        self._steps = 0
+
+    def _observation(self):
+        return {name: self.np_random.uniform(-1, 1, size=2).astype(np.float32) for name in ("position", "target")}
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        self._steps = 0
+        return self._observation(), {}
+
+    def step(self, action):
+        self._steps += 1
+        return self._observation(), float(action == 1), self._steps >= 25, False, {}
+
+
+def test_mlp_policy_cartpole_logs():
+    model = IQN("MlpPolicy", "CartPole-v1", policy_kwargs=dict(net_arch=[32]), seed=0, **FAST)
+    model.set_logger(configure(None, ["csv"]))
+    model.learn(total_timesteps=300)
+    # The logger is dumped at the end of each episode; check the values recorded since then
+    model.train(gradient_steps=2, batch_size=16)
+    logged = model.logger.name_to_value
+    for key in ("train/loss", "train/quantile_mean", "train/quantile_std", "train/n_updates", "train/learning_rate"):
+        assert key in logged, key
+    assert np.isfinite(logged["train/loss"]) and logged["train/loss"] >= 0
+    assert logged["train/quantile_std"] >= 0
+    assert model._n_updates == logged["train/n_updates"] > 2
+    assert 0.0 < model.exploration_rate <= 1.0
+
+
+def test_exploration_rate_is_logged():
+    model = IQN("MlpPolicy", "CartPole-v1", policy_kwargs=dict(net_arch=[8]), seed=0, **FAST)
+    model.set_logger(configure(None, ["csv"]))
+    model.learn(total_timesteps=60)
+    assert model.logger.name_to_value["rollout/exploration_rate"] == pytest.approx(model.exploration_rate)
+
+
+def test_several_envs_and_n_step_returns():
+    env = make_vec_env("CartPole-v1", n_envs=3, seed=0)
+    model = IQN("MlpPolicy", env, n_steps=3, policy_kwargs=dict(net_arch=[16]), seed=0, **FAST)
+    model.learn(total_timesteps=240)
+    assert model.num_timesteps >= 240 and model._n_updates > 0
+    data = model.replay_buffer.sample(8)
+    assert data.discounts is not None  # the n-step buffer provides per-sample discounts
+    actions, _ = model.predict(env.reset(), deterministic=True)
+    assert actions.shape == (3,)
+
+
+def test_cnn_policy_on_images():
+    model = IQN(
+        "CnnPolicy",
+        TinyImageEnv(),
+        policy_kwargs=dict(net_arch=[16], features_extractor_kwargs=dict(features_dim=32)),
+        seed=0,
+        **FAST,
+    )
+    assert isinstance(model.policy, CnnPolicy)
+    model.learn(total_timesteps=120)
+    assert model._n_updates > 0
+    observation, _ = TinyImageEnv().reset(seed=1)
+    action, _ = model.predict(observation, deterministic=True)
+    assert model.action_space.contains(int(action))
+
+
+def test_cnn_default_net_arch():
+    model = IQN("CnnPolicy", TinyImageEnv(), buffer_size=10, seed=0)
+    assert model.policy.net_arch == [512]
+    assert model.policy.output_layer.in_features == 512
+
+
+def test_multi_input_policy_on_dict_observations():
+    model = IQN("MultiInputPolicy", TinyDictEnv(), policy_kwargs=dict(net_arch=[16]), seed=0, **FAST)
+    assert isinstance(model.policy, MultiInputPolicy)
+    model.learn(total_timesteps=120)
+    observation, _ = TinyDictEnv().reset(seed=2)
+    action, _ = model.predict(observation, deterministic=True)
+    assert model.action_space.contains(int(action))
+    with pytest.raises(ValueError, match="adaptive"):
+        model.predict(observation, strategy="adaptive")
+
+
+def test_hyperparameters_reach_the_networks():
+    model = IQN("MlpPolicy", "CartPole-v1", n_cosines=16, n_policy_quantiles=5, buffer_size=10, seed=0)
+    assert model.policy.n_cosines == 16 and model.quantile_net.cosine_embedding.n_cosines == 16
+    assert model.quantile_net.cosine_embedding.linear.in_features == 16
+    assert model.quantile_net.n_policy_quantiles == 5
+    assert isinstance(model.policy, IQNPolicy)
+
+
+def test_optimizer_kwargs_and_policy_kwargs_are_left_alone():
+    policy_kwargs = dict(net_arch=[8])
+    model = IQN("MlpPolicy", "CartPole-v1", buffer_size=10, policy_kwargs=policy_kwargs, seed=0)
+    assert policy_kwargs == dict(net_arch=[8])  # the caller's dict is not modified
+    assert model.policy.optimizer_kwargs == {}  # unlike QRDQN, no eps is slipped in
+    assert model.policy.optimizer.defaults["eps"] == th.optim.Adam([th.zeros(1)]).defaults["eps"]
+    custom = IQN("MlpPolicy", "CartPole-v1", buffer_size=10, policy_kwargs=dict(optimizer_kwargs=dict(eps=1e-3)), seed=0)
+    assert custom.policy.optimizer.defaults["eps"] == 1e-3
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(n_quantiles=0), "n_quantiles"),
+        (dict(n_target_quantiles=-1), "n_target_quantiles"),
+        (dict(n_policy_quantiles=0), "n_policy_quantiles"),
+        (dict(n_cosines=0), "n_cosines"),
+        (dict(huber_kappa=-0.5), "huber_kappa"),
+        (dict(strategy="cautious"), "strategy"),
+        (dict(cvar=0.0), "cvar"),
+        (dict(cvar=1.5), "cvar"),
+        (dict(policy_kwargs=dict(n_cosines=32)), "n_cosines"),
+        (dict(policy_kwargs=dict(cosine_index_start=2)), "cosine_index_start"),
+    ],
+)
+def test_bad_arguments_raise(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        IQN("MlpPolicy", "CartPole-v1", buffer_size=10, **kwargs)
+
+
+def test_predict_risk_arguments():
+    model = IQN("MlpPolicy", "CartPole-v1", buffer_size=10, seed=0)
+    observation, _ = model.env.envs[0].reset(seed=0)
+    for kwargs in (dict(), dict(strategy="greedy"), dict(cvar=0.3), dict(cvar=np.array([0.5]))):
+        action, _ = model.predict(observation, deterministic=True, **kwargs)
+        assert model.action_space.contains(int(action))
+    with pytest.raises(ValueError, match="cvar"):
+        model.predict(observation, cvar=0.0)
+    with pytest.raises(ValueError, match="strategy"):
+        model.predict(observation, strategy="neutral")
+    assert IQN.supports_cvar is True
+
+
+def test_cvar_changes_the_ranking():
+    """A hand-built network whose action 0 is safe (constant quantiles) and action 1 risky (quantiles rising with tau)."""
+    model = IQN("MlpPolicy", "CartPole-v1", buffer_size=10, policy_kwargs=dict(net_arch=[4]), seed=0)
+    network = model.quantile_net
+    with th.no_grad():
+        for parameter in network.parameters():
+            parameter.zero_()
+        # phi(s) = flatten(obs) is ignored: bias-only paths. cos index 1 -> cos(pi * tau), decreasing in tau.
+        network.cosine_embedding.linear.bias.fill_(1.0)
+        network.cosine_embedding.linear.weight[:, 1] = -1.0  # relu(1 - cos(pi tau)) in [0, 2], rising with tau
+        network.hidden_net[0].weight.fill_(0.0)
+    observation = np.ones(4, dtype=np.float32)
+
+    # Route the embedding to the output: use a features extractor that returns ones
+    class Ones(th.nn.Module):
+        def forward(self, obs):
+            return th.ones(obs.shape[0], 4)
+
+    network.features_extractor = Ones()
+    with th.no_grad():
+        network.hidden_net[0].weight.copy_(th.eye(4))
+        network.output_layer.weight[1] = 1.0  # action 1: sum of the 4 rising units, in [0, 8]
+        network.output_layer.bias[0] = 2.5  # action 0: 2.5 for every tau
+    # Risk-neutral mean of action 1: 4 * mean(1 - cos(pi tau)) = 4 > 2.5; CVaR at 0.2: far below 2.5
+    greedy, _ = model.predict(observation, deterministic=True, cvar=1.0)
+    cautious, _ = model.predict(observation, deterministic=True, cvar=0.2)
+    assert int(greedy) == 1 and int(cautious) == 0
+    # The adaptive strategy with a reflection 1 m away (eta = 0.1) is cautious as well
+    model.sonar_slice = slice(2, 4)
+    near = np.array([0.0, 0.0, 1.0, 0.0], dtype=np.float32)
+    far = np.array([0.0, 0.0, 0.0, 0.0], dtype=np.float32)  # no reflection: eta = 1
+    assert int(model.predict(near, deterministic=True, strategy="adaptive")[0]) == 0
+    assert int(model.predict(far, deterministic=True, strategy="adaptive")[0]) == 1
+    # The model's default strategy and level can be changed
+    model.strategy = "adaptive"
+    assert int(model.predict(near, deterministic=True)[0]) == 0
+    model.cvar = 0.2
+    assert int(model.predict(far, deterministic=True)[0]) == 0
+    # A batch of observations gets one level each
+    batch = np.stack([near, far])
+    model.cvar = None
+    actions, _ = model.predict(batch, deterministic=True)
+    np.testing.assert_array_equal(actions, [0, 1])
+    np.testing.assert_allclose(model.risk_level(batch), [0.1, 1.0])
+
+
+def test_deterministic_prediction_is_reproducible_and_sampled_is_not_constant():
+    model = IQN("MlpPolicy", "CartPole-v1", buffer_size=10, policy_kwargs=dict(net_arch=[32]), seed=0)
+    observations = np.random.default_rng(0).normal(size=(64, 4)).astype(np.float32)
+    first, _ = model.predict(observations, deterministic=True)
+    second, _ = model.predict(observations, deterministic=True)
+    np.testing.assert_array_equal(first, second)
+    obs_tensor = th.as_tensor(observations)
+    with th.no_grad():
+        q_a = model.quantile_net.q_values(obs_tensor, deterministic=False)
+        q_b = model.quantile_net.q_values(obs_tensor, deterministic=False)
+        q_det = model.quantile_net.q_values(obs_tensor, deterministic=True)
+    assert not th.equal(q_a, q_b)  # sampled fractions
+    th.testing.assert_close(q_det, model.quantile_net.q_values(obs_tensor, deterministic=True))
+
+
+def test_sonar_settings_are_read_from_the_environment():
+    class SonarEnv(TinyDictEnv):
+        def __init__(self):
+            super().__init__()
+            self.observation_space = spaces.Box(-10, 10, shape=(8,), dtype=np.float32)
+            self.observation_channels = {"velocity": slice(0, 2), "goal": slice(2, 4), "sonar": slice(4, 8)}
+            self.sonar_range = 5.0
+
+        def _observation(self):
+            return np.zeros(8, dtype=np.float32)
+
+    model = IQN("MlpPolicy", SonarEnv(), buffer_size=10)
+    assert model.sonar_slice == slice(4, 8) and model.sonar_range == 5.0
+    observation = np.array([0, 0, 0, 0, 1.0, 0, 0, 0], dtype=np.float32)
+    assert float(model.risk_level(observation, strategy="adaptive")) == pytest.approx(0.2)
+    plain = IQN("MlpPolicy", "CartPole-v1", buffer_size=10)
+    assert plain.sonar_slice == slice(4, None) and plain.sonar_range == 10.0
