@@ -1,0 +1,161 @@
+"""The packaged hyperparameter files (rl-baselines3-zoo's YAML format) and a reader that turns an entry into
+constructor arguments without rl_zoo3.
+
+``dqn.yml``, ``iqn.yml`` and ``driqn.yml`` hold one entry per environment id: the navigation presets with the
+original hyperparameters (METHOD section 3) and CartPole-v1. rl_zoo3 reads them as they are through
+``python -m sb3_driqn.zoo`` (see :mod:`sb3_driqn.zoo`); :func:`model_arguments` applies the same conversions
+as rl_zoo3 does (``policy_kwargs`` and ``replay_buffer_kwargs`` strings evaluated, ``lin_<x>`` learning-rate
+schedules, ``train_freq`` lists as tuples) so that ``sb3-driqn train`` and the sweeps use the same files.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+__all__ = [
+    "ALGORITHMS",
+    "HYPERPARAMS_DIR",
+    "ModelArguments",
+    "evaluation_namespace",
+    "hyperparams_path",
+    "load_hyperparams",
+    "model_arguments",
+]
+
+HYPERPARAMS_DIR = Path(__file__).resolve().parent
+#: The algorithms that have a packaged file.
+ALGORITHMS = ("dqn", "iqn", "driqn")
+# Keys rl_zoo3 consumes itself instead of passing them to the model.
+_ZOO_KEYS = ("n_timesteps", "policy", "env_kwargs", "n_envs", "normalize", "frame_stack", "env_wrapper", "callback")
+
+
+def hyperparams_path(algo: str) -> Path:
+    """The packaged YAML file of ``algo`` (``"dqn"``, ``"iqn"`` or ``"driqn"``)."""
+    if algo not in ALGORITHMS:
+        raise ValueError(f"algo={algo!r} has no packaged hyperparameter file; choose one of {list(ALGORITHMS)}")
+    return HYPERPARAMS_DIR / f"{algo}.yml"
+
+
+def load_hyperparams(algo: str, env_id: str, path: str | os.PathLike | None = None) -> dict[str, Any]:
+    """The raw entry of ``env_id`` (a copy), as rl_zoo3 would read it.
+
+    :param algo: the algorithm, to find the packaged file
+    :param env_id: the environment id (the entry's key); a ``default`` entry is used when there is one and
+        ``env_id`` is missing, as rl_zoo3 does
+    :param path: another YAML file in the same format instead of the packaged one
+    :raises ValueError: no entry for ``env_id``, or the file is not a mapping of entries
+    """
+    path = Path(path) if path is not None else hyperparams_path(algo)
+    if not path.is_file():
+        raise ValueError(f"hyperparameter file {path} does not exist")
+    try:
+        entries = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as error:
+        raise ValueError(f"hyperparameter file {path} is not valid YAML: {error}") from error
+    if not isinstance(entries, Mapping):
+        raise ValueError(f"hyperparameter file {path} must map environment ids to hyperparameters")
+    if env_id in entries:
+        entry = entries[env_id]
+    elif "default" in entries:
+        entry = entries["default"]
+    else:
+        raise ValueError(f"no hyperparameters for env {env_id!r} in {path}; entries: {sorted(entries)}")
+    if not isinstance(entry, Mapping):
+        raise ValueError(f"entry {env_id!r} of {path} must be a mapping of hyperparameters")
+    return copy.deepcopy(dict(entry))
+
+
+def evaluation_namespace() -> dict[str, Any]:
+    """The names the YAML strings may use (what :mod:`sb3_driqn.zoo` also adds to rl_zoo3's namespace)."""
+    import torch as th
+    from torch import nn
+
+    from sb3_driqn.common.torch_layers import NavigationFeaturesExtractor
+
+    namespace: dict[str, Any] = {"dict": dict, "list": list, "tuple": tuple, "nn": nn, "th": th}
+    namespace["NavigationFeaturesExtractor"] = NavigationFeaturesExtractor
+    try:
+        from sb3_driqn.common.buffers import GroupedReplayBuffer
+    except ImportError:  # the grouped buffer arrives with DRIQN
+        pass
+    else:
+        namespace["GroupedReplayBuffer"] = GroupedReplayBuffer
+    return namespace
+
+
+def _evaluate(key: str, text: str) -> Any:
+    try:
+        return eval(text, {"__builtins__": {}}, evaluation_namespace())  # noqa: S307 - the zoo format is Python text
+    except Exception as error:
+        raise ValueError(f"hyperparameter {key}={text!r} could not be evaluated: {type(error).__name__}: {error}") from error
+
+
+def _schedule(key: str, value: Any) -> Any:
+    if isinstance(value, str):
+        kind, _, initial = value.partition("_")
+        if kind != "lin":
+            raise ValueError(f"{key}={value!r}: a schedule string must be 'lin_<initial value>', e.g. 'lin_1e-4'")
+        from stable_baselines3.common.utils import LinearSchedule
+
+        return LinearSchedule(float(initial), 0.0, 1.0)
+    return value
+
+
+@dataclass
+class ModelArguments:
+    """An entry converted for ``Algorithm(policy, env, **kwargs)``.
+
+    :param policy: the policy name or class
+    :param kwargs: the other constructor arguments
+    :param n_timesteps: the training budget of the entry
+    :param env_kwargs: keyword arguments of the environment
+    """
+
+    policy: Any
+    kwargs: dict[str, Any] = field(default_factory=dict)
+    n_timesteps: int = 0
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+
+
+def model_arguments(hyperparams: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> ModelArguments:
+    """Convert one entry (as :func:`load_hyperparams` returns it) into constructor arguments.
+
+    :param hyperparams: the entry
+    :param overrides: values replacing those of the entry (already Python values, or zoo-style strings for
+        ``policy_kwargs``/``replay_buffer_kwargs``/``replay_buffer_class``); ``policy_kwargs`` given as a mapping
+        is merged into the entry's
+    :raises ValueError: for keys rl_zoo3 handles that this reader cannot (``normalize``, ``frame_stack``,
+        ``env_wrapper``, ``callback``, ``n_envs > 1``) or strings that do not evaluate
+    """
+    entry = copy.deepcopy(dict(hyperparams))
+    overrides = dict(overrides or {})
+    for key in ("policy_kwargs", "replay_buffer_kwargs", "replay_buffer_class"):
+        if isinstance(entry.get(key), str):
+            entry[key] = _evaluate(key, entry[key])
+        if isinstance(overrides.get(key), str):
+            overrides[key] = _evaluate(key, overrides[key])
+    if isinstance(overrides.get("policy_kwargs"), Mapping) and isinstance(entry.get("policy_kwargs"), Mapping):
+        overrides["policy_kwargs"] = {**entry["policy_kwargs"], **overrides["policy_kwargs"]}
+    entry.update(overrides)
+    unsupported = [key for key in ("normalize", "frame_stack", "env_wrapper", "callback") if entry.get(key)]
+    if int(entry.get("n_envs", 1)) != 1:
+        unsupported.append("n_envs")
+    if unsupported:
+        raise ValueError(f"hyperparameters {unsupported} need rl_zoo3: run them with `python -m sb3_driqn.zoo train`")
+    for key in ("learning_rate", "body_learning_rate"):
+        if key in entry:
+            entry[key] = _schedule(key, entry[key])
+    if isinstance(entry.get("train_freq"), list):
+        entry["train_freq"] = tuple(entry["train_freq"])
+    policy = entry.get("policy", "MlpPolicy")
+    n_timesteps = int(float(entry.get("n_timesteps", 0)))
+    env_kwargs = dict(entry.get("env_kwargs") or {})
+    kwargs = {key: value for key, value in entry.items() if key not in _ZOO_KEYS}
+    return ModelArguments(policy, kwargs, n_timesteps, env_kwargs)

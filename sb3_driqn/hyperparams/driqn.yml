@@ -1,0 +1,71 @@
+# DRIQN (sb3_driqn.DRIQN) hyperparameters in rl-baselines3-zoo's format.
+#
+#   python -m sb3_driqn.zoo train --algo driqn --env usv_nav/MarineNavNoisy-v0 --env-kwargs level:0.4
+# or `sb3-driqn train --algo driqn --env usv_nav/MarineNavNoisy-v0` (same files, without rl_zoo3).
+#
+# Navigation entries: IQN's original hyperparameters (METHOD.md section 3; see iqn.yml) plus DRIQN's
+# (METHOD.md section 4): a replay buffer partitioned by info["noise_group"], one mini-batch of batch_size
+# transitions per group, the simplex QP solved with cvxpy/Clarabel (eta = 1), output-layer gradient
+# substitution, the other layers trained on the lambda-weighted loss with their learning rate decaying
+# linearly from 1e-4 to 1e-6 (DRIQN's default body_learning_rate), 1.5e6 steps (paper protocol).
+#
+# DRIQN-W (whole-network substitution, the paper's Table 3 ablation) is this file with one override:
+#   python -m sb3_driqn.zoo train --algo driqn --env usv_nav/MarineNavNoisy-v0 -params "substitution:'whole_network'"
+#   sb3-driqn train --algo driqn --env usv_nav/MarineNavNoisy-v0 --hyperparams substitution:whole_network
+
+usv_nav/MarineNavNoisy-v0: &navigation
+  n_timesteps: !!float 1.5e6
+  policy: 'NavigationPolicy'
+  learning_rate: !!float 1e-4
+  buffer_size: 1000000
+  learning_starts: 10000
+  batch_size: 32
+  tau: 1.0
+  gamma: 0.99
+  train_freq: 4
+  gradient_steps: 1
+  target_update_interval: 10000
+  exploration_fraction: 0.1
+  exploration_initial_eps: 1.0
+  exploration_final_eps: 0.05
+  max_grad_norm: 0.5
+  n_quantiles: 8
+  n_target_quantiles: 8
+  n_policy_quantiles: 32
+  n_cosines: 64
+  huber_kappa: 1.0
+  group_key: 'noise_group'
+  qp_backend: 'cvxpy'
+  qp_eta: 1.0
+  substitution: 'output_layer'
+  body_loss: 'weighted'
+  body_grad_scale: 1.0
+  replay_buffer_class: 'GroupedReplayBuffer'
+  policy_kwargs: "dict(net_arch=[64, 64])"
+  env_kwargs:
+    noise: ['gaussian', 'poisson']
+    level: 0.6
+
+usv_nav/MarineNavNoisy-Level0.6-v0: &fixed_noise
+  <<: *navigation
+  env_kwargs: {}
+usv_nav/MarineNavNoisy-Level0.4-v0: *fixed_noise
+usv_nav/MarineNavNoisy-Level0.2-v0: *fixed_noise
+usv_nav/MarineNavNoisy-FourTypes0.5-v0: *fixed_noise
+
+# CartPole has no noise groups: every transition is in group 0 (J = 1), where DRIQN reduces to IQN apart from
+# the decaying learning rate of the body. IQN's CartPole values (rl-baselines3-zoo's QR-DQN ones).
+CartPole-v1:
+  n_timesteps: !!float 5e4
+  policy: 'MlpPolicy'
+  learning_rate: !!float 2.3e-3
+  batch_size: 64
+  buffer_size: 100000
+  learning_starts: 1000
+  gamma: 0.99
+  target_update_interval: 10
+  train_freq: 256
+  gradient_steps: 128
+  exploration_fraction: 0.16
+  exploration_final_eps: 0.04
+  policy_kwargs: "dict(net_arch=[256, 256])"

@@ -1,0 +1,61 @@
+# IQN (sb3_driqn.IQN) hyperparameters in rl-baselines3-zoo's format.
+#
+#   python -m sb3_driqn.zoo train --algo iqn --env usv_nav/MarineNavNoisy-v0 -conf sb3_driqn/hyperparams/iqn.yml
+# or `sb3-driqn train --algo iqn --env usv_nav/MarineNavNoisy-v0` (same files, without rl_zoo3).
+#
+# Navigation entries: the original agent (METHOD.md section 3): Adam lr 1e-4, batch 32, buffer 1e6, gamma 0.99,
+# train every 4 steps, learning starts 10,000, hard target update every 10,000 steps, epsilon 1.0 -> 0.05 over
+# the first 10% of training, gradient norm clipped at 0.5; N = N' = 8, K = 32, 64 cosines, kappa 1; the
+# original network (NavigationPolicy: encoder 2/2/22 -> 16/16/176 = 208, cosine embedding 64 -> 208, hidden
+# 208 -> 64 -> 64, output 64 -> 9); 1.5e6 steps (paper protocol).
+
+usv_nav/MarineNavNoisy-v0: &navigation
+  n_timesteps: !!float 1.5e6
+  policy: 'NavigationPolicy'
+  learning_rate: !!float 1e-4
+  buffer_size: 1000000
+  learning_starts: 10000
+  batch_size: 32
+  tau: 1.0
+  gamma: 0.99
+  train_freq: 4
+  gradient_steps: 1
+  target_update_interval: 10000
+  exploration_fraction: 0.1
+  exploration_initial_eps: 1.0
+  exploration_final_eps: 0.05
+  max_grad_norm: 0.5
+  n_quantiles: 8
+  n_target_quantiles: 8
+  n_policy_quantiles: 32
+  n_cosines: 64
+  huber_kappa: 1.0
+  policy_kwargs: "dict(net_arch=[64, 64])"
+  env_kwargs:
+    noise: ['gaussian', 'poisson']
+    level: 0.6
+
+usv_nav/MarineNavNoisy-Level0.6-v0: &fixed_noise
+  <<: *navigation
+  env_kwargs: {}
+usv_nav/MarineNavNoisy-Level0.4-v0: *fixed_noise
+usv_nav/MarineNavNoisy-Level0.2-v0: *fixed_noise
+usv_nav/MarineNavNoisy-FourTypes0.5-v0: *fixed_noise
+usv_nav/MarineNav-v0: *fixed_noise
+usv_nav/MarineNavOriginal-v0: *fixed_noise
+
+# rl-baselines3-zoo's tuned QR-DQN values for CartPole (IQN is its closest relative there).
+CartPole-v1:
+  n_timesteps: !!float 5e4
+  policy: 'MlpPolicy'
+  learning_rate: !!float 2.3e-3
+  batch_size: 64
+  buffer_size: 100000
+  learning_starts: 1000
+  gamma: 0.99
+  target_update_interval: 10
+  train_freq: 256
+  gradient_steps: 128
+  exploration_fraction: 0.16
+  exploration_final_eps: 0.04
+  policy_kwargs: "dict(net_arch=[256, 256])"
