@@ -20,10 +20,13 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-__all__ = ["APFPlanner", "BugPlanner", "ReactivePlanner", "make_planner", "wrap_to_pi"]
+__all__ = ["WALL_FITS", "APFPlanner", "BugPlanner", "ReactivePlanner", "make_planner", "wrap_to_pi"]
 
 DEFAULT_ACCELERATIONS = (-0.4, 0.0, 0.4)
 DEFAULT_ANGULAR_VELOCITIES = (-math.pi / 6, 0.0, math.pi / 6)
+
+#: Wall fits of :class:`BugPlanner`: the original code's, or the geometric one for one and two reflections.
+WALL_FITS = ("original", "geometric")
 
 # Below this speed the heading is taken as the robot's x axis (the velocity direction is meaningless).
 _STANDSTILL_SPEED = 1e-3
@@ -219,9 +222,9 @@ class BugPlanner(ReactivePlanner):
     The obstacle span is the angular range of the sonar reflections widened by ``angle_margin`` on both sides
     (a side that reaches the edge of the sonar fan, ``+-detect_angle/2``, is treated as open to +-pi). If the
     goal direction is outside the span (or nothing is seen), the planner turns toward the goal at full
-    acceleration. Otherwise it fits a wall to the reflections (one point: the wall is perpendicular to it; two
-    points: the line through them; more: least-squares ``y = m x + c``, or a vertical line when the fit is
-    ill-conditioned), orients the wall tangent along the velocity, and turns onto it; closer than
+    acceleration. Otherwise it fits a wall to the reflections (least-squares ``y = m x + c``, a vertical line when
+    the fit is ill-conditioned; one and two reflections as in the original code by default, see
+    :meth:`fit_wall`), orients the wall tangent along the velocity, and turns onto it; closer than
     ``follow_distance`` it turns at the full rate toward the tangent. Wall following holds the speed
     (zero acceleration) unless the robot is slower than ``min_speed``.
 
@@ -232,6 +235,8 @@ class BugPlanner(ReactivePlanner):
     :param angular_velocities: see :class:`ReactivePlanner`
     :param num_beams: see :class:`ReactivePlanner`
     :param min_speed: see :class:`ReactivePlanner`
+    :param wall_fit: ``"original"`` (default: the original code's handling of one and two reflections, which
+        the recorded outcomes need; see :meth:`fit_wall`) or ``"geometric"`` (the wall through the points)
     """
 
     def __init__(
@@ -243,8 +248,12 @@ class BugPlanner(ReactivePlanner):
         angular_velocities: Sequence[float] = DEFAULT_ANGULAR_VELOCITIES,
         num_beams: int = 11,
         min_speed: float = 1.0,
+        wall_fit: str = "original",
     ) -> None:
         super().__init__(accelerations, angular_velocities, num_beams, min_speed)
+        if wall_fit not in WALL_FITS:
+            raise ValueError(f"wall_fit={wall_fit!r} is not a wall fit; allowed: {', '.join(map(repr, WALL_FITS))}")
+        self.wall_fit = wall_fit
         if not follow_distance > 0.0:
             raise ValueError(f"follow_distance={follow_distance!r} must be > 0")
         if not 0.0 < detect_angle <= 2.0 * math.pi:
@@ -267,10 +276,28 @@ class BugPlanner(ReactivePlanner):
         goal_angle = math.atan2(goal[1], goal[0])
         return goal_angle < lower or goal_angle > upper
 
-    @staticmethod
-    def fit_wall(reflections: np.ndarray) -> tuple[np.ndarray, float]:
-        """Wall tangent (not normalised, sign arbitrary) and distance from the robot for ``(k, 2)`` reflections."""
+    def fit_wall(self, reflections: np.ndarray) -> tuple[np.ndarray, float]:
+        """Wall tangent (not normalised, sign arbitrary) and distance from the robot for ``(k, 2)`` reflections.
+
+        With ``wall_fit="original"`` one and two reflections are handled as in the original code, which uses the
+        rows ``(x, 1)`` of its regression matrix in place of the points ``(x, y)``: one point gives the tangent
+        ``(-1, x)`` at distance ``hypot(x, 1)``; two points give the tangent ``(x1 - x0, 0)`` at distance 1 (NaN
+        when ``x1 == x0``, which then never counts as too close). ``wall_fit="geometric"`` uses the points.
+        Three or more reflections: least squares ``y = m x + c`` (distance ``|c| / hypot(1, m)``), or a wall
+        along the robot's y axis at ``|mean x|`` when the normal matrix is ill-conditioned.
+        """
         count = len(reflections)
+        if count == 0:
+            raise ValueError("fit_wall needs at least one reflection")
+        if self.wall_fit == "original" and count <= 2:
+            rows = np.column_stack([reflections[:, 0], np.ones(count)])
+            if count == 1:
+                return np.array([-rows[0, 1], rows[0, 0]]), float(np.linalg.norm(rows[0]))
+            tangent = rows[1] - rows[0]
+            length = float(np.linalg.norm(tangent))
+            if length == 0.0:
+                return np.zeros(2), math.nan
+            return tangent, abs(rows[0, 0] * tangent[1] - rows[0, 1] * tangent[0]) / length
         if count == 1 or (count == 2 and np.array_equal(reflections[0], reflections[1])):
             point = reflections[0]
             return np.array([-point[1], point[0]]), float(np.linalg.norm(point))
@@ -318,7 +345,7 @@ class BugPlanner(ReactivePlanner):
     def __repr__(self) -> str:
         return (
             f"BugPlanner(follow_distance={self.follow_distance}, angle_margin={self.angle_margin}, "
-            f"detect_angle={self.detect_angle}, min_speed={self.min_speed})"
+            f"detect_angle={self.detect_angle}, min_speed={self.min_speed}, wall_fit={self.wall_fit!r})"
         )
 
 

@@ -95,18 +95,38 @@ def test_apf_turns_away_from_an_obstacle_in_front():
     assert action % 3 == 0, f"expected a right turn (w = -pi/6), got action {action}"
 
 
-def test_bug_wall_fit_cases():
-    tangent, distance = BugPlanner.fit_wall(np.array([[3.0, 4.0]]))
+def test_bug_wall_fit_geometric():
+    fit_wall = BugPlanner(wall_fit="geometric").fit_wall
+    tangent, distance = fit_wall(np.array([[3.0, 4.0]]))
     assert distance == pytest.approx(5.0) and np.dot(tangent, [3.0, 4.0]) == pytest.approx(0.0)
-    tangent, distance = BugPlanner.fit_wall(np.array([[2.0, -1.0], [2.0, 1.0]]))
+    tangent, distance = fit_wall(np.array([[2.0, -1.0], [2.0, 1.0]]))
     assert distance == pytest.approx(2.0) and tangent[0] == pytest.approx(0.0)
+
+
+def test_bug_wall_fit_original_one_and_two_points():
+    fit_wall = BugPlanner().fit_wall  # the original code uses the regression rows (x, 1) for 1 and 2 points
+    tangent, distance = fit_wall(np.array([[3.0, 4.0]]))
+    np.testing.assert_allclose(tangent, [-1.0, 3.0])
+    assert distance == pytest.approx(math.hypot(3.0, 1.0))
+    tangent, distance = fit_wall(np.array([[2.0, -1.0], [5.0, 1.0]]))
+    np.testing.assert_allclose(tangent, [3.0, 0.0])
+    assert distance == pytest.approx(1.0)
+    tangent, distance = fit_wall(np.array([[2.0, -1.0], [2.0, 1.0]]))
+    assert math.isnan(distance) and not np.any(tangent)
+
+
+@pytest.mark.parametrize("wall_fit", ["original", "geometric"])
+def test_bug_wall_fit_regression(wall_fit):
+    fit_wall = BugPlanner(wall_fit=wall_fit).fit_wall
     points = np.array([[1.0, 3.0], [2.0, 3.5], [3.0, 4.0], [4.0, 4.5]])  # y = 0.5 x + 2.5
-    tangent, distance = BugPlanner.fit_wall(points)
+    tangent, distance = fit_wall(points)
     assert tangent[1] / tangent[0] == pytest.approx(0.5)
     assert distance == pytest.approx(2.5 / math.hypot(1.0, 0.5))
-    tangent, distance = BugPlanner.fit_wall(np.array([[4.0, -1.0], [4.0, 0.0], [4.0, 1.0]]))
+    tangent, distance = fit_wall(np.array([[4.0, -1.0], [4.0, 0.0], [4.0, 1.0]]))
     np.testing.assert_allclose(tangent, [0.0, 1.0])
     assert distance == pytest.approx(4.0)
+    with pytest.raises(ValueError, match="wall_fit"):
+        BugPlanner(wall_fit="spline")
 
 
 def test_wrap_to_pi_range():
