@@ -451,7 +451,9 @@ class SimplexQPSolver:
     :param warn: emit a ``RuntimeWarning`` the first time a fallback happens.
     """
 
-    def __init__(self, backend: str = "cvxpy", eta: float = 1.0, solver_options: dict[str, Any] | None = None, warn: bool = True):
+    def __init__(
+        self, backend: str = "cvxpy", eta: float = 1.0, solver_options: dict[str, Any] | None = None, warn: bool = True
+    ):
         if backend not in QP_BACKENDS:
             raise ValueError(f"backend={backend!r} is not supported; choose one of {QP_BACKENDS}")
         if not (isinstance(eta, int | float) and np.isfinite(eta) and eta > 0):
@@ -568,7 +570,9 @@ class SimplexQPSolver:
             objective = simplex_qp_objective(sub_weights, raw_gram, raw_losses, self.eta) if len(index) else 0.0
             if len(index):
                 self._previous_weights = weights
-            return SimplexQPResult(weights, None, status, backend, fallback, objective, time.perf_counter() - start, valid, reason)
+            return SimplexQPResult(
+                weights, None, status, backend, fallback, objective, time.perf_counter() - start, valid, reason
+            )
 
         if len(index) == 0:
             self._record_fallback("no_valid_groups")
