@@ -285,6 +285,9 @@ class NoNoise(ObservationNoise):
     def perturb(self, clean: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         return clean
 
+    def corrupt(self, observation: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        return self.clip_to_space(np.asarray(observation, dtype=np.float64))
+
 
 class GaussianNoise(ObservationNoise):
     """The ``gaussian`` condition: ``x + e`` with ``e ~ Normal(0, variance level)``, independently per value."""
