@@ -1,8 +1,8 @@
 """Draw docs/figures/noise_sonar_scans.png and docs/figures/noise_distributions.png.
 
 One sonar scan of the paper preset (the first scan with 4 to 8 hits out of 11 beams met when driving straight ahead from
-the scenarios of seeds 0, 1, ...), clean and under each noise condition, plus the distribution of the additive gaussian and poisson noise.
-Everything is seeded, so a rerun draws the same pictures:
+the scenarios of seeds 0, 1, ...), clean and under each noise condition, plus the laws of the additive gaussian and
+poisson noise. Everything is seeded, so a rerun draws the same pictures (byte for byte with one matplotlib version):
 
     .venv/bin/python docs/figures/make_noise_figure.py [--output-dir docs/figures]
 """
@@ -19,7 +19,6 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-
 from usv_nav.env import MarineNavEnv  # noqa: E402
 from usv_nav.noise import make_noise_condition  # noqa: E402
 
