@@ -3,4 +3,49 @@
 Depends on numpy, gymnasium and matplotlib only (never on Stable-Baselines3 or torch).
 """
 
+import gymnasium
+
+from usv_nav.env import MarineNavEnv
+from usv_nav.scenario import (
+    Obstacle,
+    Scenario,
+    ScenarioError,
+    VortexCore,
+    generate_scenario,
+    load_scenarios,
+    make_eval_suite,
+    save_scenarios,
+)
+
 __version__ = "0.1.0"
+
+__all__ = [
+    "MarineNavEnv",
+    "Obstacle",
+    "Scenario",
+    "ScenarioError",
+    "VortexCore",
+    "generate_scenario",
+    "load_scenarios",
+    "make_eval_suite",
+    "save_scenarios",
+    "plot_scenario",
+]
+
+
+def plot_scenario(*args, **kwargs):
+    """Draw a scenario with trajectories; see :func:`usv_nav.render.plot_scenario` (imports matplotlib on first use)."""
+    from usv_nav.render import plot_scenario as _plot_scenario
+
+    return _plot_scenario(*args, **kwargs)
+
+
+def _register(env_id: str, **kwargs) -> None:
+    if env_id not in gymnasium.registry:
+        gymnasium.register(id=env_id, entry_point="usv_nav.env:MarineNavEnv", kwargs=kwargs)
+
+
+# paper preset (DRIQN paper): 4 cores, 6 obstacles, start and goal more than 30 m apart
+_register("usv_nav/MarineNav-v0", num_cores=4, num_obstacles=6, min_start_goal_distance=30.0)
+# the original simulator's default: 8 cores, 5 obstacles, 25 m
+_register("usv_nav/MarineNavOriginal-v0", num_cores=8, num_obstacles=5, min_start_goal_distance=25.0)

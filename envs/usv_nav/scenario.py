@@ -1,0 +1,679 @@
+"""Scenarios of the marine navigation task: the ``Scenario`` type, random generation, JSON files, suites.
+
+A scenario fixes everything an episode starts from: vortex cores, obstacles, start, goal and the robot's
+initial heading and speed. Three representations are understood everywhere a scenario is accepted
+(``MarineNavEnv.reset(options={"scenario": s})``, :func:`load_scenarios`):
+
+* a :class:`Scenario` object;
+* a dict in our JSON format (see :meth:`Scenario.to_dict`);
+* one entry of the original simulator's ``eval_config.json`` (``{"env": {...}, "robot": {...}}``).
+
+Files written here are written atomically (temporary file in the same folder, then ``os.replace``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from usv_nav.core import TWO_PI, core_placement_ok, obstacle_placement_ok
+
+FORMAT_NAME = "usv_nav.scenarios"
+FORMAT_VERSION = 1
+
+#: Margin (m) between the map border and the start/goal draws of the original generator.
+START_GOAL_MARGIN = 2.0
+#: Margin (m) between the map border and the obstacle-centre draws of the original generator.
+OBSTACLE_MARGIN = 5.0
+#: Draws the original generator makes for start/goal, for the cores and for the obstacles (each).
+MAX_DRAWS = 500
+
+#: Parameters an original ``eval_config.json`` entry records, under our argument names, with the
+#: original field that holds each (checked against the environment when such a scenario is loaded).
+ORIGINAL_PARAMETER_FIELDS: dict[str, tuple[str, str]] = {
+    "core_radius": ("env", "r"),
+    "goal_radius": ("env", "goal_dis"),
+    "timestep_penalty": ("env", "timestep_penalty"),
+    "collision_penalty": ("env", "collision_penalty"),
+    "goal_reward": ("env", "goal_reward"),
+    "dt": ("robot", "dt"),
+    "n_substeps": ("robot", "N"),
+    "robot_radius": ("robot", "r"),
+    "max_speed": ("robot", "max_speed"),
+    "accelerations": ("robot", "a"),
+    "angular_velocities": ("robot", "w"),
+    "sonar_range": ("robot", "sonar.range"),
+    "sonar_angle": ("robot", "sonar.angle"),
+    "num_beams": ("robot", "sonar.num_beams"),
+}
+
+#: The original simulator's defaults, used by :meth:`Scenario.to_original` for the fields a scenario
+#: does not hold.
+ORIGINAL_DEFAULTS: dict[str, Any] = {
+    "env": {
+        "seed": 0,
+        "width": 50,
+        "height": 50,
+        "r": 0.5,
+        "v_rel_max": 1.0,
+        "p": 0.8,
+        "v_range": [5, 10],
+        "obs_r_range": [1, 3],
+        "clear_r": 10.0,
+        "goal_dis": 2.0,
+        "timestep_penalty": -1.0,
+        "collision_penalty": -50.0,
+        "goal_reward": 100.0,
+        "discount": 0.99,
+    },
+    "robot": {
+        "dt": 0.1,
+        "N": 10,
+        "length": 1.0,
+        "width": 0.5,
+        "r": 0.8,
+        "max_speed": 2.0,
+        "a": [-0.4, 0.0, 0.4],
+        "w": [-math.pi / 6, 0.0, math.pi / 6],
+        "sonar": {"range": 10.0, "angle": 2 * math.pi / 3, "num_beams": 11},
+        "action_history": [],
+    },
+}
+
+
+class ScenarioError(ValueError):
+    """A scenario (or a scenario file) is malformed; the message names the field."""
+
+
+@dataclass(frozen=True)
+class VortexCore:
+    """A Rankine vortex core.
+
+    :param x: centre x (m)
+    :param y: centre y (m)
+    :param clockwise: spin direction
+    :param gamma: circulation Gamma = 2 pi r v_edge (m^2/s, > 0)
+    """
+
+    x: float
+    y: float
+    clockwise: bool
+    gamma: float
+
+    def as_tuple(self) -> tuple[float, float, bool, float]:
+        return (self.x, self.y, self.clockwise, self.gamma)
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A circular obstacle.
+
+    :param x: centre x (m)
+    :param y: centre y (m)
+    :param radius: radius (m, > 0)
+    """
+
+    x: float
+    y: float
+    radius: float
+
+    def as_tuple(self) -> tuple[float, float, float]:
+        return (self.x, self.y, self.radius)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Everything an episode starts from.
+
+    :param start: start position (x, y) of the robot (m)
+    :param goal: goal position (x, y) (m)
+    :param initial_heading: initial heading (rad)
+    :param initial_speed: initial forward speed (m/s)
+    :param cores: vortex cores
+    :param obstacles: circular obstacles
+    :param name: optional label (``env_0`` for an entry of ``eval_config.json``)
+    :param seed: optional seed the scenario was drawn with (informative only)
+    :param parameters: simulator parameters the scenario was recorded with, under our argument names
+        (filled from an original ``eval_config.json`` entry); an environment refuses a scenario whose
+        parameters differ from its own
+    """
+
+    start: tuple[float, float]
+    goal: tuple[float, float]
+    initial_heading: float
+    initial_speed: float
+    cores: tuple[VortexCore, ...] = ()
+    obstacles: tuple[Obstacle, ...] = ()
+    name: str | None = None
+    seed: int | None = None
+    parameters: Mapping[str, Any] = field(default_factory=dict, compare=False)
+
+    # -------------------------------------------------------------------------------- our format
+    def to_dict(self) -> dict[str, Any]:
+        """This scenario as a dict in our JSON format (plain floats, lists and bools)."""
+        data: dict[str, Any] = {
+            "name": self.name,
+            "seed": self.seed,
+            "start": [float(self.start[0]), float(self.start[1])],
+            "goal": [float(self.goal[0]), float(self.goal[1])],
+            "initial_heading": float(self.initial_heading),
+            "initial_speed": float(self.initial_speed),
+            "cores": [
+                {"x": float(c.x), "y": float(c.y), "clockwise": bool(c.clockwise), "gamma": float(c.gamma)} for c in self.cores
+            ],
+            "obstacles": [{"x": float(o.x), "y": float(o.y), "radius": float(o.radius)} for o in self.obstacles],
+        }
+        if self.parameters:
+            data["parameters"] = _plain(dict(self.parameters))
+        return data
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], where: str = "scenario") -> Scenario:
+        """Read a scenario from our JSON format; a malformed entry raises :class:`ScenarioError` naming the field.
+
+        :param where: how to name this scenario in error messages
+        """
+        if not isinstance(data, Mapping):
+            raise ScenarioError(f"{where}: expected a JSON object (dict), got {type(data).__name__}")
+        for key in ("start", "goal", "initial_heading", "initial_speed"):
+            if key not in data:
+                raise ScenarioError(f"{where}: missing field '{key}'")
+        cores_data = data.get("cores", [])
+        obstacles_data = data.get("obstacles", [])
+        if not isinstance(cores_data, Sequence) or isinstance(cores_data, str):
+            raise ScenarioError(f"{where}: field 'cores' must be a list, got {cores_data!r}")
+        if not isinstance(obstacles_data, Sequence) or isinstance(obstacles_data, str):
+            raise ScenarioError(f"{where}: field 'obstacles' must be a list, got {obstacles_data!r}")
+        cores = []
+        for i, core in enumerate(cores_data):
+            label = f"{where}: field 'cores[{i}]'"
+            if not isinstance(core, Mapping):
+                raise ScenarioError(f"{label} must be an object with x, y, clockwise, gamma, got {core!r}")
+            for key in ("x", "y", "clockwise", "gamma"):
+                if key not in core:
+                    raise ScenarioError(f"{label} is missing '{key}'")
+            cores.append(
+                VortexCore(
+                    x=_number(core["x"], f"{label}.x"),
+                    y=_number(core["y"], f"{label}.y"),
+                    clockwise=_flag(core["clockwise"], f"{label}.clockwise"),
+                    gamma=_number(core["gamma"], f"{label}.gamma", positive=True),
+                )
+            )
+        obstacles = []
+        for i, obstacle in enumerate(obstacles_data):
+            label = f"{where}: field 'obstacles[{i}]'"
+            if not isinstance(obstacle, Mapping):
+                raise ScenarioError(f"{label} must be an object with x, y, radius, got {obstacle!r}")
+            for key in ("x", "y", "radius"):
+                if key not in obstacle:
+                    raise ScenarioError(f"{label} is missing '{key}'")
+            obstacles.append(
+                Obstacle(
+                    x=_number(obstacle["x"], f"{label}.x"),
+                    y=_number(obstacle["y"], f"{label}.y"),
+                    radius=_number(obstacle["radius"], f"{label}.radius", positive=True),
+                )
+            )
+        name = data.get("name")
+        seed = data.get("seed")
+        if seed is not None and not (isinstance(seed, int) and not isinstance(seed, bool)):
+            raise ScenarioError(f"{where}: field 'seed' must be an integer or null, got {seed!r}")
+        parameters = data.get("parameters", {}) or {}
+        if not isinstance(parameters, Mapping):
+            raise ScenarioError(f"{where}: field 'parameters' must be an object, got {parameters!r}")
+        return cls(
+            start=_point(data["start"], f"{where}: field 'start'"),
+            goal=_point(data["goal"], f"{where}: field 'goal'"),
+            initial_heading=_number(data["initial_heading"], f"{where}: field 'initial_heading'"),
+            initial_speed=_number(data["initial_speed"], f"{where}: field 'initial_speed'", non_negative=True),
+            cores=tuple(cores),
+            obstacles=tuple(obstacles),
+            name=None if name is None else str(name),
+            seed=seed,
+            parameters=dict(parameters),
+        )
+
+    # -------------------------------------------------------------------------------- original format
+    @classmethod
+    def from_original(cls, entry: Mapping[str, Any], name: str | None = None) -> Scenario:
+        """Read one entry of the original simulator's ``eval_config.json`` (``{"env": ..., "robot": ...}``).
+
+        The simulator parameters the entry records (core radius, goal distance, rewards, dt, N, robot
+        radius, speed limit, action sets, sonar) are kept in :attr:`parameters`, so that an environment
+        with other settings refuses the scenario instead of silently running different physics.
+        """
+        where = f"scenario {name!r}" if name is not None else "original scenario"
+        if not isinstance(entry, Mapping) or "env" not in entry or "robot" not in entry:
+            raise ScenarioError(f"{where}: an original scenario is an object with 'env' and 'robot' fields")
+        env, robot = entry["env"], entry["robot"]
+        if not isinstance(env, Mapping) or not isinstance(robot, Mapping):
+            raise ScenarioError(f"{where}: fields 'env' and 'robot' must be objects")
+        for key in ("start", "goal", "cores", "obstacles"):
+            if key not in env:
+                raise ScenarioError(f"{where}: missing field 'env.{key}'")
+        for key in ("init_theta", "init_speed"):
+            if key not in robot:
+                raise ScenarioError(f"{where}: missing field 'robot.{key}'")
+        cores_data, obstacles_data = env["cores"], env["obstacles"]
+        try:
+            positions, clockwise, gammas = cores_data["positions"], cores_data["clockwise"], cores_data["Gamma"]
+        except (KeyError, TypeError):
+            raise ScenarioError(f"{where}: field 'env.cores' needs lists 'positions', 'clockwise' and 'Gamma'") from None
+        if not (len(positions) == len(clockwise) == len(gammas)):
+            raise ScenarioError(
+                f"{where}: 'env.cores' lists differ in length (positions {len(positions)}, "
+                f"clockwise {len(clockwise)}, Gamma {len(gammas)})"
+            )
+        try:
+            obstacle_positions, radii = obstacles_data["positions"], obstacles_data["r"]
+        except (KeyError, TypeError):
+            raise ScenarioError(f"{where}: field 'env.obstacles' needs lists 'positions' and 'r'") from None
+        if len(obstacle_positions) != len(radii):
+            raise ScenarioError(
+                f"{where}: 'env.obstacles' lists differ in length (positions {len(obstacle_positions)}, r {len(radii)})"
+            )
+        cores = tuple(
+            VortexCore(
+                *_point(positions[i], f"{where}: field 'env.cores.positions[{i}]'"),
+                clockwise=_flag(clockwise[i], f"{where}: field 'env.cores.clockwise[{i}]'"),
+                gamma=_number(gammas[i], f"{where}: field 'env.cores.Gamma[{i}]'", positive=True),
+            )
+            for i in range(len(positions))
+        )
+        obstacles = tuple(
+            Obstacle(
+                *_point(obstacle_positions[i], f"{where}: field 'env.obstacles.positions[{i}]'"),
+                radius=_number(radii[i], f"{where}: field 'env.obstacles.r[{i}]'", positive=True),
+            )
+            for i in range(len(obstacle_positions))
+        )
+        parameters: dict[str, Any] = {}
+        for argument, (section, path) in ORIGINAL_PARAMETER_FIELDS.items():
+            value: Any = entry[section]
+            for part in path.split("."):
+                if not isinstance(value, Mapping) or part not in value:
+                    value = None
+                    break
+                value = value[part]
+            if value is not None:
+                parameters[argument] = tuple(float(v) for v in value) if isinstance(value, list) else value
+        seed = env.get("seed")
+        return cls(
+            start=_point(env["start"], f"{where}: field 'env.start'"),
+            goal=_point(env["goal"], f"{where}: field 'env.goal'"),
+            initial_heading=_number(robot["init_theta"], f"{where}: field 'robot.init_theta'"),
+            initial_speed=_number(robot["init_speed"], f"{where}: field 'robot.init_speed'", non_negative=True),
+            cores=cores,
+            obstacles=obstacles,
+            name=name,
+            seed=seed if isinstance(seed, int) and not isinstance(seed, bool) else None,
+            parameters=parameters,
+        )
+
+    def to_original(self, overrides: Mapping[str, Mapping[str, Any]] | None = None) -> dict[str, Any]:
+        """This scenario as an entry of the original ``eval_config.json`` format (loadable by the original
+        simulator's ``reset_with_eval_config``). Fields a scenario does not hold take the original defaults,
+        then the parameters recorded in :attr:`parameters`, then ``overrides`` (``{"env": {...}, "robot": {...}}``).
+        """
+        entry = json.loads(json.dumps(ORIGINAL_DEFAULTS))
+        for argument, value in self.parameters.items():
+            if argument not in ORIGINAL_PARAMETER_FIELDS:
+                continue
+            section, path = ORIGINAL_PARAMETER_FIELDS[argument]
+            target = entry[section]
+            parts = path.split(".")
+            for part in parts[:-1]:
+                target = target.setdefault(part, {})
+            target[parts[-1]] = list(value) if isinstance(value, tuple) else value
+        if self.seed is not None:
+            entry["env"]["seed"] = self.seed
+        entry["env"]["start"] = [float(self.start[0]), float(self.start[1])]
+        entry["env"]["goal"] = [float(self.goal[0]), float(self.goal[1])]
+        entry["env"]["cores"] = {
+            "positions": [[float(c.x), float(c.y)] for c in self.cores],
+            "clockwise": [int(bool(c.clockwise)) for c in self.cores],
+            "Gamma": [float(c.gamma) for c in self.cores],
+        }
+        entry["env"]["obstacles"] = {
+            "positions": [[float(o.x), float(o.y)] for o in self.obstacles],
+            "r": [float(o.radius) for o in self.obstacles],
+        }
+        entry["robot"]["init_theta"] = float(self.initial_heading)
+        entry["robot"]["init_speed"] = float(self.initial_speed)
+        for section, values in (overrides or {}).items():
+            entry[section].update(values)
+        return entry
+
+
+def is_original_entry(data: Any) -> bool:
+    """Whether ``data`` looks like one entry of the original ``eval_config.json``."""
+    return isinstance(data, Mapping) and "env" in data and "robot" in data
+
+
+def as_scenario(scenario: Scenario | Mapping[str, Any], where: str = "scenario") -> Scenario:
+    """A :class:`Scenario` from a ``Scenario``, a dict in our JSON format or one original ``eval_config`` entry."""
+    if isinstance(scenario, Scenario):
+        return scenario
+    if is_original_entry(scenario):
+        return Scenario.from_original(scenario)
+    if isinstance(scenario, Mapping):
+        return Scenario.from_dict(scenario, where=where)
+    raise ScenarioError(
+        f"{where}: expected a usv_nav.Scenario, a dict in the usv_nav JSON format or an original eval_config "
+        f"entry, got {type(scenario).__name__}"
+    )
+
+
+# ----------------------------------------------------------------------------------------------------
+# Files
+# ----------------------------------------------------------------------------------------------------
+
+
+def scenarios_from_json(data: Any, where: str = "scenarios") -> list[Scenario]:
+    """Scenarios from parsed JSON: our file format (``{"format": ..., "scenarios": [...]}``), a bare list of
+    our scenario dicts, the original ``eval_config.json`` (``{"env_0": {"env": ..., "robot": ...}, ...}``)
+    or one single scenario in either format."""
+    if isinstance(data, Mapping) and "scenarios" in data:
+        version = data.get("version", FORMAT_VERSION)
+        if version != FORMAT_VERSION:
+            raise ScenarioError(f"{where}: unsupported format version {version!r} (this reader knows {FORMAT_VERSION})")
+        items = data["scenarios"]
+        if not isinstance(items, list):
+            raise ScenarioError(f"{where}: field 'scenarios' must be a list, got {type(items).__name__}")
+        return [as_scenario(item, where=f"{where}: scenarios[{i}]") for i, item in enumerate(items)]
+    if isinstance(data, list):
+        return [as_scenario(item, where=f"{where}: [{i}]") for i, item in enumerate(data)]
+    if is_original_entry(data):
+        return [Scenario.from_original(data)]
+    if isinstance(data, Mapping) and "start" in data:
+        return [Scenario.from_dict(data, where=where)]
+    if isinstance(data, Mapping) and data and all(is_original_entry(v) for v in data.values()):
+        return [Scenario.from_original(entry, name=str(key)) for key, entry in data.items()]
+    if isinstance(data, Mapping):
+        bad = next((key for key, value in data.items() if not is_original_entry(value)), None)
+        raise ScenarioError(
+            f"{where}: not a scenario file: expected {{'format': {FORMAT_NAME!r}, 'scenarios': [...]}}, a list of "
+            f"scenarios, or an original eval_config mapping of names to {{'env': ..., 'robot': ...}} "
+            f"(entry {bad!r} is neither)"
+        )
+    raise ScenarioError(f"{where}: not a scenario file (top level is {type(data).__name__})")
+
+
+def load_scenarios(path: str | os.PathLike[str]) -> list[Scenario]:
+    """Load scenarios from a JSON file in our format or in the original ``eval_config.json`` format.
+
+    :raises FileNotFoundError: if the file does not exist
+    :raises ScenarioError: (a ``ValueError``) if the file is not valid JSON or a field is malformed; the
+        message names the file and the field
+    """
+    path = Path(path)
+    text = path.read_text(encoding="utf-8")
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as error:
+        raise ScenarioError(f"{path}: not valid JSON ({error.msg} at line {error.lineno}, column {error.colno})") from None
+    return scenarios_from_json(data, where=str(path))
+
+
+def save_scenarios(
+    scenarios: Iterable[Scenario | Mapping[str, Any]], path: str | os.PathLike[str], format: str = "usv_nav"
+) -> Path:
+    """Write scenarios to a JSON file, atomically.
+
+    :param scenarios: scenarios (or anything :func:`as_scenario` accepts)
+    :param path: file to write (its folder is created if missing)
+    :param format: ``"usv_nav"`` (ours, loses nothing) or ``"original"`` (the ``eval_config.json`` format of
+        the original simulator, keyed ``env_0``, ``env_1``, ... unless the scenarios have names)
+    :return: the path written
+    """
+    items = [as_scenario(s, where=f"scenarios[{i}]") for i, s in enumerate(scenarios)]
+    if format == "usv_nav":
+        data: Any = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "scenarios": [s.to_dict() for s in items]}
+    elif format == "original":
+        data = {}
+        for i, scenario in enumerate(items):
+            key = scenario.name if scenario.name is not None else f"env_{i}"
+            if key in data:
+                raise ValueError(f"save_scenarios: two scenarios are named {key!r}; the original format needs unique names")
+            data[key] = scenario.to_original()
+    else:
+        raise ValueError(f"save_scenarios: format={format!r} is not supported; use 'usv_nav' or 'original'")
+    return atomic_write_json(data, path)
+
+
+def atomic_write_json(data: Any, path: str | os.PathLike[str], indent: int | None = 1) -> Path:
+    """Write ``data`` as JSON to ``path`` atomically (temporary file in the same folder, then ``os.replace``)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(handle, "w", encoding="utf-8") as file:
+            json.dump(data, file, indent=indent, allow_nan=False)
+            file.write("\n")
+        os.replace(temporary, path)
+    except BaseException:
+        try:
+            os.unlink(temporary)
+        except FileNotFoundError:
+            pass
+        raise
+    return path
+
+
+# ----------------------------------------------------------------------------------------------------
+# Random generation
+# ----------------------------------------------------------------------------------------------------
+
+
+class _UniformStream:
+    """Uniform [0, 1) numbers from a numpy ``Generator``, drawn in blocks (one numpy call per block instead
+    of one per number: a scenario needs about a hundred numbers and a numpy call costs microseconds)."""
+
+    __slots__ = ("_rng", "_block", "_buffer", "_index")
+
+    def __init__(self, rng: np.random.Generator, block: int = 64) -> None:
+        self._rng = rng
+        self._block = block
+        self._buffer: list[float] = []
+        self._index = 0
+
+    def next(self) -> float:
+        if self._index >= len(self._buffer):
+            self._buffer = self._rng.random(self._block).tolist()
+            self._index = 0
+        value = self._buffer[self._index]
+        self._index += 1
+        return value
+
+    def uniform(self, low: float, high: float) -> float:
+        return low + (high - low) * self.next()
+
+
+def generate_scenario(
+    rng: np.random.Generator,
+    *,
+    width: float = 50.0,
+    height: float = 50.0,
+    num_cores: int = 4,
+    num_obstacles: int = 6,
+    min_start_goal_distance: float = 30.0,
+    core_radius: float = 0.5,
+    core_edge_speed_range: tuple[float, float] = (5.0, 10.0),
+    same_spin_max_relative_speed: float = 1.0,
+    opposite_spin_speed_ratio: float = 0.8,
+    obstacle_radius_range: tuple[float, float] = (1.0, 3.0),
+    clearance_radius: float = 10.0,
+    max_speed: float = 2.0,
+    max_draws: int = MAX_DRAWS,
+) -> Scenario:
+    """Draw a random scenario by the rules of the original generator (all randomness from ``rng``).
+
+    1. Start and goal ~ U[2, width-2] x U[2, height-2], redrawn up to ``max_draws`` times until their
+       distance exceeds ``min_start_goal_distance``; the farthest pair seen is kept.
+    2. Vortex cores: centre ~ U[0, width] x U[0, height], spin ~ Bernoulli(0.5), edge speed ~
+       U[core_edge_speed_range], Gamma = 2 pi r v_edge; kept if :func:`usv_nav.core.core_placement_ok`;
+       ``max_draws`` draws in all, so fewer cores if they do not fit.
+    3. Obstacles: centre ~ U[5, width-5] x U[5, height-5], radius ~ U[obstacle_radius_range]; kept if
+       :func:`usv_nav.core.obstacle_placement_ok`; ``max_draws`` draws in all.
+    4. Initial heading ~ U[0, 2 pi), initial speed ~ U[0, max_speed].
+    """
+    stream = _UniformStream(rng)
+    uniform = stream.uniform
+    start_x_high, start_y_high = width - START_GOAL_MARGIN, height - START_GOAL_MARGIN
+    best = -1.0
+    start = goal = (0.0, 0.0)
+    for _ in range(max_draws):
+        candidate_start = (uniform(START_GOAL_MARGIN, start_x_high), uniform(START_GOAL_MARGIN, start_y_high))
+        candidate_goal = (uniform(START_GOAL_MARGIN, start_x_high), uniform(START_GOAL_MARGIN, start_y_high))
+        separation = math.hypot(candidate_goal[0] - candidate_start[0], candidate_goal[1] - candidate_start[1])
+        if separation > best:
+            best, start, goal = separation, candidate_start, candidate_goal
+        if best > min_start_goal_distance:
+            break
+
+    cores: list[tuple[float, float, bool, float]] = []
+    if num_cores > 0:
+        for _ in range(max_draws):
+            candidate = (
+                uniform(0.0, width),
+                uniform(0.0, height),
+                stream.next() < 0.5,
+                TWO_PI * core_radius * uniform(core_edge_speed_range[0], core_edge_speed_range[1]),
+            )
+            if core_placement_ok(
+                candidate,
+                cores,
+                start,
+                goal,
+                width=width,
+                height=height,
+                core_radius=core_radius,
+                clearance_radius=clearance_radius,
+                same_spin_max_relative_speed=same_spin_max_relative_speed,
+                opposite_spin_speed_ratio=opposite_spin_speed_ratio,
+            ):
+                cores.append(candidate)
+                if len(cores) == num_cores:
+                    break
+
+    obstacles: list[tuple[float, float, float]] = []
+    if num_obstacles > 0:
+        for _ in range(max_draws):
+            candidate_obstacle = (
+                uniform(OBSTACLE_MARGIN, width - OBSTACLE_MARGIN),
+                uniform(OBSTACLE_MARGIN, height - OBSTACLE_MARGIN),
+                uniform(obstacle_radius_range[0], obstacle_radius_range[1]),
+            )
+            if obstacle_placement_ok(
+                candidate_obstacle,
+                obstacles,
+                cores,
+                start,
+                goal,
+                width=width,
+                height=height,
+                core_radius=core_radius,
+                clearance_radius=clearance_radius,
+            ):
+                obstacles.append(candidate_obstacle)
+                if len(obstacles) == num_obstacles:
+                    break
+
+    initial_heading = uniform(0.0, TWO_PI)
+    initial_speed = uniform(0.0, max_speed)
+    return Scenario(
+        start=start,
+        goal=goal,
+        initial_heading=initial_heading,
+        initial_speed=initial_speed,
+        cores=tuple(VortexCore(x, y, clockwise, gamma) for x, y, clockwise, gamma in cores),
+        obstacles=tuple(Obstacle(x, y, r) for x, y, r in obstacles),
+    )
+
+
+def make_eval_suite(n_scenarios: int = 15, seed: int = 0, **env_kwargs: Any) -> list[Scenario]:
+    """A fixed evaluation suite: ``n_scenarios`` scenarios drawn from ``seed`` (the paper uses 15).
+
+    The scenarios are exactly those a ``MarineNavEnv(**env_kwargs)`` produces on ``reset(seed=seed)``
+    followed by ``n_scenarios - 1`` resets without a seed.
+
+    :param n_scenarios: number of scenarios (>= 1)
+    :param seed: seed of the suite
+    :param env_kwargs: arguments of :class:`usv_nav.env.MarineNavEnv` (defaults: the paper preset)
+    """
+    if isinstance(n_scenarios, bool) or not isinstance(n_scenarios, (int, np.integer)) or n_scenarios < 1:
+        raise ValueError(f"make_eval_suite: n_scenarios={n_scenarios!r} must be a positive integer")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"make_eval_suite: seed={seed!r} must be a non-negative integer")
+    from usv_nav.env import MarineNavEnv  # local import: env.py imports this module
+
+    env = MarineNavEnv(**env_kwargs)
+    suite = []
+    for i in range(int(n_scenarios)):
+        env.reset(seed=int(seed) if i == 0 else None)
+        scenario = env.scenario
+        suite.append(
+            Scenario(
+                start=scenario.start,
+                goal=scenario.goal,
+                initial_heading=scenario.initial_heading,
+                initial_speed=scenario.initial_speed,
+                cores=scenario.cores,
+                obstacles=scenario.obstacles,
+                name=f"eval_{i}",
+                seed=int(seed),
+            )
+        )
+    env.close()
+    return suite
+
+
+# ----------------------------------------------------------------------------------------------------
+# Field readers
+# ----------------------------------------------------------------------------------------------------
+
+
+def _number(value: Any, where: str, positive: bool = False, non_negative: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ScenarioError(f"{where} must be a number, got {value!r}")
+    number = float(value)
+    if not math.isfinite(number):
+        raise ScenarioError(f"{where} must be finite, got {value!r}")
+    if positive and number <= 0.0:
+        raise ScenarioError(f"{where} must be > 0, got {value!r}")
+    if non_negative and number < 0.0:
+        raise ScenarioError(f"{where} must be >= 0, got {value!r}")
+    return number
+
+
+def _point(value: Any, where: str) -> tuple[float, float]:
+    if isinstance(value, (str, bytes)) or not isinstance(value, (Sequence, np.ndarray)) or len(value) != 2:
+        raise ScenarioError(f"{where} must be a pair [x, y], got {value!r}")
+    return (_number(value[0], f"{where}[0]"), _number(value[1], f"{where}[1]"))
+
+
+def _flag(value: Any, where: str) -> bool:
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)) and value in (0, 1):
+        return bool(value)
+    raise ScenarioError(f"{where} must be true/false (or 0/1), got {value!r}")
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
