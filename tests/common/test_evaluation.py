@@ -5,6 +5,9 @@ import json
 import gymnasium as gym
 import numpy as np
 import pytest
+from usv_nav.env import MarineNavEnv
+from usv_nav.planners import APFPlanner, BugPlanner
+from usv_nav.scenario import make_eval_suite
 
 from sb3_driqn.common.evaluation import (
     assign_noise_groups,
@@ -14,9 +17,6 @@ from sb3_driqn.common.evaluation import (
     scenario_seed,
 )
 from sb3_driqn.common.metrics import discounted_return, summarize_episodes
-from usv_nav.env import MarineNavEnv
-from usv_nav.planners import APFPlanner, BugPlanner
-from usv_nav.scenario import make_eval_suite
 
 NOISE = {"conditions": ["gaussian", "poisson"], "level": 0.6}
 
