@@ -68,15 +68,25 @@ def quantile_huber_loss(
         raise ValueError(f"kappa={kappa!r} must be >= 0 (0: plain quantile regression loss)")
     if reduction not in ("mean", "none"):
         raise ValueError(f"reduction={reduction!r}; allowed: 'mean', 'none'")
-    delta = target_quantiles.unsqueeze(1) - current_quantiles.unsqueeze(2)  # (batch, N, N'): target_j - current_i
-    abs_delta = delta.abs()
+    batch_size, n_quantiles = current_quantiles.shape
+    pair_shape = (batch_size, n_quantiles, target_quantiles.shape[1])  # (batch, N, N'): pairs (i, j)
+    current_pairs = current_quantiles.unsqueeze(2).expand(pair_shape)
+    target_pairs = target_quantiles.unsqueeze(1).expand(pair_shape)
     if kappa > 0:
-        huber = th.where(abs_delta <= kappa, 0.5 * delta.pow(2), kappa * (abs_delta - 0.5 * kappa)) / kappa
+        # Huber_kappa(delta_ij) = 0.5 delta^2 if |delta| <= kappa else kappa (|delta| - 0.5 kappa)
+        huber = th.nn.functional.huber_loss(current_pairs, target_pairs, reduction="none", delta=kappa)
+        if kappa != 1.0:
+            huber = huber / kappa
     else:
-        huber = abs_delta
-    quantile_weight = (fractions.unsqueeze(2) - (delta.detach() < 0).to(delta.dtype)).abs()  # (batch, N, 1) vs N'
-    per_sample = (quantile_weight * huber).sum(dim=1).mean(dim=1)  # sum over i, mean over j: (batch,)
-    return per_sample.mean() if reduction == "mean" else per_sample
+        huber = (target_pairs - current_pairs).abs()
+    # |tau_i - 1{delta_ij < 0}|: 1 - tau_i where target_j < current_i, tau_i elsewhere (tau in [0, 1])
+    tau = fractions.unsqueeze(2)  # (batch, N, 1)
+    quantile_weight = th.where(target_pairs.detach() < current_pairs.detach(), 1.0 - tau, tau)
+    loss = quantile_weight * huber
+    if reduction == "mean":
+        # sum over i, mean over j and over the batch
+        return loss.sum() / (batch_size * pair_shape[2])
+    return loss.sum(dim=1).mean(dim=1)  # (batch,)
 
 
 class IQN(OffPolicyAlgorithm):
@@ -315,8 +325,8 @@ class IQN(OffPolicyAlgorithm):
         """
         The IQN loss of one mini-batch: target quantiles (no gradient), current quantiles, quantile Huber loss.
 
-        Random numbers are drawn in a fixed order: the N online fractions, the K fractions that pick the next
-        action, then the N' target fractions (all uniform on [0, 1], from torch's generator).
+        Random numbers: one ``th.rand(batch, N + K + N')`` call (torch's generator) whose columns are, in that
+        order, the N online fractions, the K fractions that pick the next action, and the N' target fractions.
         After the call, ``self._last_current_quantiles`` holds the detached current quantiles (batch, N).
 
         :param replay_data: a mini-batch from the replay buffer (``discounts`` of n-step buffers are used)
@@ -326,29 +336,29 @@ class IQN(OffPolicyAlgorithm):
         if reduction not in ("mean", "none"):
             raise ValueError(f"reduction={reduction!r}; allowed: 'mean', 'none'")
         batch_size = replay_data.rewards.shape[0]
+        n_quantiles, n_policy_quantiles = self.n_quantiles, self.n_policy_quantiles
+        n_target_quantiles = self.n_target_quantiles
         # For n-step replay, discount factor is gamma**n_steps (when no early termination)
         discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
-        current_fractions = th.rand(batch_size, self.n_quantiles, device=self.device)
-        policy_fractions = th.rand(batch_size, self.n_policy_quantiles, device=self.device)
-        target_fractions = th.rand(batch_size, self.n_target_quantiles, device=self.device)
+        fractions = th.rand(batch_size, n_quantiles + n_policy_quantiles + n_target_quantiles, device=self.device)
+        current_fractions = fractions[:, :n_quantiles]
+        next_fractions = fractions[:, n_quantiles:]  # K policy fractions, then N' target fractions
 
         with th.no_grad():
             next_features = self.quantile_net_target.extract_features(
                 replay_data.next_observations, self.quantile_net_target.features_extractor
             )
             # One pass of the target network for both sets of fractions: (batch, K + N', n_actions)
-            next_quantiles = self.quantile_net_target.quantiles_from_features(
-                next_features, th.cat((policy_fractions, target_fractions), dim=1)
-            )
+            next_quantiles = self.quantile_net_target.quantiles_from_features(next_features, next_fractions)
             # a* = argmax_a of the mean over the K fractions
-            next_actions = next_quantiles[:, : self.n_policy_quantiles].mean(dim=1).argmax(dim=1)  # (batch,)
-            next_actions = next_actions.view(batch_size, 1, 1).expand(batch_size, self.n_target_quantiles, 1)
-            next_quantiles = next_quantiles[:, self.n_policy_quantiles :].gather(dim=2, index=next_actions).squeeze(dim=2)
+            next_actions = next_quantiles[:, :n_policy_quantiles].mean(dim=1).argmax(dim=1)  # (batch,)
+            next_actions = next_actions.view(batch_size, 1, 1).expand(batch_size, n_target_quantiles, 1)
+            next_quantiles = next_quantiles[:, n_policy_quantiles:].gather(dim=2, index=next_actions).squeeze(dim=2)
             # TD target, (batch, N'); dones exclude timeouts (handled by the replay buffer)
             target_quantiles = replay_data.rewards + (1 - replay_data.dones) * discounts * next_quantiles
 
         current_quantiles = self.quantile_net(replay_data.observations, current_fractions)  # (batch, N, n_actions)
-        actions = replay_data.actions.long().view(batch_size, 1, 1).expand(batch_size, self.n_quantiles, 1)
+        actions = replay_data.actions.long().view(batch_size, 1, 1).expand(batch_size, n_quantiles, 1)
         current_quantiles = current_quantiles.gather(dim=2, index=actions).squeeze(dim=2)  # (batch, N)
         self._last_current_quantiles = current_quantiles.detach()
 
@@ -360,7 +370,7 @@ class IQN(OffPolicyAlgorithm):
         # Update learning rate according to schedule
         self._update_learning_rate(self.policy.optimizer)
 
-        losses, quantile_means, quantile_stds = [], [], []
+        losses, current_quantiles = [], []
         for _ in range(gradient_steps):
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
             loss = self._compute_quantile_loss(replay_data)
@@ -371,18 +381,18 @@ class IQN(OffPolicyAlgorithm):
                 th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
             self.policy.optimizer.step()
 
-            losses.append(loss.item())
-            quantiles = self._last_current_quantiles
-            quantile_means.append(quantiles.mean().item())
-            quantile_stds.append(quantiles.std(dim=1).mean().item() if quantiles.shape[1] > 1 else 0.0)
+            losses.append(loss.detach())
+            current_quantiles.append(self._last_current_quantiles)
 
         # Increase update counter
         self._n_updates += gradient_steps
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        self.logger.record("train/loss", np.mean(losses))
-        self.logger.record("train/quantile_mean", np.mean(quantile_means))
-        self.logger.record("train/quantile_std", np.mean(quantile_stds))
+        quantiles = th.stack(current_quantiles)  # (gradient_steps, batch, N)
+        self.logger.record("train/loss", th.stack(losses).mean().item())
+        self.logger.record("train/quantile_mean", quantiles.mean().item())
+        # spread: standard deviation over the N fractions, averaged over samples and steps
+        self.logger.record("train/quantile_std", quantiles.std(dim=2).mean().item() if quantiles.shape[2] > 1 else 0.0)
 
     def risk_level(
         self,

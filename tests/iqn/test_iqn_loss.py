@@ -138,9 +138,7 @@ def test_compute_quantile_loss_matches_a_direct_computation(small_model):
 
     # Direct computation, same random numbers in the documented order: N online, K policy, N' target fractions
     th.manual_seed(123)
-    current_fractions = th.rand(6, 5)
-    policy_fractions = th.rand(6, 9)
-    target_fractions = th.rand(6, 7)
+    current_fractions, policy_fractions, target_fractions = th.rand(6, 5 + 9 + 7).split([5, 9, 7], dim=1)
     with th.no_grad():
         next_mean = model.quantile_net_target(data.next_observations, policy_fractions).mean(dim=1)  # (6, 2)
         next_action = next_mean.argmax(dim=1)
