@@ -183,7 +183,4 @@ def test_planners_reproduce_the_recorded_outcomes_of_the_original_simulator(lin2
         ours = (info["outcome"], length, energy)
         if ours != (normalize_outcome(recorded["outcome"]), recorded["length"], recorded["energy"]):
             mismatches.append((name, ours, recorded))
-    # env_26 (APF, 297 steps): our simulator's replay of the golden actions drifts by 1e-6 by step 140 (float
-    # rounding in the flow sum); APF's decision flips at step 185 although it matches every recorded observation.
-    allowed = {"env_26"} if planner_name == "APF" else set()
-    assert {name for name, _, _ in mismatches} <= allowed, mismatches
+    assert mismatches == []
