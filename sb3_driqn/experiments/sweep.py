@@ -52,6 +52,7 @@ __all__ = [
     "unit_state",
     "load_results",
     "remove_run",
+    "ensure_writable_directory",
 ]
 
 BACKENDS = ("local", "ray")
@@ -344,7 +345,7 @@ def run_sweep(
             raise ValueError(f"run_id={unit.run_id!r} appears twice in the sweep; run ids must be unique")
         seen.add(unit.run_id)
     output_dir = Path(output_dir)
-    _ensure_writable_directory(output_dir)
+    ensure_writable_directory(output_dir)
 
     started = time.time()
     outcomes: dict[str, RunOutcome] = {}
@@ -392,13 +393,16 @@ def run_sweep(
     return summary
 
 
-def _ensure_writable_directory(output_dir: Path) -> None:
+def ensure_writable_directory(output_dir: str | os.PathLike) -> Path:
+    """Create ``output_dir`` if needed and check that files can be written there (``ValueError`` otherwise)."""
+    output_dir = Path(output_dir)
     try:
         output_dir.mkdir(parents=True, exist_ok=True)
     except OSError as error:
         raise ValueError(f"output directory {output_dir} cannot be created: {error.strerror or error}") from error
     if not output_dir.is_dir() or not os.access(output_dir, os.W_OK | os.X_OK):
         raise ValueError(f"output directory {output_dir} is not a writable directory; choose another one")
+    return output_dir
 
 
 def _run_on_process_pool(

@@ -1,0 +1,419 @@
+"""The ``sb3-driqn`` command: train, evaluate, reproduce the paper's tables, plot and tabulate results.
+
+::
+
+    sb3-driqn train --algo driqn --env usv_nav/MarineNavNoisy-v0 --level 0.4 --timesteps 200000
+    sb3-driqn evaluate --model runs/train/driqn/model.zip --strategy both
+    sb3-driqn evaluate --planner apf --noise gaussian,poisson --level 0.6
+    sb3-driqn reproduce --table 1 --preset quick --workers 2 --output results/quick
+    sb3-driqn table results/quick --table 1 --format latex
+    sb3-driqn plot results/quick
+
+Every long command shows a progress bar (``--no-progress`` turns them off). Mistakes in the arguments (an
+unknown preset, a missing model file, an output directory that cannot be written...) end with a one-line
+message and exit status 2; ``--debug`` shows the full traceback instead. See ``docs/cli.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+__all__ = ["build_parser", "main", "parse_assignments"]
+
+DEFAULT_ENV_ID = "usv_nav/MarineNavNoisy-v0"
+# --algo names: the algorithms plus DRIQN-W, which is DRIQN with whole-network gradient substitution.
+ALGO_CHOICES = ("dqn", "iqn", "driqn", "driqn-w")
+_DRIQN_W_OVERRIDES = {"substitution": "whole_network"}
+
+
+class CommandError(Exception):
+    """A mistake of the user (bad argument, missing file): reported in one line, exit status 2."""
+
+
+def parse_assignments(items: Sequence[str] | None, what: str) -> dict[str, Any]:
+    """``["level:0.4", "noise:[gaussian, occlusion]"]`` -> ``{"level": 0.4, "noise": ["gaussian", "occlusion"]}``.
+
+    Values are read as YAML (numbers, booleans, lists, mappings; anything else stays a string).
+    """
+    import yaml
+
+    result: dict[str, Any] = {}
+    for item in items or ():
+        key, separator, text = item.partition(":")
+        if not separator or not key:
+            raise CommandError(f"{what} {item!r} must be written key:value (e.g. level:0.4)")
+        try:
+            result[key] = yaml.safe_load(text) if text.strip() else None
+        except yaml.YAMLError as error:
+            raise CommandError(f"{what} {item!r}: the value is not valid YAML ({error})") from error
+    return result
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(float(text))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if value < 1 or value != float(text):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a positive integer")
+    return value
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(float(text))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if value < 0 or value != float(text):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a non-negative integer")
+    return value
+
+
+def _add_env_arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("environment")
+    group.add_argument("--env", default=DEFAULT_ENV_ID, help=f"Gymnasium id (default {DEFAULT_ENV_ID})")
+    group.add_argument("--noise", help="noise conditions of the episode mixture, comma-separated (e.g. gaussian,poisson)")
+    group.add_argument("--level", type=float, help="noise level (variance), e.g. 0.6")
+    group.add_argument("--env-kwargs", nargs="+", metavar="KEY:VALUE", help="more keyword arguments of the environment")
+
+
+def _add_suite_arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("evaluation suite")
+    group.add_argument("--eval-scenarios", type=_positive_int, default=15, help="scenarios in the suite (default 15)")
+    group.add_argument("--suite-seed", type=_non_negative_int, default=None, help="seed of the suite (default: the presets')")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``sb3-driqn`` (also used to document the commands)."""
+    from sb3_driqn.experiments.presets import PRESETS, TABLES
+    from sb3_driqn.experiments.sweep import BACKENDS
+
+    parser = argparse.ArgumentParser(
+        prog="sb3-driqn", description="Train, evaluate and compare IQN, DRIQN, DQN and planners; reproduce the paper."
+    )
+    parser.add_argument("--debug", action="store_true", help="show full tracebacks instead of one-line errors")
+    from sb3_driqn import __version__
+
+    parser.add_argument("--version", action="version", version=f"sb3-driqn {__version__}")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    # -- train --------------------------------------------------------------------------------------------------------
+    train = commands.add_parser("train", help="train DQN, IQN, DRIQN or DRIQN-W on an environment")
+    train.add_argument("--algo", required=True, choices=ALGO_CHOICES, help="algorithm (driqn-w: whole-network substitution)")
+    _add_env_arguments(train)
+    train.add_argument("--seed", type=_non_negative_int, default=0, help="training seed (default 0)")
+    train.add_argument("--timesteps", type=_positive_int, help="training steps (default: the hyperparameter file's)")
+    train.add_argument("--hyperparams-file", type=Path, help="YAML file in rl-zoo format (default: the packaged one)")
+    train.add_argument(
+        "--hyperparams", nargs="+", metavar="KEY:VALUE", help="override hyperparameters, e.g. learning_starts:1000"
+    )
+    train.add_argument("--eval-freq", type=_non_negative_int, default=10_000, help="evaluate every N steps (0: never)")
+    _add_suite_arguments(train)
+    train.add_argument("--strategies", nargs="+", choices=("greedy", "adaptive"), help="strategies to evaluate")
+    train.add_argument("--tensorboard-log", type=Path, help="TensorBoard directory")
+    train.add_argument("--output", type=Path, help="output directory (default runs/train/<algo>-<env>-seed<seed>)")
+    train.add_argument("--threads", type=_positive_int, default=1, help="torch threads (default 1)")
+    train.add_argument("--verbose", type=int, default=0, choices=(0, 1, 2), help="SB3 verbosity (default 0)")
+    train.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    # -- evaluate -----------------------------------------------------------------------------------------------------
+    evaluate = commands.add_parser("evaluate", help="evaluate a saved model or a planner on a scenario suite")
+    source = evaluate.add_mutually_exclusive_group(required=True)
+    source.add_argument("--model", type=Path, help="a model.zip saved by DQN, IQN or DRIQN")
+    source.add_argument("--planner", choices=("apf", "bug"), help="a planner instead of a model")
+    evaluate.add_argument("--algo", choices=("dqn", "iqn", "driqn"), help="expected algorithm (default: read from the file)")
+    _add_env_arguments(evaluate)
+    _add_suite_arguments(evaluate)
+    evaluate.add_argument("--scenario-file", type=Path, help="a JSON file of scenarios (instead of a drawn suite)")
+    evaluate.add_argument(
+        "--strategy",
+        choices=("greedy", "adaptive", "both"),
+        default=None,
+        help="action selection (default: both for IQN/DRIQN, greedy otherwise)",
+    )
+    evaluate.add_argument("--cvar", type=float, help="a fixed CVaR level in (0, 1] (IQN/DRIQN)")
+    evaluate.add_argument("--output", type=Path, help="write the summaries and episodes to this JSON file")
+    evaluate.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    # -- reproduce ----------------------------------------------------------------------------------------------------
+    reproduce = commands.add_parser("reproduce", help="run the paper's tables (resumable sweep), write tables and figures")
+    reproduce.add_argument("--table", type=int, nargs="+", default=[1], choices=sorted(TABLES), help="tables (default 1)")
+    reproduce.add_argument("--preset", default="quick", choices=sorted(PRESETS), help="protocol (default quick)")
+    reproduce.add_argument("--seeds", type=_positive_int, help="number of seeds (default: the preset's)")
+    reproduce.add_argument("--timesteps", type=_positive_int, help="training steps per run (default: the preset's)")
+    reproduce.add_argument("--eval-freq", type=_positive_int, help="evaluation interval (default: the preset's)")
+    reproduce.add_argument("--levels", type=float, nargs="+", help="noise levels instead of the table's")
+    reproduce.add_argument("--methods", nargs="+", help="only these methods (APF BA DQN IQN DRIQN DRIQN-W)")
+    reproduce.add_argument("--workers", type=_positive_int, default=1, help="parallel runs, local backend (default 1)")
+    reproduce.add_argument("--backend", choices=BACKENDS, default="local", help="local process pool or Ray")
+    reproduce.add_argument("--ray-address", help="address of a running Ray cluster (default: start Ray locally)")
+    reproduce.add_argument("--cpus-per-run", type=float, default=1.0, help="CPUs Ray reserves per run (default 1)")
+    reproduce.add_argument("--output", type=Path, help="output directory (default results/<preset>)")
+    reproduce.add_argument("--no-figures", action="store_true", help="skip the figures")
+    reproduce.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    # -- plot / table -------------------------------------------------------------------------------------------------
+    plot = commands.add_parser("plot", help="learning curves and trajectories from a results directory")
+    plot.add_argument("results", type=Path, help="a directory written by `sb3-driqn reproduce` (or its runs/)")
+    plot.add_argument("--output", type=Path, help="figure directory (default <results>/figures)")
+    plot.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    table = commands.add_parser("table", help="the paper-style tables from a results directory")
+    table.add_argument("results", type=Path, help="a directory written by `sb3-driqn reproduce` (or its runs/)")
+    table.add_argument("--table", type=int, nargs="+", default=sorted(TABLES), choices=sorted(TABLES), help="tables")
+    table.add_argument("--format", choices=("markdown", "latex"), default="markdown", help="printed format")
+    table.add_argument("--output", type=Path, help="also write table<N>.md and .tex here")
+    return parser
+
+
+# -- helpers ------------------------------------------------------------------------------------------------------------
+
+
+def _env_kwargs(args: argparse.Namespace) -> dict[str, Any] | None:
+    """Environment keyword arguments from --noise/--level/--env-kwargs (``None`` when none was given)."""
+    kwargs = parse_assignments(args.env_kwargs, "--env-kwargs")
+    if args.noise is not None:
+        kwargs["noise"] = [name.strip() for name in args.noise.split(",") if name.strip()]
+    if args.level is not None:
+        kwargs["level"] = args.level
+    return kwargs or None
+
+
+def _writable_directory(path: Path) -> Path:
+    from sb3_driqn.experiments.sweep import ensure_writable_directory
+
+    try:
+        return ensure_writable_directory(path)
+    except ValueError as error:
+        raise CommandError(str(error)) from error
+
+
+def _results_runs_dir(results: Path) -> Path:
+    if not results.is_dir():
+        raise CommandError(f"results directory {results} does not exist")
+    runs = results / "runs"
+    return runs if runs.is_dir() else results
+
+
+def _metrics_table(summaries: dict[str, dict[str, Any]], name: str) -> str:
+    from sb3_driqn.experiments.tables import results_table
+
+    rows = {}
+    for strategy, summary in summaries.items():
+        label = name if strategy == "none" else f"{name}-{strategy}"
+        rows[label] = {metric: summary.get(metric) for metric in ("SR", "CR", "TR", "FCR", "AT", "AE")}
+    return results_table(rows, improvement=False, show_std=False)
+
+
+def _print(text: str = "") -> None:
+    print(text, flush=True)
+
+
+# -- commands -----------------------------------------------------------------------------------------------------------
+
+
+def _train(args: argparse.Namespace) -> int:
+    from sb3_driqn.experiments.runner import train_and_evaluate
+
+    algo = "driqn" if args.algo == "driqn-w" else args.algo
+    overrides = parse_assignments(args.hyperparams, "--hyperparams")
+    if args.algo == "driqn-w":
+        overrides = {**_DRIQN_W_OVERRIDES, **overrides}
+    env_name = args.env.replace("/", "-")
+    output = args.output or Path("runs") / "train" / f"{args.algo}-{env_name}-seed{args.seed}"
+    _writable_directory(output)
+    if args.tensorboard_log is not None:
+        _writable_directory(args.tensorboard_log)
+    if args.hyperparams_file is not None and not args.hyperparams_file.is_file():
+        raise CommandError(f"hyperparameter file {args.hyperparams_file} does not exist")
+    from sb3_driqn.experiments.presets import get_preset
+
+    suite_seed = args.suite_seed if args.suite_seed is not None else get_preset("paper").eval_suite_seed
+    record = train_and_evaluate(
+        algo,
+        output,
+        env_id=args.env,
+        env_kwargs=_env_kwargs(args),
+        seed=args.seed,
+        total_timesteps=args.timesteps,
+        hyperparams_file=args.hyperparams_file,
+        overrides=overrides,
+        eval_freq=args.eval_freq,
+        n_eval_scenarios=args.eval_scenarios,
+        eval_suite_seed=suite_seed,
+        strategies=args.strategies,
+        tensorboard_log=None if args.tensorboard_log is None else str(args.tensorboard_log),
+        progress_bar=not args.no_progress,
+        num_threads=args.threads,
+        verbose=args.verbose,
+    )
+    from sb3_driqn.common.io import atomic_write_json
+
+    atomic_write_json(output / "train_summary.json", record)
+    _print(_train_summary(args.algo.upper(), record, output))
+    return 0
+
+
+def _train_summary(name: str, record: dict[str, Any], output: Path) -> str:
+    lines = [
+        "",
+        f"== {name} on {record['env_id']} (seed {record['seed']}) ==",
+        f"trained {record['total_timesteps']} steps in {record['train_time_s']:.1f} s "
+        f"({record['steps_per_second']:.0f} steps/s)",
+    ]
+    qp = record.get("qp")
+    if qp:
+        lines.append("QP solver: " + ", ".join(f"{key} {value}" for key, value in qp.items()))
+    if record.get("final"):
+        lines.append("final evaluation on the suite:")
+        lines.append(_metrics_table(record["final"], name))
+    lines.append(f"model: {record['model']}   files: {output}")
+    return "\n".join(lines)
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    import usv_nav
+    from tqdm.auto import tqdm
+
+    from sb3_driqn.common.evaluation import evaluate_navigation
+    from sb3_driqn.experiments.presets import get_preset
+    from sb3_driqn.experiments.runner import load_model, make_env_factory
+
+    if args.output is not None:
+        _writable_directory(args.output.parent if str(args.output.parent) else Path("."))
+    env_factory = make_env_factory(args.env, _env_kwargs(args))
+    if args.planner is not None:
+        from usv_nav.planners import make_planner
+
+        policy, name = make_planner(args.planner), {"apf": "APF", "bug": "BA"}[args.planner]
+    else:
+        try:
+            policy = load_model(args.model, args.algo)
+        except FileNotFoundError as error:
+            raise CommandError(str(error)) from error
+        name = type(policy).__name__
+    supports_cvar = getattr(policy, "supports_cvar", False)
+    if args.strategy in (None, "both"):
+        strategies = ["greedy", "adaptive"] if supports_cvar else ["greedy"]
+    else:
+        strategies = [args.strategy]
+    if not supports_cvar and (strategies != ["greedy"] or args.cvar is not None):
+        raise CommandError(f"{name} has no risk-aware action selection: use --strategy greedy and no --cvar")
+    suite_seed = args.suite_seed if args.suite_seed is not None else get_preset("paper").eval_suite_seed
+    if args.scenario_file is not None:
+        if not args.scenario_file.is_file():
+            raise CommandError(f"scenario file {args.scenario_file} does not exist")
+        scenarios = usv_nav.load_scenarios(args.scenario_file)
+    else:
+        scenarios = usv_nav.make_eval_suite(args.eval_scenarios, seed=suite_seed)
+
+    evaluations = {}
+    for strategy in tqdm(strategies, desc="evaluate", unit="strategy", disable=args.no_progress, file=sys.stderr):
+        evaluations[strategy] = evaluate_navigation(
+            policy, scenarios, strategy=strategy, cvar=args.cvar, seed=suite_seed, n_envs=5, env_factory=env_factory
+        )
+    summaries = {("none" if args.planner else strategy): evaluation.summary for strategy, evaluation in evaluations.items()}
+    _print(f"{name} on {args.env}: {len(scenarios)} scenarios (suite seed {suite_seed})")
+    _print(_metrics_table(summaries, name))
+    if args.output is not None:
+        from sb3_driqn.common.io import atomic_write_json
+
+        atomic_write_json(
+            args.output,
+            {strategy: evaluation.to_dict(include_trajectories=True) for strategy, evaluation in evaluations.items()},
+        )
+        _print(f"written: {args.output}")
+    return 0
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from sb3_driqn.experiments.presets import get_preset
+    from sb3_driqn.experiments.runner import reproduce
+
+    preset = get_preset(args.preset).with_overrides(
+        n_seeds=args.seeds, total_timesteps=args.timesteps, eval_freq=args.eval_freq
+    )
+    output = args.output or Path("results") / preset.name
+    _writable_directory(output)
+    result = reproduce(
+        args.table,
+        preset,
+        output,
+        methods=args.methods,
+        levels=args.levels,
+        backend=args.backend,
+        workers=args.workers,
+        ray_address=args.ray_address,
+        num_cpus_per_run=args.cpus_per_run,
+        progress=not args.no_progress,
+        figures=not args.no_figures,
+    )
+    for number in sorted(result.tables):
+        _print()
+        _print(result.tables[number]["markdown"])
+    _print(result.sweep.format())
+    if result.tables:
+        _print(f"tables: {output / 'tables'}")
+    for figure in result.figures:
+        _print(f"figure: {figure}")
+    return 0 if result.sweep.complete else 1
+
+
+def _plot(args: argparse.Namespace) -> int:
+    from sb3_driqn.experiments.runner import write_figures
+
+    runs = _results_runs_dir(args.results)
+    output = args.output or (args.results / "figures")
+    _writable_directory(output)
+    figures = write_figures(runs, output)
+    if not figures:
+        raise CommandError(f"no finished runs with evaluations under {runs}")
+    for figure in figures:
+        _print(f"figure: {figure}")
+    return 0
+
+
+def _table(args: argparse.Namespace) -> int:
+    from sb3_driqn.experiments.runner import render_tables
+
+    runs = _results_runs_dir(args.results)
+    if args.output is not None:
+        _writable_directory(args.output)
+    texts = render_tables(args.table, runs, args.output)
+    for number in sorted(texts):
+        _print(texts[number][args.format])
+    for number in sorted(set(args.table) - set(texts)):
+        print(f"table {number}: no finished runs under {runs}", file=sys.stderr)
+    return 0
+
+
+_COMMANDS = {"train": _train, "evaluate": _evaluate, "reproduce": _reproduce, "plot": _plot, "table": _table}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``sb3-driqn``; returns the exit status (0 success, 1 runs failed, 2 usage error)."""
+    os.environ.setdefault("MPLBACKEND", "Agg")
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return _COMMANDS[args.command](args)
+    except (CommandError, ValueError, FileNotFoundError) as error:
+        if args.debug:
+            raise
+        message = str(error) if str(error) else type(error).__name__
+        print(f"sb3-driqn {args.command}: error: {message}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(
+            f"sb3-driqn {args.command}: interrupted (finished runs are kept; run the same command to resume)", file=sys.stderr
+        )
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,643 @@
+"""Run the experiments: train one method (or evaluate one planner) and write its files; collect runs into tables.
+
+:func:`train_and_evaluate` is one training run as ``sb3-driqn train`` does it: build the environment and the
+model from the packaged hyperparameter files, train with :class:`~sb3_driqn.common.callbacks.NavigationEvalCallback`
+(an evaluation on the fixed suite every ``eval_freq`` steps, for each strategy), save the model and a final
+evaluation (with trajectories). :func:`execute_run` runs one :class:`~sb3_driqn.experiments.sweep.SweepUnit`
+of :func:`~sb3_driqn.experiments.presets.build_units` in its directory, and is the run function of the
+reproduction sweeps; :func:`collect_table` turns the finished runs into the rows of a paper table, and
+:func:`reproduce` does everything: sweep, tables (markdown and LaTeX), figures.
+
+Files of a run directory (besides the sweep's ``unit.json``, ``status.json``, ``result.json``, ``done``):
+``model.zip`` (trained methods), ``evaluations.*`` (the evaluation history written by the callback),
+``final_evaluation.json`` (per strategy: the summary and every episode with its trajectory).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from sb3_driqn.common.io import atomic_output_path, atomic_write_json, atomic_write_text
+from sb3_driqn.experiments.presets import (
+    METHODS,
+    NoiseSetting,
+    ProtocolPreset,
+    TableSpec,
+    build_units,
+    get_method,
+    get_table,
+)
+from sb3_driqn.experiments.sweep import SweepSummary, SweepUnit, load_results, run_sweep
+
+__all__ = [
+    "TRAINABLE_ALGOS",
+    "PLANNERS",
+    "ReproductionResult",
+    "algorithm_class",
+    "build_model",
+    "collect_table",
+    "detect_algorithm",
+    "evaluate_planner",
+    "execute_run",
+    "load_model",
+    "make_env_factory",
+    "render_tables",
+    "reproduce",
+    "train_and_evaluate",
+]
+
+#: Learning algorithms by ``--algo`` name.
+TRAINABLE_ALGOS = ("dqn", "iqn", "driqn")
+#: Planners by ``--planner`` name.
+PLANNERS = ("apf", "bug")
+METHOD_ORDER = tuple(METHODS)
+MODEL_FILE = "model.zip"
+FINAL_EVALUATION_FILE = "final_evaluation.json"
+
+
+def algorithm_class(algo: str) -> type:
+    """The class of ``algo`` (``"dqn"``, ``"iqn"``, ``"driqn"``)."""
+    if algo == "dqn":
+        from stable_baselines3 import DQN
+
+        return DQN
+    if algo == "iqn":
+        from sb3_driqn.iqn import IQN
+
+        return IQN
+    if algo == "driqn":
+        from sb3_driqn.driqn import DRIQN
+
+        return DRIQN
+    raise ValueError(f"algo={algo!r} is not a learning algorithm; choose one of {list(TRAINABLE_ALGOS)}")
+
+
+def detect_algorithm(path: str | os.PathLike) -> str:
+    """Which of our algorithms saved the model file ``path`` (from the parameters stored in the zip).
+
+    :raises FileNotFoundError: no such file
+    :raises ValueError: not a Stable-Baselines3 model file, or a model of another algorithm
+    """
+    import json
+    import zipfile
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"model file {path} does not exist")
+    try:
+        with zipfile.ZipFile(path) as archive:
+            data = json.loads(archive.read("data"))
+    except (zipfile.BadZipFile, KeyError, ValueError, OSError) as error:
+        raise ValueError(f"{path} is not a Stable-Baselines3 model file (a zip with a 'data' entry): {error}") from error
+    policy_module = str(data.get("policy_class", {}).get("__module__", ""))
+    if "qp_backend" in data or "substitution" in data:
+        return "driqn"
+    if "n_cosines" in data or policy_module.startswith("sb3_driqn.iqn"):
+        return "iqn"
+    if policy_module.startswith("stable_baselines3.dqn"):
+        return "dqn"
+    raise ValueError(
+        f"{path} holds a model of another algorithm (policy {policy_module or 'unknown'}); "
+        f"sb3-driqn loads {list(TRAINABLE_ALGOS)}"
+    )
+
+
+def load_model(path: str | os.PathLike, algo: str | None = None, env: Any = None, device: str = "cpu") -> Any:
+    """Load a saved DQN, IQN or DRIQN model (``algo`` detected from the file when ``None``).
+
+    :raises FileNotFoundError: no such file
+    :raises ValueError: a file that is not a model of these algorithms
+    """
+    detected = detect_algorithm(path)
+    if algo is not None and algo != detected:
+        raise ValueError(f"model file {path} holds a {detected.upper()} model, not {algo.upper()}; use --algo {detected}")
+    return algorithm_class(detected).load(path, env=env, device=device)
+
+
+def make_env_factory(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> Callable[[], Any]:
+    """A function building ``gymnasium.make(env_id, **env_kwargs)`` (``usv_nav`` imported so its ids exist)."""
+    import gymnasium as gym
+    import usv_nav  # noqa: F401
+
+    env_kwargs = dict(env_kwargs or {})
+    if env_id not in gym.registry:
+        import difflib
+
+        close = difflib.get_close_matches(env_id, list(gym.registry), n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        raise ValueError(f"env={env_id!r} is not a registered Gymnasium id{hint}")
+
+    def factory() -> Any:
+        return gym.make(env_id, **env_kwargs)
+
+    return factory
+
+
+def _is_navigation_env(env: Any) -> bool:
+    return isinstance(getattr(env.unwrapped, "observation_channels", None), Mapping)
+
+
+def build_model(
+    algo: str,
+    env: Any,
+    *,
+    env_id: str,
+    hyperparams_file: str | os.PathLike | None = None,
+    overrides: Mapping[str, Any] | None = None,
+    seed: int | None = None,
+    tensorboard_log: str | None = None,
+    verbose: int = 0,
+    device: str = "cpu",
+) -> tuple[Any, dict[str, Any]]:
+    """The model of ``algo`` for ``env`` with the hyperparameters of ``env_id``'s entry (plus ``overrides``).
+
+    :return: the model and the constructor arguments it got (for the record)
+    """
+    from sb3_driqn.hyperparams import load_hyperparams, model_arguments
+
+    entry = load_hyperparams(algo, env_id, hyperparams_file)
+    arguments = model_arguments(entry, overrides)
+    kwargs = {**arguments.kwargs, "seed": seed, "tensorboard_log": tensorboard_log, "verbose": verbose, "device": device}
+    try:
+        model = algorithm_class(algo)(arguments.policy, env, **kwargs)
+    except TypeError as error:  # an unknown hyperparameter name
+        raise ValueError(f"hyperparameters for {algo.upper()} on {env_id} are not accepted: {error}") from error
+    return model, {"policy": arguments.policy, **kwargs}
+
+
+def _summaries(evaluations: Mapping[str, Any]) -> dict[str, Any]:
+    return {strategy: evaluation.summary for strategy, evaluation in evaluations.items()}
+
+
+def _final_evaluation(
+    policy: Any,
+    strategies: Sequence[str],
+    env_factory: Callable[[], Any],
+    n_eval_scenarios: int,
+    eval_suite_seed: int,
+    n_envs: int,
+) -> dict[str, Any]:
+    """Evaluate ``policy`` on the suite for each strategy, keeping trajectories."""
+    import usv_nav
+
+    from sb3_driqn.common.evaluation import evaluate_navigation
+
+    scenarios = usv_nav.make_eval_suite(n_eval_scenarios, seed=eval_suite_seed)
+    return {
+        strategy: evaluate_navigation(
+            policy,
+            scenarios,
+            strategy=strategy,
+            seed=eval_suite_seed,
+            n_envs=n_envs,
+            return_trajectories=True,
+            env_factory=env_factory,
+        )
+        for strategy in strategies
+    }
+
+
+def _write_final_evaluation(run_dir: Path, evaluations: Mapping[str, Any]) -> None:
+    atomic_write_json(
+        run_dir / FINAL_EVALUATION_FILE,
+        {strategy: evaluation.to_dict(include_trajectories=True) for strategy, evaluation in evaluations.items()},
+        indent=None,
+    )
+
+
+def evaluate_planner(
+    planner: str,
+    output_dir: str | os.PathLike,
+    *,
+    env_id: str = "usv_nav/MarineNavNoisy-v0",
+    env_kwargs: Mapping[str, Any] | None = None,
+    n_eval_scenarios: int = 15,
+    eval_suite_seed: int = 20_240_601,
+    n_envs: int = 5,
+) -> dict[str, Any]:
+    """Evaluate the APF or Bug planner on the suite; write ``final_evaluation.json``; return the result record."""
+    from usv_nav.planners import make_planner
+
+    if planner not in PLANNERS:
+        raise ValueError(f"planner={planner!r} is not a planner; choose one of {list(PLANNERS)}")
+    output_dir = Path(output_dir)
+    started = time.time()
+    evaluations = _final_evaluation(
+        make_planner(planner), ["greedy"], make_env_factory(env_id, env_kwargs), n_eval_scenarios, eval_suite_seed, n_envs
+    )
+    _write_final_evaluation(output_dir, evaluations)
+    # planners have no strategy: their summary is stored under "none"
+    return {"final": {"none": evaluations["greedy"].summary}, "wall_time_s": time.time() - started}
+
+
+def _qp_statistics(model: Any) -> dict[str, Any] | None:
+    """DRIQN's QP solver counts, if the model exposes them."""
+    for name in ("qp_statistics", "qp_stats"):
+        value = getattr(model, name, None)
+        if callable(value):
+            value = value()
+        if isinstance(value, Mapping):
+            return dict(value)
+    counts = {name: getattr(model, name) for name in ("qp_fallback_count", "qp_solve_count") if hasattr(model, name)}
+    return counts or None
+
+
+def train_and_evaluate(
+    algo: str,
+    output_dir: str | os.PathLike,
+    *,
+    env_id: str = "usv_nav/MarineNavNoisy-v0",
+    env_kwargs: Mapping[str, Any] | None = None,
+    seed: int = 0,
+    total_timesteps: int | None = None,
+    hyperparams_file: str | os.PathLike | None = None,
+    overrides: Mapping[str, Any] | None = None,
+    eval_freq: int = 10_000,
+    n_eval_scenarios: int = 15,
+    eval_suite_seed: int = 20_240_601,
+    strategies: Sequence[str] | None = None,
+    tensorboard_log: str | None = None,
+    progress_bar: bool = False,
+    num_threads: int | None = 1,
+    eval_n_envs: int = 5,
+    verbose: int = 0,
+) -> dict[str, Any]:
+    """Train one model, evaluating it during training, then save it and evaluate it once more.
+
+    On a navigation environment the evaluations run on the fixed suite (``n_eval_scenarios`` scenarios from
+    ``eval_suite_seed``, with the environment's noise) through
+    :class:`~sb3_driqn.common.callbacks.NavigationEvalCallback`; on other environments (CartPole) no
+    navigation evaluation is made.
+
+    :param algo: ``"dqn"``, ``"iqn"`` or ``"driqn"``
+    :param output_dir: where ``model.zip``, the evaluation history and ``final_evaluation.json`` go
+    :param env_id: the Gymnasium id (its hyperparameter entry is used)
+    :param env_kwargs: keyword arguments of the environment (default: the entry's ``env_kwargs``)
+    :param seed: the training seed
+    :param total_timesteps: training steps (default: the entry's ``n_timesteps``)
+    :param hyperparams_file: another YAML file in the zoo format instead of the packaged one
+    :param overrides: hyperparameters replacing the entry's
+    :param eval_freq: evaluate every this many steps (0: only the final evaluation)
+    :param n_eval_scenarios: size of the evaluation suite
+    :param eval_suite_seed: the suite's seed
+    :param strategies: strategies to evaluate (default: both for IQN/DRIQN, greedy for DQN)
+    :param tensorboard_log: TensorBoard directory (``None``: no TensorBoard)
+    :param progress_bar: show SB3's training progress bar
+    :param num_threads: torch threads (``None``: leave torch's default)
+    :param eval_n_envs: environments stepped side by side during evaluations
+    :param verbose: SB3 verbosity
+    :return: a JSON-ready record: final summaries per strategy, timings, QP statistics (DRIQN)
+    """
+    import torch as th
+    from stable_baselines3.common.monitor import Monitor
+
+    from sb3_driqn.hyperparams import load_hyperparams, model_arguments
+
+    if algo not in TRAINABLE_ALGOS:
+        raise ValueError(f"algo={algo!r} is not a learning algorithm; choose one of {list(TRAINABLE_ALGOS)}")
+    output_dir = Path(output_dir)
+    output_dir.mkdir(parents=True, exist_ok=True)
+    if num_threads is not None:
+        th.set_num_threads(int(num_threads))
+    entry_arguments = model_arguments(load_hyperparams(algo, env_id, hyperparams_file), overrides)
+    env_kwargs = dict(entry_arguments.env_kwargs if env_kwargs is None else env_kwargs)
+    total_timesteps = int(total_timesteps if total_timesteps is not None else entry_arguments.n_timesteps)
+    if total_timesteps < 1:
+        raise ValueError(f"total_timesteps={total_timesteps!r} must be a positive integer")
+    env_factory = make_env_factory(env_id, env_kwargs)
+    env = Monitor(env_factory())
+    model, constructor_arguments = build_model(
+        algo,
+        env,
+        env_id=env_id,
+        hyperparams_file=hyperparams_file,
+        overrides=overrides,
+        seed=seed,
+        tensorboard_log=tensorboard_log,
+        verbose=verbose,
+    )
+    supports_cvar = getattr(model, "supports_cvar", False)
+    strategies = list(strategies or (("greedy", "adaptive") if supports_cvar else ("greedy",)))
+    navigation = _is_navigation_env(env)
+    callback = None
+    if navigation and eval_freq > 0:
+        callback = _navigation_callback(
+            output_dir, env_factory, strategies, eval_freq, n_eval_scenarios, eval_suite_seed, eval_n_envs, verbose
+        )
+
+    started = time.time()
+    model.learn(total_timesteps, callback=callback, progress_bar=progress_bar)
+    train_time = time.time() - started
+    with atomic_output_path(output_dir / MODEL_FILE) as temporary:
+        model.save(temporary)
+
+    record: dict[str, Any] = {
+        "algo": algo,
+        "env_id": env_id,
+        "env_kwargs": env_kwargs,
+        "seed": seed,
+        "total_timesteps": total_timesteps,
+        "train_time_s": train_time,
+        "steps_per_second": total_timesteps / train_time if train_time > 0 else None,
+        "hyperparams": {key: repr(value) for key, value in constructor_arguments.items()},
+        "model": str(output_dir / MODEL_FILE),
+        "qp": _qp_statistics(model),
+    }
+    if navigation:
+        evaluations = _final_evaluation(model, strategies, env_factory, n_eval_scenarios, eval_suite_seed, eval_n_envs)
+        _write_final_evaluation(output_dir, evaluations)
+        record["final"] = _summaries(evaluations)
+    env.close()
+    return record
+
+
+def _navigation_callback(
+    output_dir: Path,
+    env_factory: Callable[[], Any],
+    strategies: Sequence[str],
+    eval_freq: int,
+    n_eval_scenarios: int,
+    eval_suite_seed: int,
+    n_envs: int,
+    verbose: int,
+) -> Any:
+    import usv_nav
+
+    from sb3_driqn.common.callbacks import NavigationEvalCallback
+
+    return NavigationEvalCallback(
+        scenarios=usv_nav.make_eval_suite(n_eval_scenarios, seed=eval_suite_seed),
+        suite_seed=eval_suite_seed,
+        strategies=list(strategies),
+        eval_freq=eval_freq,
+        n_eval_envs=n_envs,
+        log_path=output_dir,
+        best_model_save_path=output_dir,
+        env_factory=env_factory,
+        verbose=verbose,
+    )
+
+
+def execute_run(unit: SweepUnit, run_dir: Path) -> dict[str, Any]:
+    """The run function of reproduction sweeps: one unit of :func:`~sb3_driqn.experiments.presets.build_units`.
+
+    :param unit: the unit (its config says method, noise setting, seed, budget and evaluation protocol)
+    :param run_dir: its directory
+    :return: the record stored as the run's ``result.json``: method, setting, seed and ``final`` (the summary
+        per strategy of the final evaluation; key ``"none"`` for planners)
+    """
+    config = unit.config
+    method = get_method(config["method"])
+    setting = NoiseSetting.from_json(config["setting"])
+    common = {
+        "env_id": setting.env_id,
+        "env_kwargs": setting.env_kwargs,
+        "n_eval_scenarios": int(config["n_eval_scenarios"]),
+        "eval_suite_seed": int(config["eval_suite_seed"]),
+    }
+    if not method.trained:
+        record = evaluate_planner(method.algo, run_dir, **common)
+    else:
+        overrides = {**config.get("hyperparam_overrides", {}), **config.get("algo_kwargs", {})}
+        record = train_and_evaluate(
+            method.algo,
+            run_dir,
+            seed=int(config["seed"]),
+            total_timesteps=int(config["total_timesteps"]),
+            overrides=overrides,
+            eval_freq=int(config["eval_freq"]),
+            strategies=[strategy for strategy in config["strategies"] if strategy is not None],
+            **common,
+        )
+    return {"method": method.name, "setting": setting.to_json(), "seed": int(config["seed"]), **record}
+
+
+def collect_table(spec: TableSpec, results: Mapping[str, Mapping[str, Any]]) -> tuple[dict, list[str] | None, dict]:
+    """The rows of table ``spec`` from finished run records (``run_id -> result.json`` contents).
+
+    :return: ``(rows, levels, counts)``: rows and levels for :func:`sb3_driqn.experiments.tables.results_table`
+        (mean and std over seeds), and the number of seeds behind each (row, level) cell
+    """
+    from sb3_driqn.experiments.tables import rows_from_summaries
+
+    with_levels = len(spec.settings) > 1
+    summaries: dict[str, dict[str | None, list]] = {}
+    counts: dict[str, dict[str | None, int]] = {}
+    for method, strategy in spec.rows:
+        label = spec.row_label(method, strategy)
+        summaries[label] = {}
+        counts[label] = {}
+        for setting in spec.settings:
+            level_key = f"{setting.level:g}" if with_levels else None
+            found = [
+                record["final"][strategy or "none"]
+                for record in results.values()
+                if record.get("method") == method
+                and NoiseSetting.from_json(record["setting"]) == setting
+                and (strategy or "none") in record.get("final", {})
+            ]
+            summaries[label][level_key] = found
+            counts[label][level_key] = len(found)
+    rows_with_data = {label: per_level for label, per_level in summaries.items() if any(per_level.values())}
+    if not rows_with_data:
+        raise ValueError(f"no finished runs for table {spec.number}; run `sb3-driqn reproduce --table {spec.number}` first")
+    # Levels without any run are left out; a row missing some of the other levels keeps undefined cells there.
+    present = [level for level in summaries[next(iter(rows_with_data))] if any(p[level] for p in rows_with_data.values())]
+    rows, _ = rows_from_summaries(
+        {label: {level: found for level, found in per_level.items() if found} for label, per_level in rows_with_data.items()},
+        spec.columns,
+    )
+    if with_levels:
+        for label, cells in rows.items():
+            rows[label] = {column: {level: values.get(level) for level in present} for column, values in cells.items()}
+    levels = present if with_levels else None
+    counts = {label: {level: counts[label][level] for level in present} for label in rows_with_data}
+    return rows, levels, counts
+
+
+def render_tables(
+    numbers: Sequence[int], results_dir: str | os.PathLike, output_dir: str | os.PathLike | None = None
+) -> dict[int, dict[str, str]]:
+    """Render each table from the finished runs of a results directory, and write them to ``output_dir``.
+
+    :param numbers: the tables (1, 2, 3)
+    :param results_dir: the sweep directory (``<reproduce output>/runs``)
+    :param output_dir: where ``table<N>.md`` and ``table<N>.tex`` go (``None``: nothing written)
+    :return: ``{table number: {"markdown": text, "latex": text}}`` for the tables that have finished runs
+    :raises ValueError: when no requested table has any finished run
+    """
+    from sb3_driqn.experiments.tables import results_table
+
+    results = load_results(results_dir)
+    texts: dict[int, dict[str, str]] = {}
+    problems = []
+    for number in numbers:
+        spec = get_table(number)
+        try:
+            rows, levels, counts = collect_table(spec, results)
+        except ValueError as error:
+            problems.append(str(error))
+            continue
+        # the paper has the Improvement row in Table 1 only
+        options = {"columns": spec.columns, "levels": levels, "improvement": spec.number == 1}
+        seeds = sorted({n for per_level in counts.values() for n in per_level.values() if n})
+        caption = f"Table {spec.number}: {spec.title} (mean ± std over seeds; runs per cell: {', '.join(map(str, seeds))})"
+        markdown = f"{caption}\n\n" + results_table(rows, fmt="markdown", **options)
+        latex_caption = caption.replace("±", r"$\pm$")
+        latex = results_table(rows, fmt="latex", caption=latex_caption, label=f"tab:table{number}", **options)
+        texts[number] = {"markdown": markdown, "latex": latex}
+        if output_dir is not None:
+            atomic_write_text(Path(output_dir) / f"table{number}.md", markdown)
+            atomic_write_text(Path(output_dir) / f"table{number}.tex", latex)
+    if not texts:
+        raise ValueError("; ".join(problems))
+    return texts
+
+
+@dataclass
+class ReproductionResult:
+    """What :func:`reproduce` produced.
+
+    :param sweep: the sweep summary (finished, skipped, failed runs)
+    :param tables: per table number, its ``markdown`` and ``latex`` text (tables without finished runs are missing)
+    :param figures: paths of the figures written
+    :param output_dir: the output directory
+    """
+
+    sweep: SweepSummary
+    tables: dict[int, dict[str, str]] = field(default_factory=dict)
+    figures: list[Path] = field(default_factory=list)
+    output_dir: Path = Path(".")
+
+
+def reproduce(
+    tables: Sequence[int],
+    preset: ProtocolPreset,
+    output_dir: str | os.PathLike,
+    *,
+    methods: Sequence[str] | None = None,
+    levels: Sequence[float] | None = None,
+    backend: str = "local",
+    workers: int = 1,
+    ray_address: str | None = None,
+    num_cpus_per_run: float = 1.0,
+    progress: bool = True,
+    figures: bool = True,
+) -> ReproductionResult:
+    """Run (or resume) the sweep of ``tables`` under ``preset``, then write the tables and the figures.
+
+    Layout of ``output_dir``: ``runs/<method>/<setting>/seed_<k>/`` (one directory per run, see
+    :mod:`sb3_driqn.experiments.sweep`), ``runs/sweep.json``, ``tables/table<N>.{md,tex}``,
+    ``figures/*.png``. Re-running the same call skips the finished runs.
+    """
+    output_dir = Path(output_dir)
+    units = build_units(tables, preset, methods=methods, levels=levels)
+    summary = run_sweep(
+        units,
+        execute_run,
+        output_dir / "runs",
+        backend=backend,
+        workers=workers,
+        ray_address=ray_address,
+        num_cpus_per_run=num_cpus_per_run,
+        progress=progress,
+        description=f"reproduce ({preset.name})",
+    )
+    result = ReproductionResult(summary, output_dir=output_dir)
+    try:
+        result.tables = render_tables(tables, output_dir / "runs", output_dir / "tables")
+    except ValueError:
+        result.tables = {}
+    if figures:
+        result.figures = write_figures(output_dir / "runs", output_dir / "figures")
+    return result
+
+
+def _finished_runs(results_dir: Path) -> list[tuple[Path, dict[str, Any], dict[str, Any]]]:
+    """``(run directory, unit config, result)`` of every finished run under ``results_dir``."""
+    import json
+
+    runs = []
+    for marker in sorted(results_dir.rglob("done")):
+        run_dir = marker.parent
+        try:
+            unit = json.loads((run_dir / "unit.json").read_text())
+            result = json.loads((run_dir / "result.json").read_text())
+        except (OSError, ValueError):
+            continue
+        if isinstance(result, dict) and "method" in result and "setting" in result:
+            runs.append((run_dir, unit.get("config", {}), result))
+    return runs
+
+
+def write_figures(
+    results_dir: str | os.PathLike, figures_dir: str | os.PathLike, *, scenario_index: int = 0, progress: bool = False
+) -> list[Path]:
+    """Per noise setting: the learning-curve figure (SR, CR, FCR; mean and std over seeds of the EMA-smoothed
+    curves) of the trained methods, and the trajectories of every method and strategy on one scenario of the
+    suite (seed 0 runs, final evaluation, with the scenario's noise). PNG and PDF, written atomically.
+
+    :param results_dir: the sweep directory (``<reproduce output>/runs``)
+    :param figures_dir: where the figures go
+    :param scenario_index: which scenario of the suite the trajectory figure shows
+    :param progress: show a progress bar over the figures
+    :return: the paths written
+    """
+    import json
+    import sys
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import usv_nav
+    from tqdm.auto import tqdm
+
+    from sb3_driqn.experiments import plots
+
+    results_dir, figures_dir = Path(results_dir), Path(figures_dir)
+    by_setting: dict[NoiseSetting, list[tuple[Path, dict[str, Any], dict[str, Any]]]] = {}
+    for run in _finished_runs(results_dir):
+        by_setting.setdefault(NoiseSetting.from_json(run[2]["setting"]), []).append(run)
+    written: list[Path] = []
+    for setting, runs in tqdm(
+        sorted(by_setting.items(), key=lambda item: item[0].name), desc="figures", disable=not progress, file=sys.stderr
+    ):
+        curves: dict[str, list[Path]] = {}
+        for run_dir, _, result in runs:
+            if (run_dir / "evaluations.npz").is_file():
+                curves.setdefault(result["method"], []).append(run_dir / "evaluations.npz")
+        if curves:
+            figure = plots.plot_learning_curves(curves, title=f"Learning curves, {setting.label}")
+            written += plots.save_figure(figure, figures_dir / f"learning_curves_{setting.name}")
+            plt.close(figure)
+
+        trajectories: dict[str, Any] = {}
+        suite = None
+        for run_dir, config, result in sorted(runs, key=lambda run: list(METHOD_ORDER).index(run[2]["method"])):
+            if int(result.get("seed", 0)) != 0 or not (run_dir / FINAL_EVALUATION_FILE).is_file():
+                continue
+            if suite is None:
+                suite = usv_nav.make_eval_suite(int(config["n_eval_scenarios"]), seed=int(config["eval_suite_seed"]))
+            final = json.loads((run_dir / FINAL_EVALUATION_FILE).read_text())
+            for strategy, evaluation in final.items():
+                episode = evaluation["episodes"][scenario_index]
+                label = result["method"] if strategy == "greedy" and len(final) == 1 else f"{result['method']}-{strategy}"
+                trajectories[label] = episode["trajectory"]
+                trajectories.setdefault("_outcomes", {})[label] = episode["outcome"]
+        outcomes = trajectories.pop("_outcomes", {})
+        if trajectories and suite is not None:
+            figure = plots.plot_trajectories(
+                suite[scenario_index],
+                trajectories,
+                outcomes=outcomes,
+                title=f"Scenario {scenario_index} of the suite, {setting.label}",
+            )
+            written += plots.save_figure(figure, figures_dir / f"trajectories_{setting.name}")
+            plt.close(figure)
+    return written
