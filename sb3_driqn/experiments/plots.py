@@ -1,0 +1,355 @@
+"""Figures of the paper: learning curves (SR, CR, FCR vs steps) and trajectory comparisons on a scenario.
+
+- :func:`plot_learning_curves`: per method and strategy, each seed's curve smoothed by an exponential moving
+  average (:func:`~sb3_driqn.common.metrics.exponential_moving_average`, span 25 evaluations by default), then
+  the mean over seeds with a +-1 standard deviation band; one panel per metric.
+- :func:`plot_trajectories`: the scenario (vortex cores, obstacles, start, goal) with one path per method,
+  each ending in a marker of its outcome; :func:`compare_trajectories` runs the methods first.
+- :func:`save_figure` writes PNG and PDF atomically.
+
+The histories come from :class:`~sb3_driqn.common.callbacks.NavigationEvalCallback` (``evaluations.npz``, read
+with :func:`~sb3_driqn.common.callbacks.load_evaluations`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+
+from sb3_driqn.common.callbacks import EvaluationHistory, load_evaluations
+from sb3_driqn.common.evaluation import NavigationEvaluation, evaluate_navigation
+from sb3_driqn.common.io import atomic_output_path
+from sb3_driqn.common.metrics import METRIC_NAMES, exponential_moving_average
+
+__all__ = [
+    "METRIC_LABELS",
+    "OUTCOME_MARKERS",
+    "compare_trajectories",
+    "learning_curve",
+    "plot_learning_curves",
+    "plot_trajectories",
+    "save_figure",
+]
+
+METRIC_LABELS = {
+    "SR": "Success rate",
+    "CR": "Collision rate",
+    "TR": "Timeout rate",
+    "FCR": "Final cumulative reward",
+    "AT": "Average time (s)",
+    "AE": "Average energy",
+}
+#: Marker at the end of a path: star for success, cross for collision, square for timeout.
+OUTCOME_MARKERS = {"success": "*", "collision": "X", "timeout": "s"}
+
+
+def save_figure(
+    figure: Figure, path: str | os.PathLike, formats: Sequence[str] = ("png", "pdf"), dpi: int = 150
+) -> list[Path]:
+    """Save ``figure`` once per format (``path`` without suffix, or its suffix replaced), each file atomically.
+
+    :return: the paths written
+    """
+    if not formats:
+        raise ValueError("formats is empty: give at least one of 'png', 'pdf', 'svg'")
+    stem = Path(path)
+    if stem.suffix.lstrip(".") in {"png", "pdf", "svg", "jpg"}:
+        stem = stem.with_suffix("")
+    written = []
+    for extension in formats:
+        target = stem.with_name(f"{stem.name}.{extension.lstrip('.')}")
+        with atomic_output_path(target) as temporary:
+            figure.savefig(temporary, format=extension.lstrip("."), dpi=dpi, bbox_inches="tight")
+        written.append(target)
+    return written
+
+
+def _as_history(run: EvaluationHistory | str | os.PathLike) -> EvaluationHistory:
+    if isinstance(run, EvaluationHistory):
+        return run
+    path = Path(run)
+    return load_evaluations(path / "evaluations.npz" if path.is_dir() else path)
+
+
+def learning_curve(
+    runs: Sequence[EvaluationHistory | str | os.PathLike], strategy: str, metric: str, span: float = 25.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Timesteps, mean and std over seeds of one metric's EMA-smoothed curve.
+
+    Runs of different lengths are cut to the shortest (their timesteps must agree up to there).
+
+    :param runs: one history (or ``evaluations.npz`` path, or its folder) per seed
+    :param strategy: the strategy
+    :param metric: the metric
+    :param span: EMA span in evaluations (1: no smoothing)
+    :return: ``(timesteps (T,), mean (T,), std (T,))`` (std with ``ddof=0``; 0 for a single seed)
+    """
+    histories = [_as_history(run) for run in runs]
+    if not histories:
+        raise ValueError("runs is empty: give at least one evaluation history per method")
+    length = min(len(history) for history in histories)
+    if length == 0:
+        raise ValueError("an evaluation history holds no evaluation yet")
+    timesteps = np.asarray(histories[0].timesteps[:length])
+    for history in histories[1:]:
+        if not np.array_equal(np.asarray(history.timesteps[:length]), timesteps):
+            raise ValueError("the runs were evaluated at different timesteps; use the same eval_freq for every seed")
+    curves = np.stack([history.metric(strategy, metric)[:length] for history in histories])
+    smoothed = exponential_moving_average(curves, span=span)
+    with np.errstate(invalid="ignore"), _ignore_empty_slices():
+        mean = np.nanmean(smoothed, axis=0)
+        std = np.nanstd(smoothed, axis=0)
+    return timesteps, mean, std
+
+
+class _ignore_empty_slices:
+    def __enter__(self) -> None:
+        import warnings
+
+        self._catcher = warnings.catch_warnings()
+        self._catcher.__enter__()
+        warnings.filterwarnings("ignore", message="Mean of empty slice")
+        warnings.filterwarnings("ignore", message="Degrees of freedom <= 0")
+
+    def __exit__(self, *exc: Any) -> None:
+        self._catcher.__exit__(*exc)
+
+
+def plot_learning_curves(
+    runs: Mapping[str, Sequence[EvaluationHistory | str | os.PathLike]],
+    metrics: Sequence[str] = ("SR", "CR", "FCR"),
+    strategies: Sequence[str] | None = None,
+    span: float = 25.0,
+    path: str | os.PathLike | None = None,
+    title: str | None = None,
+    colors: Mapping[str, str] | None = None,
+) -> Figure:
+    """The paper's learning-curve figure: one panel per metric, one line (mean over seeds, +-1 std band) per
+    method and strategy.
+
+    :param runs: ``{method: [history or evaluations.npz path per seed]}``
+    :param metrics: the panels
+    :param strategies: which strategies to draw (``None``: every strategy each method was evaluated with)
+    :param span: EMA span in evaluations
+    :param path: if given, save PNG and PDF there (see :func:`save_figure`)
+    :param title: figure title
+    :param colors: optional colour per line label (``"IQN-greedy"``...)
+    """
+    if not runs:
+        raise ValueError("runs is empty: give {method: [evaluation histories, one per seed]}")
+    for metric in metrics:
+        if metric not in METRIC_NAMES:
+            raise ValueError(f"metric={metric!r} is not a summary metric; allowed: {', '.join(METRIC_NAMES)}")
+    loaded = {method: [_as_history(run) for run in method_runs] for method, method_runs in runs.items()}
+    figure, axes = plt.subplots(1, len(metrics), figsize=(4.6 * len(metrics), 3.6), squeeze=False)
+    cycle = plt.rcParams["axes.prop_cycle"].by_key().get("color", ["C0"])
+    line = 0
+    for method, histories in loaded.items():
+        if not histories:
+            raise ValueError(f"method {method!r} has no runs")
+        method_strategies = histories[0].strategies if strategies is None else list(strategies)
+        for strategy in method_strategies:
+            label = f"{method}-{strategy}" if len(histories[0].strategies) > 1 or strategies is not None else method
+            color = (colors or {}).get(label, cycle[line % len(cycle)])
+            line += 1
+            for axis, metric in zip(axes[0], metrics):
+                timesteps, mean, std = learning_curve(histories, strategy, metric, span)
+                axis.plot(timesteps, mean, color=color, linewidth=1.8, label=label)
+                axis.fill_between(timesteps, mean - std, mean + std, color=color, alpha=0.2, linewidth=0)
+    for axis, metric in zip(axes[0], metrics):
+        axis.set_xlabel("Timesteps")
+        axis.set_ylabel(METRIC_LABELS[metric])
+        if metric in ("SR", "CR", "TR"):
+            axis.set_ylim(-0.02, 1.02)
+        axis.grid(alpha=0.3)
+        axis.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
+    axes[0][0].legend(loc="best", fontsize="small")
+    if title:
+        figure.suptitle(title)
+    figure.tight_layout()
+    if path is not None:
+        save_figure(figure, path)
+    return figure
+
+
+def _draw_scenario(axis: Axes, scenario: Any, goal_radius: float, width: float, height: float, flow: bool) -> None:
+    """The scenario (flow field, cores, obstacles, start, goal), drawn by :func:`usv_nav.render.plot_scenario`."""
+    from usv_nav.render import plot_scenario
+
+    plot_scenario(scenario, ax=axis, flow=flow, legend=False, width=width, height=height, goal_radius=goal_radius)
+
+
+def plot_trajectories(
+    scenario: Any,
+    trajectories: Mapping[str, np.ndarray | NavigationEvaluation | Any],
+    outcomes: Mapping[str, str] | None = None,
+    ax: Axes | None = None,
+    path: str | os.PathLike | None = None,
+    title: str | None = None,
+    goal_radius: float = 2.0,
+    width: float = 50.0,
+    height: float = 50.0,
+    colors: Mapping[str, str] | None = None,
+    flow: bool = True,
+) -> Figure:
+    """One scenario with the path of each method (the paper's trajectory figures).
+
+    :param scenario: the scenario (``usv_nav.Scenario``, dict, or original entry)
+    :param trajectories: ``{method: positions (T, 2)}``, or an :class:`EpisodeRecord` with a trajectory, or a
+        one-episode :class:`NavigationEvaluation`
+    :param outcomes: ``{method: outcome}`` for the end markers (taken from records when given those)
+    :param ax: draw into this axis (``None``: a new figure)
+    :param path: if given, save PNG and PDF there
+    :param title: axis title
+    :param goal_radius: radius of the goal circle (m)
+    :param width: map width (m)
+    :param height: map height (m)
+    :param colors: optional colour per method
+    :param flow: draw the flow field (speed background and arrows)
+    """
+    if not trajectories:
+        raise ValueError("trajectories is empty: give {method: positions (T, 2)}")
+    outcomes = dict(outcomes or {})
+    if ax is None:
+        figure, ax = plt.subplots(figsize=(5.5, 5.5))
+    else:
+        figure = ax.figure
+    _draw_scenario(ax, scenario, goal_radius, width, height, flow)
+    cycle = plt.rcParams["axes.prop_cycle"].by_key().get("color", ["C0"])
+    for position, (method, item) in enumerate(trajectories.items()):
+        if isinstance(item, NavigationEvaluation):
+            if len(item.episodes) != 1:
+                raise ValueError(f"{method}: a NavigationEvaluation of {len(item.episodes)} episodes; give one episode")
+            item = item.episodes[0]
+        if hasattr(item, "trajectory"):
+            if item.trajectory is None:
+                raise ValueError(f"{method}: the episode has no trajectory; evaluate with return_trajectories=True")
+            outcomes.setdefault(method, item.outcome)
+            item = item.trajectory
+        points = np.asarray(item, dtype=np.float64)
+        if points.ndim != 2 or points.shape[1] != 2 or len(points) == 0:
+            raise ValueError(f"{method}: trajectory must have shape (T, 2), got {points.shape}")
+        color = (colors or {}).get(method, cycle[position % len(cycle)])
+        outcome = outcomes.get(method)
+        label = method if outcome is None else f"{method} ({outcome})"
+        ax.plot(points[:, 0], points[:, 1], color=color, linewidth=1.8, label=label, zorder=6)
+        if outcome is not None:
+            ax.plot(*points[-1], marker=OUTCOME_MARKERS.get(outcome, "o"), color=color, markersize=10, zorder=7)
+    ax.legend(loc="best", fontsize="small", framealpha=0.85)
+    if title:
+        ax.set_title(title)
+    if path is not None:
+        save_figure(figure, path)
+    return figure
+
+
+def compare_trajectories(
+    policies: Mapping[str, Any],
+    scenario: Any,
+    env_kwargs: Mapping[str, Any] | None = None,
+    noise: Any = None,
+    seed: int = 0,
+    strategies: Mapping[str, str] | None = None,
+    path: str | os.PathLike | None = None,
+    title: str | None = None,
+    ax: Axes | None = None,
+) -> tuple[Figure, dict[str, NavigationEvaluation]]:
+    """Run each policy once on ``scenario`` (same seed and noise for all) and plot the paths.
+
+    :param policies: ``{label: policy}`` (planners, SB3 models, IQN/DRIQN)
+    :param scenario: the scenario
+    :param env_kwargs: environment arguments
+    :param noise: noise options (see :func:`~sb3_driqn.common.evaluation.noise_kwargs`)
+    :param seed: the evaluation seed
+    :param strategies: ``{label: strategy}`` for IQN-family policies (default greedy)
+    :param path: if given, save PNG and PDF there
+    :param title: axis title
+    :param ax: draw into this axis
+    :return: the figure and the evaluations
+    """
+    evaluations = {
+        label: evaluate_navigation(
+            policy,
+            [scenario],
+            env_kwargs=env_kwargs,
+            noise=noise,
+            strategy=(strategies or {}).get(label, "greedy"),
+            seed=seed,
+            return_trajectories=True,
+        )
+        for label, policy in policies.items()
+    }
+    width = float((env_kwargs or {}).get("width", 50.0))
+    height = float((env_kwargs or {}).get("height", 50.0))
+    goal_radius = float((env_kwargs or {}).get("goal_radius", 2.0))
+    figure = plot_trajectories(
+        scenario, evaluations, ax=ax, path=path, title=title, width=width, height=height, goal_radius=goal_radius
+    )
+    return figure, evaluations
+
+
+def _documentation_figure(folder: Path, scenario_index: int = 3) -> list[Path]:
+    """The docs figure: APF and Bug on one scenario of the default suite, without noise and under gaussian noise
+    of variance 0.6."""
+    from usv_nav.planners import APFPlanner, BugPlanner
+    from usv_nav.scenario import make_eval_suite
+
+    scenario = make_eval_suite(15, seed=0)[scenario_index]
+    figure, axes = plt.subplots(1, 2, figsize=(11, 5.5))
+    planners = {"APF": APFPlanner(), "BA": BugPlanner()}
+    compare_trajectories(planners, scenario, seed=0, ax=axes[0], title="no noise")
+    # A one-scenario suite gets noise group 0 of the list: gaussian.
+    compare_trajectories(
+        planners,
+        scenario,
+        noise={"conditions": ["gaussian", "poisson"], "level": 0.6},
+        seed=0,
+        ax=axes[1],
+        title="gaussian noise, variance 0.6 on all 26 values",
+    )
+    figure.tight_layout()
+    return save_figure(figure, folder / "planner_trajectories")
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """``python -m sb3_driqn.experiments.plots``: learning curves from ``evaluations.npz`` files, or the docs figure."""
+    parser = argparse.ArgumentParser(description=main.__doc__)
+    parser.add_argument(
+        "--runs",
+        nargs="*",
+        default=[],
+        metavar="METHOD=PATH[,PATH...]",
+        help="evaluations.npz files (or their folders) per method, one per seed",
+    )
+    parser.add_argument("--metrics", nargs="*", default=["SR", "CR", "FCR"])
+    parser.add_argument("--span", type=float, default=25.0)
+    parser.add_argument("--out", type=Path, required=True, help="output path without suffix (PNG and PDF are written)")
+    parser.add_argument("--docs-figure", action="store_true", help="write the trajectory figure of docs/evaluation.md")
+    arguments = parser.parse_args(argv)
+    if arguments.docs_figure:
+        for written in _documentation_figure(arguments.out):
+            print(written)
+        return
+    runs: dict[str, list[str]] = {}
+    for item in arguments.runs:
+        method, separator, paths = item.partition("=")
+        if not separator or not paths:
+            parser.error(f"--runs entry {item!r} must look like METHOD=PATH[,PATH...]")
+        runs[method] = paths.split(",")
+    if not runs:
+        parser.error("give --runs METHOD=PATH[,PATH...] (or --docs-figure)")
+    figure = plot_learning_curves(runs, metrics=arguments.metrics, span=arguments.span)
+    for written in save_figure(figure, arguments.out):
+        print(written)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,96 @@
+"""Figures: learning curves (EMA, mean +- std over seeds) and trajectory comparisons, saved as PNG and PDF."""
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pytest
+from usv_nav.planners import APFPlanner, BugPlanner
+from usv_nav.scenario import make_eval_suite
+
+from sb3_driqn.common.callbacks import EvaluationHistory
+from sb3_driqn.common.evaluation import NavigationEvaluation
+from sb3_driqn.common.metrics import EpisodeRecord, summarize_episodes
+from sb3_driqn.experiments.plots import compare_trajectories, learning_curve, plot_learning_curves, save_figure
+
+
+@pytest.fixture(autouse=True)
+def close_figures():
+    yield
+    plt.close("all")
+
+
+def fake_evaluation(successes, n=4):
+    episodes = [
+        EpisodeRecord(
+            scenario_id=i,
+            outcome="success" if i < successes else "collision",
+            length=10,
+            discounted_return=float(successes),
+            time=10.0,
+            energy=12.0,
+        )
+        for i in range(n)
+    ]
+    return NavigationEvaluation(episodes=episodes, summary=summarize_episodes(episodes), strategy="greedy")
+
+
+def history_with(success_counts, strategies=("greedy", "adaptive")):
+    history = EvaluationHistory(list(strategies), [str(i) for i in range(4)])
+    for step, successes in enumerate(success_counts, start=1):
+        history.append(step * 1000, {strategy: fake_evaluation(successes) for strategy in strategies})
+    return history
+
+
+def test_learning_curve_is_the_mean_and_std_of_smoothed_seeds():
+    seeds = [history_with([0, 4, 4]), history_with([0, 0, 4, 4])]  # the second run is longer: cut to 3
+    timesteps, mean, std = learning_curve(seeds, "greedy", "SR", span=1)
+    np.testing.assert_array_equal(timesteps, [1000, 2000, 3000])
+    np.testing.assert_allclose(mean, [0.0, 0.5, 1.0])
+    np.testing.assert_allclose(std, [0.0, 0.5, 0.0])
+    _, smoothed, _ = learning_curve(seeds, "greedy", "SR", span=3)
+    assert 0.0 < smoothed[1] < 0.5 and smoothed[2] < 1.0  # the EMA lags behind the jump
+    _, at_mean, _ = learning_curve(seeds, "greedy", "AT", span=1)
+    assert np.isnan(at_mean[0]) and at_mean[1] == 10.0  # AT undefined where no seed succeeded
+
+
+def test_learning_curve_rejects_runs_on_different_timesteps():
+    other = EvaluationHistory(["greedy"], [str(i) for i in range(4)])
+    other.append(500, {"greedy": fake_evaluation(1)})
+    with pytest.raises(ValueError, match="different timesteps"):
+        learning_curve([history_with([1], ("greedy",)), other], "greedy", "SR")
+    with pytest.raises(ValueError, match="runs is empty"):
+        learning_curve([], "greedy", "SR")
+
+
+def test_plot_learning_curves_from_histories_and_files(tmp_path):
+    saved = history_with([0, 1, 2, 3, 4])
+    saved.save(tmp_path / "evaluations.npz")
+    runs = {"IQN": [tmp_path / "evaluations.npz", history_with([0, 0, 1, 2, 4])], "DQN": [history_with([0] * 5, ("greedy",))]}
+    figure = plot_learning_curves(runs, path=tmp_path / "curves", span=2)
+    labels = [line.get_label() for line in figure.axes[0].get_lines()]
+    assert labels == ["IQN-greedy", "IQN-adaptive", "DQN"]
+    assert len(figure.axes) == 3 and figure.axes[2].get_ylabel() == "Final cumulative reward"
+    assert (tmp_path / "curves.png").stat().st_size > 0 and (tmp_path / "curves.pdf").stat().st_size > 0
+    with pytest.raises(ValueError, match="not a summary metric"):
+        plot_learning_curves(runs, metrics=["reward"])
+
+
+def test_trajectory_comparison_runs_each_method_on_the_same_scenario(tmp_path):
+    scenario = make_eval_suite(1, seed=2)[0]
+    figure, evaluations = compare_trajectories(
+        {"APF": APFPlanner(), "BA": BugPlanner()}, scenario, seed=0, path=tmp_path / "trajectories"
+    )
+    assert set(evaluations) == {"APF", "BA"}
+    for evaluation in evaluations.values():
+        episode = evaluation.episodes[0]
+        assert episode.trajectory.shape == (episode.length + 1, 2)
+    labels = [text.get_text() for text in figure.axes[0].get_legend().get_texts()]
+    assert any(label.startswith("APF (") for label in labels) and any(label.startswith("BA (") for label in labels)
+    assert (tmp_path / "trajectories.png").is_file() and (tmp_path / "trajectories.pdf").is_file()
+
+
+def test_save_figure_formats(tmp_path):
+    figure = plt.figure()
+    written = save_figure(figure, tmp_path / "f.png", formats=("svg",))
+    assert written == [tmp_path / "f.svg"] and written[0].read_text().lstrip().startswith("<?xml")
+    with pytest.raises(ValueError, match="formats is empty"):
+        save_figure(figure, tmp_path / "f", formats=())
