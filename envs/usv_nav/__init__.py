@@ -49,3 +49,37 @@ def _register(env_id: str, **kwargs) -> None:
 _register("usv_nav/MarineNav-v0", num_cores=4, num_obstacles=6, min_start_goal_distance=30.0)
 # the original simulator's default: 8 cores, 5 obstacles, 25 m
 _register("usv_nav/MarineNavOriginal-v0", num_cores=8, num_obstacles=5, min_start_goal_distance=25.0)
+
+# observational noise (usv_nav.noise): the condition wrappers, the per-episode mixture and the noisy presets
+from usv_nav.noise import (  # noqa: E402
+    NOISE_CONDITIONS,
+    NOISY_ENV_PRESETS,
+    GaussianNoise,
+    NoiseMixture,
+    NoNoise,
+    ObservationNoise,
+    OcclusionNoise,
+    PoissonNoise,
+    PoissonShotNoise,
+    SaltAndPepperNoise,
+    make_noisy_env,
+    register_noise_condition,
+    register_noisy_envs,
+)
+
+__all__ += [
+    "NOISE_CONDITIONS",
+    "NOISY_ENV_PRESETS",
+    "GaussianNoise",
+    "NoiseMixture",
+    "NoNoise",
+    "ObservationNoise",
+    "OcclusionNoise",
+    "PoissonNoise",
+    "PoissonShotNoise",
+    "SaltAndPepperNoise",
+    "make_noisy_env",
+    "register_noise_condition",
+    "register_noisy_envs",
+]
+register_noisy_envs()
