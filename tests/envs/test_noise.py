@@ -16,6 +16,7 @@ from gymnasium import spaces
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 from scipy import stats
+from usv_nav.env import MarineNavEnv
 from usv_nav.noise import (
     NOISE_CONDITIONS,
     NOISE_SEED_SALT,
@@ -595,17 +596,18 @@ def mixture_configurations(draw):
     return {"conditions": conditions, "level": level, "channels": channels, "weights": weights}
 
 
-@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@pytest.mark.parametrize("make_env", [FakeNavEnv, MarineNavEnv], ids=["fake", "MarineNavEnv"])
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(
     configuration=mixture_configurations(),
     corrupt_empty_beams=st.booleans(),
     seed=st.integers(min_value=0, max_value=2**32),
     actions=st.lists(st.integers(min_value=0, max_value=8), min_size=1, max_size=12),
 )
-def test_fuzz_configurations(configuration, corrupt_empty_beams, seed, actions) -> None:
+def test_fuzz_configurations(make_env, configuration, corrupt_empty_beams, seed, actions) -> None:
     conditions = configuration["conditions"]
     try:
-        env = NoiseMixture(FakeNavEnv(), corrupt_empty_beams=corrupt_empty_beams, **configuration)
+        env = NoiseMixture(make_env(), corrupt_empty_beams=corrupt_empty_beams, **configuration)
     except ValueError as error:
         text = str(error)
         assert any(word in text for word in ("noise condition", "level", "weights", "channel", "occlusion", "salt"))

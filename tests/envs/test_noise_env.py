@@ -3,6 +3,8 @@ the label seen by Stable-Baselines3's vector env on the terminal step, and evalu
 
 from __future__ import annotations
 
+import warnings
+
 import gymnasium
 import numpy as np
 import pytest
@@ -176,3 +178,24 @@ def test_poisson_noise_turns_empty_beams_into_phantoms_on_the_real_env() -> None
     assert empty.any()
     assert np.all(observation[4:][empty] != 0.0)
     assert np.all(np.abs(observation[4:]) <= env.unwrapped.sonar_range)
+
+
+@pytest.mark.parametrize("env_id", ["usv_nav/MarineNavNoisy-v0", "usv_nav/MarineNavNoisy-FourTypes0.5-v0"])
+def test_stable_baselines3_env_checker_accepts_the_noisy_env(env_id: str) -> None:
+    from stable_baselines3.common.env_checker import check_env
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # check_env warns on anything suspicious: make that a failure
+        check_env(gymnasium.make(env_id), warn=True)
+
+
+def test_env_spec_recreates_the_same_noisy_env() -> None:
+    env = gymnasium.make("usv_nav/MarineNavNoisy-v0", noise=["salt_and_pepper", "occlusion"], level=0.3)
+    (wrapper_spec,) = env.spec.additional_wrappers
+    assert wrapper_spec.name == "NoiseMixture" and wrapper_spec.kwargs["level"] == 0.3
+    again = gymnasium.make(env.spec)  # the noise is not applied twice
+    assert again.get_wrapper_attr("condition_names") == ("salt_and_pepper", "occlusion")
+    assert str(again) == str(env)
+    first, _, _ = rollout(env, seed=2, actions=[4] * 10)
+    second, _, _ = rollout(again, seed=2, actions=[4] * 10)
+    np.testing.assert_array_equal(np.asarray(first), np.asarray(second))
