@@ -147,6 +147,9 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--seeds", type=_positive_int, help="number of seeds (default: the preset's)")
     reproduce.add_argument("--timesteps", type=_positive_int, help="training steps per run (default: the preset's)")
     reproduce.add_argument("--eval-freq", type=_positive_int, help="evaluation interval (default: the preset's)")
+    reproduce.add_argument(
+        "--eval-scenarios", type=_positive_int, help="scenarios in the evaluation suite (default: the preset's, 15)"
+    )
     reproduce.add_argument("--levels", type=float, nargs="+", help="noise levels instead of the table's")
     reproduce.add_argument("--methods", nargs="+", help="only these methods (APF BA DQN IQN DRIQN DRIQN-W)")
     reproduce.add_argument("--workers", type=_positive_int, default=1, help="parallel runs, local backend (default 1)")
@@ -336,7 +339,7 @@ def _reproduce(args: argparse.Namespace) -> int:
     from sb3_driqn.experiments.runner import reproduce
 
     preset = get_preset(args.preset).with_overrides(
-        n_seeds=args.seeds, total_timesteps=args.timesteps, eval_freq=args.eval_freq
+        n_seeds=args.seeds, total_timesteps=args.timesteps, eval_freq=args.eval_freq, n_eval_scenarios=args.eval_scenarios
     )
     output = args.output or Path("results") / preset.name
     _writable_directory(output)

@@ -40,6 +40,7 @@ __all__ = [
     "ReproductionResult",
     "algorithm_class",
     "build_model",
+    "check_env_id",
     "collect_table",
     "detect_algorithm",
     "evaluate_planner",
@@ -119,18 +120,25 @@ def load_model(path: str | os.PathLike, algo: str | None = None, env: Any = None
     return algorithm_class(detected).load(path, env=env, device=device)
 
 
-def make_env_factory(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> Callable[[], Any]:
-    """A function building ``gymnasium.make(env_id, **env_kwargs)`` (``usv_nav`` imported so its ids exist)."""
+def check_env_id(env_id: str) -> None:
+    """``ValueError`` (with the closest registered id) when ``env_id`` is not registered (``usv_nav`` ids included)."""
     import gymnasium as gym
     import usv_nav  # noqa: F401
 
-    env_kwargs = dict(env_kwargs or {})
     if env_id not in gym.registry:
         import difflib
 
         close = difflib.get_close_matches(env_id, list(gym.registry), n=1)
         hint = f"; did you mean {close[0]!r}?" if close else ""
         raise ValueError(f"env={env_id!r} is not a registered Gymnasium id{hint}")
+
+
+def make_env_factory(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> Callable[[], Any]:
+    """A function building ``gymnasium.make(env_id, **env_kwargs)`` (``usv_nav`` imported so its ids exist)."""
+    import gymnasium as gym
+
+    check_env_id(env_id)
+    env_kwargs = dict(env_kwargs or {})
 
     def factory() -> Any:
         return gym.make(env_id, **env_kwargs)
@@ -300,6 +308,7 @@ def train_and_evaluate(
 
     if algo not in TRAINABLE_ALGOS:
         raise ValueError(f"algo={algo!r} is not a learning algorithm; choose one of {list(TRAINABLE_ALGOS)}")
+    check_env_id(env_id)
     output_dir = Path(output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
     if num_threads is not None:

@@ -1,0 +1,121 @@
+"""The sb3-driqn command: each subcommand end to end on tiny budgets, and the one-line errors."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from sb3_driqn.cli import main, parse_assignments
+
+TINY = ["learning_starts:100", "buffer_size:2000", "target_update_interval:200"]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def noisy_env_ids():
+    import usv_nav.noise
+
+    usv_nav.noise.register_noisy_envs()  # idempotent; `import usv_nav` is meant to do it
+
+
+@pytest.fixture(scope="module")
+def trained_dqn(tmp_path_factory):
+    output = tmp_path_factory.mktemp("train") / "dqn"
+    arguments = ["train", "--algo", "dqn", "--env", "usv_nav/MarineNavNoisy-v0", "--level", "0.2", "--timesteps", "300"]
+    arguments += ["--hyperparams", *TINY, "--eval-freq", "150", "--eval-scenarios", "2", "--output", str(output)]
+    assert main([*arguments, "--no-progress"]) == 0
+    return output
+
+
+def test_train_writes_the_run(trained_dqn):
+    summary = json.loads((trained_dqn / "train_summary.json").read_text())
+    assert summary["env_kwargs"] == {"level": 0.2} and summary["total_timesteps"] == 300
+    assert (trained_dqn / "model.zip").is_file() and (trained_dqn / "evaluations.npz").is_file()
+    assert set(summary["final"]) == {"greedy"}
+
+
+def test_train_summary_is_printed(tmp_path, capsys):
+    arguments = ["train", "--algo", "iqn", "--env", "usv_nav/MarineNav-v0", "--timesteps", "200", "--eval-freq", "0"]
+    assert main([*arguments, "--eval-scenarios", "2", "--hyperparams", *TINY, "--output", str(tmp_path), "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert "== IQN on usv_nav/MarineNav-v0 (seed 0) ==" in printed and "trained 200 steps" in printed
+    assert "| IQN | Greedy |" in printed and "| IQN | Adaptive |" in printed
+
+
+def test_evaluate_a_model_and_a_planner(trained_dqn, tmp_path, capsys):
+    output = tmp_path / "evaluation.json"
+    common = ["--env", "usv_nav/MarineNavNoisy-v0", "--level", "0.2", "--eval-scenarios", "2", "--no-progress"]
+    assert main(["evaluate", "--model", str(trained_dqn / "model.zip"), *common, "--output", str(output)]) == 0
+    printed = capsys.readouterr().out
+    assert "DQN on usv_nav/MarineNavNoisy-v0: 2 scenarios" in printed and "| DQN | Greedy |" in printed
+    assert len(json.loads(output.read_text())["greedy"]["episodes"]) == 2
+    assert main(["evaluate", "--planner", "bug", *common]) == 0
+    assert "| BA | – |" in capsys.readouterr().out
+    assert main(["evaluate", "--planner", "apf", "--strategy", "adaptive", *common]) == 2
+    assert "has no risk-aware action selection" in capsys.readouterr().err
+
+
+def test_reproduce_then_table_and_plot(tmp_path, capsys):
+    output = tmp_path / "results"
+    arguments = ["reproduce", "--table", "1", "--methods", "APF", "BA", "--levels", "0.4", "--eval-scenarios", "3"]
+    arguments += ["--output", str(output)]
+    assert main([*arguments, "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert "Table 1" in printed and "| APF |" in printed and "| BA |" in printed and "2 finished now" in printed
+    assert (output / "tables/table1.md").is_file() and (output / "figures/trajectories_gaussian+poisson-0.4.png").is_file()
+    # The same command again: nothing is re-run.
+    assert main([*arguments, "--no-progress", "--no-figures"]) == 0
+    assert "0 finished now, 2 already done" in capsys.readouterr().out
+
+    assert main(["table", str(output), "--table", "1", "2", "--format", "latex"]) == 0
+    captured = capsys.readouterr()
+    assert r"\begin{tabular}" in captured.out and "table 2: no finished runs" in captured.err
+    assert main(["plot", str(output), "--output", str(tmp_path / "figures")]) == 0
+    assert (tmp_path / "figures/trajectories_gaussian+poisson-0.4.pdf").is_file()
+
+
+def test_mistakes_give_one_line_errors(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["reproduce", "--preset", "full"])
+    assert exit_info.value.code == 2
+    assert "invalid choice: 'full' (choose from 'paper', 'quick')" in capsys.readouterr().err
+
+    assert main(["evaluate", "--model", str(tmp_path / "missing.zip")]) == 2
+    assert "missing.zip does not exist" in capsys.readouterr().err
+
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    assert main(["reproduce", "--methods", "APF", "--output", str(blocker / "out")]) == 2
+    assert "cannot be created" in capsys.readouterr().err
+    if os.geteuid() != 0:
+        locked = tmp_path / "locked"
+        locked.mkdir(mode=0o500)
+        assert main(["train", "--algo", "dqn", "--output", str(locked)]) == 2
+        assert "not a writable directory" in capsys.readouterr().err
+
+    assert main(["train", "--algo", "iqn", "--env", "usv_nav/MarineNav-v9", "--output", str(tmp_path / "x")]) == 2
+    assert "is not a registered Gymnasium id; did you mean 'usv_nav/MarineNav-v0'?" in capsys.readouterr().err
+    assert main(["train", "--algo", "iqn", "--hyperparams", "learning_starts", "--output", str(tmp_path / "x")]) == 2
+    assert "--hyperparams 'learning_starts' must be written key:value" in capsys.readouterr().err
+    assert main(["reproduce", "--methods", "PPO", "--output", str(tmp_path / "y")]) == 2
+    assert "method='PPO' is not a known method" in capsys.readouterr().err
+    assert main(["table", str(tmp_path / "nothing")]) == 2
+    assert f"results directory {tmp_path / 'nothing'} does not exist" in capsys.readouterr().err
+
+
+def test_assignments_are_read_as_yaml():
+    assert parse_assignments(["level:0.4", "noise:[gaussian, occlusion]", "name:abc", "flag:true"], "x") == {
+        "level": 0.4,
+        "noise": ["gaussian", "occlusion"],
+        "name": "abc",
+        "flag": True,
+    }
+
+
+def test_installed_entry_point_and_module_run():
+    executable = Path(sys.executable).with_name("sb3-driqn")
+    command = [str(executable)] if executable.exists() else [sys.executable, "-m", "sb3_driqn"]
+    result = subprocess.run([*command, "--version"], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0 and result.stdout.startswith("sb3-driqn ")

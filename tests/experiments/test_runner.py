@@ -1,0 +1,131 @@
+"""The run functions: one training run with its files, planner runs, tables and figures from a results directory."""
+
+import dataclasses
+import json
+import zipfile
+
+import numpy as np
+import pytest
+
+from sb3_driqn.common.callbacks import load_evaluations
+from sb3_driqn.experiments.presets import NoiseSetting, build_units, get_preset, get_table
+from sb3_driqn.experiments.runner import (
+    collect_table,
+    detect_algorithm,
+    execute_run,
+    load_model,
+    render_tables,
+    train_and_evaluate,
+    write_figures,
+)
+from sb3_driqn.experiments.sweep import load_results, run_sweep
+
+TINY = {"learning_starts": 100, "buffer_size": 2_000, "target_update_interval": 200}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def noisy_env_ids():
+    import usv_nav.noise
+
+    usv_nav.noise.register_noisy_envs()  # idempotent; `import usv_nav` is meant to do it
+
+
+def tiny_preset(**changes):
+    preset = get_preset("quick").with_overrides(n_seeds=2, total_timesteps=400, eval_freq=200, n_eval_scenarios=3)
+    changes.setdefault("hyperparam_overrides", {algo: dict(TINY) for algo in ("dqn", "iqn", "driqn")})
+    return dataclasses.replace(preset, **changes)
+
+
+def test_training_run_writes_model_history_and_final_evaluation(tmp_path):
+    record = train_and_evaluate(
+        "iqn",
+        tmp_path,
+        env_kwargs={"noise": ["gaussian", "poisson"], "level": 0.4},
+        seed=1,
+        total_timesteps=400,
+        overrides=TINY,
+        eval_freq=200,
+        n_eval_scenarios=3,
+    )
+    assert record["total_timesteps"] == 400 and record["env_kwargs"]["level"] == 0.4
+    assert set(record["final"]) == {"greedy", "adaptive"}
+    assert record["final"]["greedy"]["n_episodes"] == 3
+    history = load_evaluations(tmp_path / "evaluations.npz")
+    assert history.timesteps == [200, 400] and history.strategies == ["greedy", "adaptive"]
+    final = json.loads((tmp_path / "final_evaluation.json").read_text())
+    episode = final["adaptive"]["episodes"][0]
+    assert episode["noise_condition"] in ("gaussian", "poisson") and np.asarray(episode["trajectory"]).shape[1] == 2
+    assert detect_algorithm(tmp_path / "model.zip") == "iqn"
+    model = load_model(tmp_path / "model.zip")
+    assert model.num_timesteps == 400 and model.learning_starts == 100 and model.batch_size == 32
+    with pytest.raises(ValueError, match="holds a IQN model, not DQN; use --algo iqn"):
+        load_model(tmp_path / "model.zip", algo="dqn")
+
+
+def test_model_files_that_are_not_ours_are_refused(tmp_path):
+    from stable_baselines3 import PPO
+
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        detect_algorithm(tmp_path / "missing.zip")
+    truncated = tmp_path / "truncated.zip"
+    truncated.write_bytes(b"PK\x03\x04 only the beginning")
+    with pytest.raises(ValueError, match="is not a Stable-Baselines3 model file"):
+        detect_algorithm(truncated)
+    no_data = tmp_path / "no_data.zip"
+    with zipfile.ZipFile(no_data, "w") as archive:
+        archive.writestr("other", "x")
+    with pytest.raises(ValueError, match="is not a Stable-Baselines3 model file"):
+        load_model(no_data)
+    PPO("MlpPolicy", "CartPole-v1", n_steps=16, batch_size=16).save(tmp_path / "ppo.zip")
+    with pytest.raises(ValueError, match="holds a model of another algorithm"):
+        load_model(tmp_path / "ppo.zip")
+
+
+def test_sweep_of_table_units_gives_tables_and_figures(tmp_path):
+    preset = tiny_preset()
+    units = build_units([1], preset, methods=["APF", "DQN"], levels=[0.6])
+    assert [u.run_id for u in units] == [
+        "APF/gaussian+poisson-0.6/seed_0",
+        "DQN/gaussian+poisson-0.6/seed_0",
+        "DQN/gaussian+poisson-0.6/seed_1",
+    ]
+    summary = run_sweep(units, execute_run, tmp_path / "runs", progress=False)
+    assert summary.complete, summary.format()
+    results = load_results(tmp_path / "runs")
+    dqn = results["DQN/gaussian+poisson-0.6/seed_1"]
+    assert (dqn["method"], dqn["seed"], dqn["total_timesteps"]) == ("DQN", 1, 400)
+    assert set(dqn["final"]) == {"greedy"} and set(results["APF/gaussian+poisson-0.6/seed_0"]["final"]) == {"none"}
+
+    rows, levels, counts = collect_table(get_table(1), results)
+    assert levels == ["0.6"], "levels without any run are left out"
+    assert set(rows) == {"APF", "DQN-greedy"}
+    assert counts == {"APF": {"0.6": 1}, "DQN-greedy": {"0.6": 2}}
+    srs = [results[f"DQN/gaussian+poisson-0.6/seed_{seed}"]["final"]["greedy"]["SR"] for seed in (0, 1)]
+    assert rows["DQN-greedy"]["SR"]["0.6"]["mean"] == pytest.approx(np.mean(srs))
+    assert rows["DQN-greedy"]["SR"]["0.6"]["std"] == pytest.approx(np.std(srs))  # population std over seeds
+
+    texts = render_tables([1, 2], tmp_path / "runs", tmp_path / "tables")
+    assert set(texts) == {1}, "Table 2 has no finished run"
+    assert "| APF |" in texts[1]["markdown"] and "Improvement" not in texts[1]["markdown"]  # no DRIQN row yet
+    assert (tmp_path / "tables/table1.tex").read_text().startswith(r"\begin{table*}")
+    with pytest.raises(ValueError, match="no finished runs for table 3"):
+        render_tables([3], tmp_path / "runs")
+
+    figures = write_figures(tmp_path / "runs", tmp_path / "figures")
+    names = sorted(path.name for path in figures)
+    assert names == [
+        "learning_curves_gaussian+poisson-0.6.pdf",
+        "learning_curves_gaussian+poisson-0.6.png",
+        "trajectories_gaussian+poisson-0.6.pdf",
+        "trajectories_gaussian+poisson-0.6.png",
+    ]
+    assert all(path.stat().st_size > 1000 for path in figures)
+
+
+def test_a_run_with_bad_hyperparameters_fails_alone(tmp_path):
+    preset = tiny_preset(hyperparam_overrides={"dqn": {**TINY, "no_such_argument": 1}})
+    units = build_units([1], preset, methods=["APF", "DQN"], levels=[0.2])[:2]
+    summary = run_sweep(units, execute_run, tmp_path, progress=False)
+    assert [o.status for o in summary.outcomes] == ["done", "failed"]
+    assert "no_such_argument" in summary.failed[0].error
+    assert NoiseSetting.from_json(load_results(tmp_path)["APF/gaussian+poisson-0.2/seed_0"]["setting"]).level == 0.2
