@@ -44,6 +44,8 @@ def check_cvar(cvar: float | np.ndarray) -> np.ndarray:
     :param cvar: one level or an array of levels (one per observation)
     :return: the levels as a float array
     """
+    if isinstance(cvar, (float, int)) and 0.0 < cvar <= 1.0:  # fast path: predict() calls this at every step
+        return np.asarray(cvar, dtype=np.float64)
     levels = np.asarray(cvar, dtype=np.float64)
     if levels.size == 0 or not np.all(np.isfinite(levels)) or np.any(levels <= 0.0) or np.any(levels > 1.0):
         raise ValueError(f"cvar={cvar!r} is not a CVaR level; allowed: values in (0, 1] (1 = risk-neutral)")

@@ -294,7 +294,8 @@ class IQNPolicy(BasePolicy):
         :param cvar: CVaR level in (0, 1]: one value, or one per observation of a batch (1 = risk-neutral)
         :return: the action(s) and the state
         """
-        self.set_training_mode(False)
+        if self.training or self.quantile_net.training:  # switching modes walks every module: only when needed
+            self.set_training_mode(False)
         if isinstance(observation, tuple) and len(observation) == 2 and isinstance(observation[1], dict):
             raise ValueError(
                 "You have passed a tuple to the predict() function instead of a Numpy array or a Dict. "
