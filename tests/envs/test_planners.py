@@ -184,3 +184,20 @@ def test_planners_reproduce_the_recorded_outcomes_of_the_original_simulator(lin2
         if ours != (normalize_outcome(recorded["outcome"]), recorded["length"], recorded["energy"]):
             mismatches.append((name, ours, recorded))
     assert mismatches == []
+
+
+@pytest.mark.parametrize("planner_name", ["APF", "BA"])
+def test_planners_reproduce_the_original_outcomes_on_200_random_scenarios(lin2023, planner_name):
+    """Every outcome, the total steps, average time and energy of the original code on random200_scenarios.json."""
+    from sb3_driqn.common.evaluation import evaluate_navigation
+
+    scenarios = list(json.loads((lin2023 / "random200_scenarios.json").read_text()).values())
+    recorded = json.loads((lin2023 / "summary_random200.json").read_text())[f"{planner_name}|0.0"]
+    planner = APFPlanner() if planner_name == "APF" else BugPlanner()
+    result = evaluate_navigation(planner, scenarios, env_kwargs={"velocity_bound": 100.0})
+    codes = {"success": "r", "collision": "c", "timeout": "t"}
+    assert [codes[episode.outcome] for episode in result.episodes] == recorded["outcomes"]
+    assert sum(episode.length for episode in result.episodes) == recorded["total_steps"]
+    assert result.summary["SR"] == pytest.approx(recorded["success"])
+    assert result.summary["AT"] == pytest.approx(recorded["avg_time"])
+    assert result.summary["AE"] == pytest.approx(recorded["avg_energy"])
