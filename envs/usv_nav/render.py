@@ -113,16 +113,21 @@ def plot_scenario(
             alpha=0.6,
             zorder=0,
         )
+        # arrows show the direction only (the background shows the speed): unit vectors on a coarse grid
         step = max(1, flow_grid // 20)
+        arrow_x, arrow_y = velocity_x[::step, ::step], velocity_y[::step, ::step]
+        length = np.hypot(arrow_x, arrow_y)
+        length = np.where(length > 0.0, length, 1.0)
         ax.quiver(
             grid_x[::step, ::step],
             grid_y[::step, ::step],
-            velocity_x[::step, ::step],
-            velocity_y[::step, ::step],
+            arrow_x / length,
+            arrow_y / length,
             color="steelblue",
-            alpha=0.7,
+            alpha=0.6,
             zorder=1,
-            width=0.002,
+            width=0.0025,
+            scale=45.0,
         )
         colourbar = ax.figure.colorbar(image, ax=ax, fraction=0.046, pad=0.04)
         colourbar.set_label("flow speed (m/s)")
@@ -193,7 +198,8 @@ def plot_scenario(
     if title is not None:
         ax.set_title(title)
     if legend:
-        ax.legend(handles=handles, loc="upper left", fontsize=7, framealpha=0.85)
+        # below the map, so that it hides nothing
+        ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=3, fontsize=8, frameon=False)
     if save_path is not None:
         save_figure(ax.figure, save_path, dpi=dpi)
     return ax
@@ -241,6 +247,7 @@ def save_figure(figure: Figure, path: str | os.PathLike[str], dpi: int = 150) ->
     handle, temporary = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".png", dir=path.parent)
     os.close(handle)
     try:
+        os.chmod(temporary, _default_file_mode())
         figure.savefig(temporary, dpi=dpi, bbox_inches="tight", format="png")
         os.replace(temporary, path)
     except BaseException:
@@ -250,6 +257,13 @@ def save_figure(figure: Figure, path: str | os.PathLike[str], dpi: int = 150) ->
             pass
         raise
     return path
+
+
+def _default_file_mode() -> int:
+    """The mode ``open()`` would give a new file (``mkstemp`` makes it private): 0o666 minus the umask."""
+    umask = os.umask(0o022)
+    os.umask(umask)
+    return 0o666 & ~umask
 
 
 def render_rgb_array(env: MarineNavEnv, size_pixels: int = 600) -> np.ndarray:

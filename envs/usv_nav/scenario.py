@@ -456,6 +456,9 @@ def atomic_write_json(data: Any, path: str | os.PathLike[str], indent: int | Non
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        umask = os.umask(0o022)  # mkstemp makes the file private; give it the mode open() would
+        os.umask(umask)
+        os.chmod(temporary, 0o666 & ~umask)
         with os.fdopen(handle, "w", encoding="utf-8") as file:
             json.dump(data, file, indent=indent, allow_nan=False)
             file.write("\n")

@@ -290,3 +290,21 @@ def test_importing_usv_nav_does_not_import_torch_or_sb3():
 def test_package_exports():
     for name in ("MarineNavEnv", "Scenario", "make_eval_suite", "load_scenarios", "save_scenarios", "plot_scenario"):
         assert hasattr(usv_nav, name), name
+
+
+def test_benchmark_script_writes_its_json(tmp_path):
+    """benchmarks/bench_env.py runs end to end (tiny sizes; the numbers themselves are not asserted)."""
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[2] / "benchmarks" / "bench_env.py"
+    spec = importlib.util.spec_from_file_location("bench_env", script)
+    bench_env = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench_env)
+    output = tmp_path / "bench.json"
+    bench_env.main(["--output", str(output), "--repeats", "2", "--steps", "30", "--resets", "5", "--variant-states", "5"])
+    results = json.loads(output.read_text())
+    assert set(results["steps_per_second"]) == {"raw_env", "gym_make", "raw_env_numpy_variant"}
+    assert results["steps_per_second"]["raw_env"]["median"] > 0 and results["reset_ms"]["median"] > 0
+    assert "load_average_before" in results["conditions"]
