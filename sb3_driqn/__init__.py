@@ -2,6 +2,7 @@
 
 __version__ = "0.1.0"
 
+from sb3_driqn.driqn import DRIQN  # noqa: E402
 from sb3_driqn.iqn import IQN  # noqa: E402
 
-__all__ = ["IQN", "__version__"]
+__all__ = ["DRIQN", "IQN", "__version__"]

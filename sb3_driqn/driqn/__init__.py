@@ -1,0 +1,20 @@
+"""DRIQN: distributionally robust IQN (gradient substitution from the dual QP over noise groups)."""
+
+from sb3_driqn.driqn.driqn import BODY_LOSSES, DRIQN, SUBSTITUTIONS, default_body_learning_rate
+from sb3_driqn.driqn.substitution import (
+    assign_flat_gradient,
+    capture_layer_io,
+    linear_group_gradients,
+    parameter_group_gradients,
+)
+
+__all__ = [
+    "BODY_LOSSES",
+    "DRIQN",
+    "SUBSTITUTIONS",
+    "assign_flat_gradient",
+    "capture_layer_io",
+    "default_body_learning_rate",
+    "linear_group_gradients",
+    "parameter_group_gradients",
+]

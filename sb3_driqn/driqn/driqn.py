@@ -1,0 +1,375 @@
+"""DRIQN: IQN whose output layer follows the distributionally robust direction over noise groups.
+
+The replay buffer is partitioned by noise group (:class:`~sb3_driqn.common.buffers.GroupedReplayBuffer`). At
+every gradient step DRIQN samples one mini-batch per non-empty group, computes the IQN loss f_j of each group
+and the gradients G (J x d) of those losses with respect to the output layer's parameters, solves the dual
+quadratic program ``min_{lambda in simplex} 1/2 eta lambda^T G G^T lambda - lambda^T f``
+(:mod:`sb3_driqn.common.qp`), and substitutes ``eta * G^T lambda`` for the output layer's gradient. The other
+layers follow the gradient of ``sum_j lambda_j f_j`` (or of the plain mean loss), times a shrink factor, with
+their own learning-rate schedule. ``substitution="whole_network"`` (DRIQN-W) takes G over all parameters.
+The specification is ``METHOD.md`` section 4.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, Schedule
+from stable_baselines3.common.utils import FloatSchedule, LinearSchedule
+from torch import nn
+
+from sb3_driqn.common.buffers import GroupedReplayBuffer
+from sb3_driqn.common.qp import QP_BACKENDS, SimplexQPResult, SimplexQPSolver
+from sb3_driqn.driqn.substitution import (
+    assign_flat_gradient,
+    capture_layer_io,
+    linear_group_gradients,
+    parameter_group_gradients,
+)
+from sb3_driqn.iqn import IQN
+from sb3_driqn.iqn.policies import IQNPolicy
+
+__all__ = ["DRIQN", "SUBSTITUTIONS", "BODY_LOSSES", "default_body_learning_rate"]
+
+SelfDRIQN = TypeVar("SelfDRIQN", bound="DRIQN")
+
+SUBSTITUTIONS = ("output_layer", "whole_network")
+BODY_LOSSES = ("weighted", "mean")
+#: ``body_learning_rate`` value that makes the body follow the output layer's ``learning_rate`` schedule.
+SAME_AS_LEARNING_RATE = "learning_rate"
+
+
+def default_body_learning_rate() -> LinearSchedule:
+    """The paper's schedule for the layers below the output layer: linear from 1e-4 to 1e-6 over training."""
+    return LinearSchedule(1e-4, 1e-6, 1.0)
+
+
+class DRIQN(IQN):
+    """
+    Distributionally robust IQN (DRIQN): IQN with gradient substitution from the dual QP over noise groups.
+
+    Takes every argument of :class:`~sb3_driqn.iqn.IQN` (same meaning, same defaults) plus the ones below.
+    ``batch_size`` is the size of EACH group's mini-batch unless ``group_batch_size`` is given.
+
+    :param policy: The policy model to use (MlpPolicy, NavigationPolicy, ...); it must expose ``output_layer``
+        (an ``nn.Linear``), as :class:`~sb3_driqn.iqn.policies.IQNPolicy` does
+    :param env: The environment to learn from; its ``info[group_key]`` labels each step's noise group
+    :param group_key: the ``info`` key of the noise-group id (``usv_nav.noise.NoiseMixture`` sets ``"noise_group"``)
+    :param n_groups: number of groups J if known (ids ``0..J-1``; others raise); ``None`` grows on first sight
+    :param group_batch_size: transitions sampled from each non-empty group per gradient step (``None``: ``batch_size``)
+    :param qp_backend: solver of the dual QP: ``"cvxpy"`` (cvxpy + Clarabel, default), ``"clarabel"`` (Clarabel's
+        own API, about 10x faster per solve) or ``"exact"`` (closed form / active set, fastest)
+    :param qp_eta: the step scale eta of the dual QP (> 0; 1 in the paper); the output layer's gradient is
+        ``eta * G^T lambda``
+    :param substitution: ``"output_layer"`` (DRIQN: G over the output layer) or ``"whole_network"`` (DRIQN-W: G
+        over every parameter of the online network)
+    :param body_loss: gradient of the layers below the output layer: ``"weighted"`` (of ``sum_j lambda_j f_j``)
+        or ``"mean"`` (of the plain mean loss over all sampled transitions); unused with ``"whole_network"``
+    :param body_grad_scale: shrink factor (>= 0) applied to the body's gradient; unused with ``"whole_network"``
+    :param body_learning_rate: learning rate of every parameter outside the output layer: a float, a schedule
+        of the progress remaining (1 -> 0), ``"learning_rate"`` (the same schedule as ``learning_rate``), or
+        ``None`` for the paper's linear decay from 1e-4 to 1e-6 over training
+    :param learning_rate: learning rate of the output layer (float or schedule)
+    :param replay_buffer_class: a :class:`~sb3_driqn.common.buffers.GroupedReplayBuffer` (sub)class; ``None``
+        uses GroupedReplayBuffer
+    :param replay_buffer_kwargs: keyword arguments of the buffer; ``group_key`` and ``n_groups`` default to
+        the arguments above
+    :param kwargs: see :class:`~sb3_driqn.iqn.IQN` (``buffer_size``, ``learning_starts``, ``batch_size``, ``tau``,
+        ``gamma``, ``train_freq``, ``gradient_steps``, ``n_quantiles``, ``n_target_quantiles``,
+        ``n_policy_quantiles``, ``n_cosines``, ``huber_kappa``, ``strategy``, ``cvar``, ``target_update_interval``,
+        ``exploration_*``, ``max_grad_norm``, ``policy_kwargs``, ``seed``, ``device``, ...)
+    """
+
+    policy_aliases: ClassVar = IQN.policy_aliases
+    policy: IQNPolicy
+    replay_buffer: GroupedReplayBuffer
+
+    def __init__(
+        self,
+        policy: str | type[IQNPolicy],
+        env: GymEnv | str,
+        learning_rate: float | Schedule = 1e-4,
+        *,
+        group_key: str = "noise_group",
+        n_groups: int | None = None,
+        group_batch_size: int | None = None,
+        qp_backend: str = "cvxpy",
+        qp_eta: float = 1.0,
+        substitution: str = "output_layer",
+        body_loss: str = "weighted",
+        body_grad_scale: float = 1.0,
+        body_learning_rate: float | Schedule | str | None = None,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        n_steps: int = 1,
+        _init_setup_model: bool = True,
+        **kwargs: Any,
+    ):
+        if not isinstance(group_key, str) or not group_key:
+            raise ValueError(f"group_key={group_key!r} must be a non-empty string (an info key)")
+        if n_groups is not None and not (isinstance(n_groups, int | np.integer) and n_groups >= 1):
+            raise ValueError(f"n_groups={n_groups!r} must be None (grow on first sight) or a positive integer")
+        if group_batch_size is not None and not (isinstance(group_batch_size, int | np.integer) and group_batch_size >= 1):
+            raise ValueError(f"group_batch_size={group_batch_size!r} must be None (use batch_size) or a positive integer")
+        if qp_backend not in QP_BACKENDS:
+            raise ValueError(f"qp_backend={qp_backend!r} is not supported; choose one of {QP_BACKENDS}")
+        if not (isinstance(qp_eta, int | float) and np.isfinite(qp_eta) and qp_eta > 0):
+            raise ValueError(f"qp_eta={qp_eta!r} must be a finite number > 0")
+        if substitution not in SUBSTITUTIONS:
+            raise ValueError(f"substitution={substitution!r} is not supported; choose one of {SUBSTITUTIONS}")
+        if body_loss not in BODY_LOSSES:
+            raise ValueError(f"body_loss={body_loss!r} is not supported; choose one of {BODY_LOSSES}")
+        if not (isinstance(body_grad_scale, int | float) and np.isfinite(body_grad_scale) and body_grad_scale >= 0):
+            raise ValueError(f"body_grad_scale={body_grad_scale!r} must be a finite number >= 0")
+        if isinstance(body_learning_rate, str) and body_learning_rate != SAME_AS_LEARNING_RATE:
+            raise ValueError(
+                f"body_learning_rate={body_learning_rate!r}: use a float, a schedule, None (linear 1e-4 -> 1e-6) "
+                f"or {SAME_AS_LEARNING_RATE!r}"
+            )
+        if (
+            body_learning_rate is not None
+            and not isinstance(body_learning_rate, str | int | float)
+            and not callable(body_learning_rate)
+        ):
+            raise ValueError(f"body_learning_rate={body_learning_rate!r} must be a float, a schedule, a string or None")
+        if n_steps != 1:
+            raise ValueError(
+                f"n_steps={n_steps!r}: DRIQN samples per-group one-step transitions; n-step returns are not supported"
+            )
+        if replay_buffer_class is not None and not (
+            isinstance(replay_buffer_class, type) and issubclass(replay_buffer_class, GroupedReplayBuffer)
+        ):
+            raise ValueError(
+                f"replay_buffer_class={replay_buffer_class!r} must be GroupedReplayBuffer or a subclass "
+                "(DRIQN samples per group)"
+            )
+        replay_buffer_kwargs = dict(replay_buffer_kwargs or {})
+        replay_buffer_kwargs.setdefault("group_key", group_key)
+        replay_buffer_kwargs.setdefault("n_groups", n_groups)
+
+        self.group_key = group_key
+        self.n_groups = None if n_groups is None else int(n_groups)
+        self.group_batch_size = None if group_batch_size is None else int(group_batch_size)
+        self.qp_backend = qp_backend
+        self.qp_eta = float(qp_eta)
+        self.substitution = substitution
+        self.body_loss = body_loss
+        self.body_grad_scale = float(body_grad_scale)
+        self.body_learning_rate = body_learning_rate
+        #: Gradient steps whose QP answer came from a fallback (kept across save/load).
+        self.n_qp_fallbacks = 0
+        super().__init__(
+            policy,
+            env,
+            learning_rate=learning_rate,
+            replay_buffer_class=replay_buffer_class or GroupedReplayBuffer,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            n_steps=n_steps,
+            _init_setup_model=False,
+            **kwargs,
+        )
+        if _init_setup_model:
+            self._setup_model()
+
+    # ------------------------------------------------------------------------------------------------------------------
+    # Setup
+    # ------------------------------------------------------------------------------------------------------------------
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        if not isinstance(self.replay_buffer, GroupedReplayBuffer):
+            raise ValueError(f"DRIQN needs a GroupedReplayBuffer; got {type(self.replay_buffer).__name__}")
+        output_layer = getattr(self.policy, "output_layer", None)
+        if not isinstance(output_layer, nn.Linear):
+            raise ValueError(
+                f"the policy {type(self.policy).__name__} must expose `output_layer` (an nn.Linear) for the gradient "
+                f"substitution; got {type(output_layer).__name__}"
+            )
+        if self.body_learning_rate is None:
+            self.body_lr_schedule = FloatSchedule(default_body_learning_rate())
+        elif self.body_learning_rate == SAME_AS_LEARNING_RATE:
+            self.body_lr_schedule = self.lr_schedule
+        else:
+            self.body_lr_schedule = FloatSchedule(self.body_learning_rate)
+        self._build_optimizer()
+        self.qp_solver = SimplexQPSolver(self.qp_backend, eta=self.qp_eta)
+
+    def _output_parameters(self) -> list[nn.Parameter]:
+        return list(self.policy.output_layer.parameters())
+
+    def _body_parameters(self) -> list[nn.Parameter]:
+        output_ids = {id(parameter) for parameter in self._output_parameters()}
+        return [parameter for parameter in self.quantile_net.parameters() if id(parameter) not in output_ids]
+
+    def _build_optimizer(self) -> None:
+        """One optimizer with two parameter groups: ``"body"`` and ``"output_layer"`` (their own learning rates)."""
+        output_parameters = self._output_parameters()
+        network_ids = {id(parameter) for parameter in self.quantile_net.parameters()}
+        if not all(id(parameter) in network_ids for parameter in output_parameters):
+            raise ValueError("policy.output_layer must be a layer of policy.quantile_net (the online network)")
+        self.policy.optimizer = self.policy.optimizer_class(  # type: ignore[call-arg]
+            [
+                {"params": self._body_parameters(), "lr": self.body_lr_schedule(1.0), "name": "body"},
+                {"params": output_parameters, "lr": self.lr_schedule(1.0), "name": "output_layer"},
+            ],
+            lr=self.lr_schedule(1.0),
+            **self.policy.optimizer_kwargs,
+        )
+
+    def _update_learning_rate(self, optimizers: list[th.optim.Optimizer] | th.optim.Optimizer) -> None:
+        learning_rate = self.lr_schedule(self._current_progress_remaining)
+        body_learning_rate = self.body_lr_schedule(self._current_progress_remaining)
+        self.logger.record("train/learning_rate", learning_rate)
+        self.logger.record("train/body_learning_rate", body_learning_rate)
+        for optimizer in optimizers if isinstance(optimizers, list) else [optimizers]:
+            for param_group in optimizer.param_groups:
+                param_group["lr"] = body_learning_rate if param_group.get("name") == "body" else learning_rate
+
+    # ------------------------------------------------------------------------------------------------------------------
+    # Training
+    # ------------------------------------------------------------------------------------------------------------------
+
+    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+        group_batch_size = self.group_batch_size or batch_size
+
+        losses, dro_losses, quantile_means, quantile_stds, solve_times = [], [], [], [], []
+        weights_by_group: dict[int, list[float]] = defaultdict(list)
+        losses_by_group: dict[int, list[float]] = defaultdict(list)
+        status = ""
+        for _ in range(gradient_steps):
+            group_ids, group_losses, loss, result = self._gradient_step(group_batch_size)
+            status = result.status
+            solve_times.append(result.solve_time)
+            if result.fallback:
+                self.n_qp_fallbacks += 1
+            if result.status == "no_valid_groups":
+                continue
+            losses.append(loss)
+            dro_losses.append(float(result.weights @ np.nan_to_num(group_losses)))
+            for group, weight, group_loss in zip(group_ids, result.weights, group_losses):
+                weights_by_group[group].append(float(weight))
+                losses_by_group[group].append(float(group_loss))
+            quantiles = self._last_current_quantiles
+            quantile_means.append(quantiles.mean().item())
+            quantile_stds.append(quantiles.std(dim=1).mean().item() if quantiles.shape[1] > 1 else 0.0)
+
+        self._n_updates += gradient_steps
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        if losses:
+            self.logger.record("train/loss", np.mean(losses))
+            self.logger.record("train/dro_loss", np.mean(dro_losses))
+            self.logger.record("train/quantile_mean", np.mean(quantile_means))
+            self.logger.record("train/quantile_std", np.mean(quantile_stds))
+        for group in sorted(weights_by_group):
+            # averaged over all gradient steps since the last dump
+            self.logger.record_mean(f"train/lambda_{group}", float(np.mean(weights_by_group[group])))
+            self.logger.record_mean(f"train/group_loss_{group}", float(np.mean(losses_by_group[group])))
+        for group, count in enumerate(self.replay_buffer.group_counts()):
+            self.logger.record(f"train/group_count_{group}", int(count))
+        self.logger.record_mean("train/qp_solve_time_ms", 1e3 * float(np.mean(solve_times)))
+        self.logger.record("train/qp_fallbacks", self.n_qp_fallbacks)
+        self.logger.record("train/qp_status", status, exclude="tensorboard")
+
+    def _sample_groups(self, group_batch_size: int) -> tuple[list[int], list[int], ReplayBufferSamples]:
+        """One mini-batch per non-empty group, concatenated in increasing group id."""
+        batches = self.replay_buffer.sample_groups(group_batch_size, env=self._vec_normalize_env)
+        group_ids = list(batches)
+        sizes = [batch.rewards.shape[0] for batch in batches.values()]
+        if len(batches) == 1:
+            return group_ids, sizes, next(iter(batches.values()))
+        fields = zip(*batches.values())
+        return group_ids, sizes, ReplayBufferSamples(*[None if parts[0] is None else th.cat(parts) for parts in fields])
+
+    def _gradient_step(self, group_batch_size: int) -> tuple[list[int], np.ndarray, float, SimplexQPResult]:
+        """Sample, per-group losses and gradients, QP, gradient substitution, optimizer step."""
+        group_ids, sizes, replay_data = self._sample_groups(group_batch_size)
+        output_layer = self.policy.output_layer
+        with capture_layer_io(output_layer) as record:
+            per_sample_loss = self._compute_quantile_loss(replay_data, reduction="none")  # (batch,)
+        group_losses = th.stack([chunk.mean() for chunk in th.split(per_sample_loss, sizes)])  # (J,)
+
+        if self.substitution == "output_layer":
+            layer_input, layer_output = record.single()  # (batch, N, hidden), (batch, N, n_actions)
+            # A sample's loss depends only on its own outputs: one backward to z gives every group's dz.
+            (output_gradient,) = th.autograd.grad(group_losses.sum(), layer_output, retain_graph=True)
+            gradients = linear_group_gradients(output_layer, layer_input, output_gradient, sizes)  # (J, d)
+        else:
+            gradients = parameter_group_gradients(group_losses, list(self.quantile_net.parameters()))  # (J, D)
+        group_losses_value = group_losses.detach().cpu().numpy().astype(np.float64)
+        result = self.qp_solver.solve(gradients, group_losses_value)
+
+        self.policy.optimizer.zero_grad()
+        if result.status == "no_valid_groups":
+            return group_ids, group_losses_value, float("nan"), result
+        if self.substitution == "output_layer":
+            self._substitute_output_layer(sizes, result, layer_output, output_gradient)
+        else:
+            assign_flat_gradient(self.quantile_net.parameters(), -result.direction)  # eta * G^T lambda
+        if self.max_grad_norm is not None:
+            th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+        self.policy.optimizer.step()
+        valid = np.isfinite(group_losses_value)
+        loss = float(np.average(group_losses_value[valid], weights=np.asarray(sizes)[valid]))
+        return group_ids, group_losses_value, loss, result
+
+    def _substitute_output_layer(
+        self, sizes: list[int], result: SimplexQPResult, layer_output: th.Tensor, output_gradient: th.Tensor
+    ) -> None:
+        """Body: backward of the lambda-weighted (or mean) loss from z, shrunk; output layer: eta * G^T lambda."""
+        used = th.as_tensor(result.weights > 0, device=output_gradient.device)
+        if self.body_loss == "weighted":
+            body_weights = th.as_tensor(result.weights, dtype=output_gradient.dtype, device=output_gradient.device)
+        else:  # the mean over all sampled transitions of the usable groups
+            used = th.as_tensor(result.active, device=output_gradient.device)
+            counts = th.as_tensor(sizes, dtype=output_gradient.dtype, device=output_gradient.device)
+            counts = th.where(used, counts, th.zeros_like(counts))
+            body_weights = counts / counts.sum()
+        repeats = th.as_tensor(sizes, device=output_gradient.device)
+        row_shape = (-1,) + (1,) * (output_gradient.ndim - 1)
+        row_weights = th.repeat_interleave(body_weights, repeats).view(row_shape)
+        upstream = output_gradient * row_weights
+        if not bool(used.all()):  # rows of dropped groups may hold NaN; 0 * NaN would spread it
+            upstream = th.where(th.repeat_interleave(used, repeats).view(row_shape), upstream, th.zeros_like(upstream))
+        layer_output.backward(upstream)
+        if self.body_grad_scale != 1.0:
+            for parameter in self._body_parameters():
+                if parameter.grad is not None:
+                    parameter.grad.mul_(self.body_grad_scale)
+        if len(sizes) > 1:
+            assign_flat_gradient(self._output_parameters(), -result.direction)  # eta * G^T lambda
+        elif self.qp_eta != 1.0:
+            # One group: lambda = 1 and G^T lambda is exactly the gradient the backward pass just wrote
+            for parameter in self._output_parameters():
+                parameter.grad.mul_(self.qp_eta)
+
+    # ------------------------------------------------------------------------------------------------------------------
+    # SB3 plumbing
+    # ------------------------------------------------------------------------------------------------------------------
+
+    def learn(
+        self: SelfDRIQN,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "DRIQN",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfDRIQN:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def _excluded_save_params(self) -> list[str]:
+        # rebuilt by _setup_model from the saved arguments
+        return [*super()._excluded_save_params(), "qp_solver", "body_lr_schedule"]
