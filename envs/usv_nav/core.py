@@ -469,8 +469,10 @@ def core_placement_ok(
     placed core: same spin: distance >= gamma_i / (2 pi v_rel_max) + gamma_j / (2 pi v_rel_max) (their
     currents run against each other between them); opposite spin: the stronger core's speed at the
     weaker core's edge, gamma_large / (2 pi (distance - 2 r)), at most ``opposite_spin_speed_ratio``
-    times the weaker core's own edge speed gamma_small / (2 pi r). Overlapping opposite-spin cores
-    (distance <= 2 r) are rejected (the original accepts them through a negative speed).
+    times the weaker core's own edge speed gamma_small / (2 pi r). As in the original (and the rule as
+    written), overlapping opposite-spin cores (distance < 2 r) pass: the left side is then negative. It
+    happens in 0.5 % of 4-core and 2.5 % of 8-core scenarios; we keep it so that the scenario distribution
+    is the original's. At distance exactly 2 r the speed is unbounded and the core is rejected.
     """
     core_x, core_y, clockwise, gamma = candidate
     if core_x - core_radius < 0.0 or core_x + core_radius > width:
@@ -489,7 +491,7 @@ def core_placement_ok(
                 return False
         else:
             gap = separation - 2.0 * core_radius
-            if gap <= 0.0:
+            if gap == 0.0:
                 return False
             gamma_large = max(other_gamma, gamma)
             gamma_small = min(other_gamma, gamma)

@@ -69,9 +69,11 @@ class MarineNavEnv(gym.Env):
     | 2, 3 | goal position (m) | -inf | inf |
     | 4 + 2i, 5 + 2i | sonar reflection point of beam i (m), (0, 0) without reflection | -sonar_range | sonar_range |
 
-    ``velocity_bound`` is ``max_speed + 2 * core_edge_speed_range[1]`` (22 m/s). It is a practical,
-    not a proven bound: the placement rules keep cores apart, the largest flow speed found on 300
-    random 8-core scenarios is 13.1 m/s, and every recorded original scenario stays below 12 m/s.
+    ``velocity_bound`` is ``max_speed + 3 * core_edge_speed_range[1]`` (32 m/s). It is a practical,
+    not a proven bound: the placement rules keep cores apart except opposite-spin pairs that overlap
+    (accepted, as in the original), which reach nearly twice the edge speed between them; the largest
+    flow speed found on 6,000 random 4- and 8-core scenarios is 17.9 m/s, and every recorded original
+    scenario stays below 12 m/s.
     Beam ``i`` points at ``heading - sonar_angle/2 + i * sonar_angle/(num_beams - 1)`` (-60 deg to
     +60 deg in 12 deg steps) and reports the nearest obstacle surface within ``sonar_range`` (10 m).
     ``env.unwrapped.observation_channels`` names the slices: ``{"velocity": slice(0, 2), "goal":
@@ -163,7 +165,7 @@ class MarineNavEnv(gym.Env):
     :param check_collision_every_substep: also check collisions after every sub-step (default off, as in
         the original, where a fast pass can cut through an obstacle's edge between two checks)
     :param velocity_bound: bound of the velocity entries of ``observation_space`` (m/s); default
-        ``max_speed + 2 * core_edge_speed_range[1]`` (hand-made scenarios with cores packed closer than
+        ``max_speed + 3 * core_edge_speed_range[1]`` (hand-made scenarios with cores packed closer than
         the placement rules allow can exceed it: pass a larger bound for those)
     :param render_mode: ``None`` or ``"rgb_array"``
 
@@ -251,9 +253,9 @@ class MarineNavEnv(gym.Env):
         if not isinstance(check_collision_every_substep, (bool, np.bool_)):
             raise ValueError(f"check_collision_every_substep={check_collision_every_substep!r} must be True or False")
         self.check_collision_every_substep = bool(check_collision_every_substep)
-        # the placement rules keep cores apart, so the flow stays well below twice the largest edge
-        # speed (largest flow found: 13.1 m/s on 300 random 8-core scenarios, edge speeds up to 10 m/s)
-        default_bound = self.max_speed + 2.0 * self.core_edge_speed_range[1]
+        # the flow stays below three edge speeds: two overlapping opposite-spin cores give nearly two
+        # between them, the other cores are kept apart (largest flow found: 17.9 m/s in 6,000 scenarios)
+        default_bound = self.max_speed + 3.0 * self.core_edge_speed_range[1]
         if velocity_bound is None:
             self.velocity_bound = default_bound
         else:

@@ -245,8 +245,9 @@ def test_core_placement_rules():
     # opposite spin: Gamma_l / (2 pi (d - 2r)) <= 0.8 Gamma_s / (2 pi r): d >= 1 + 0.625 for equal cores
     assert not core_placement_ok((26.6, 25.0, False, GAMMA_EDGE_10), [ok], start, goal, **PLACEMENT)
     assert core_placement_ok((26.65, 25.0, False, GAMMA_EDGE_10), [ok], start, goal, **PLACEMENT)
-    # overlapping opposite-spin cores are rejected (the original accepts them through a negative speed)
-    assert not core_placement_ok((25.5, 25.0, False, GAMMA_EDGE_10), [ok], start, goal, **PLACEMENT)
+    # overlapping opposite-spin cores pass, as in the original: Gamma_l / (2 pi (d - 2r)) is then negative
+    assert core_placement_ok((25.5, 25.0, False, GAMMA_EDGE_10), [ok], start, goal, **PLACEMENT)
+    assert not core_placement_ok((26.0, 25.0, False, GAMMA_EDGE_10), [ok], start, goal, **PLACEMENT)  # d = 2r
 
 
 def test_obstacle_placement_rules():

@@ -29,7 +29,7 @@ def test_spaces_and_channels():
     low, high = env.observation_space.low, env.observation_space.high
     assert np.all(high[channels["sonar"]] == 10.0) and np.all(low[channels["sonar"]] == -10.0)
     assert np.all(np.isinf(high[channels["goal"]])) and np.all(np.isinf(low[channels["goal"]]))
-    assert np.all(high[channels["velocity"]] == env.velocity_bound) and env.velocity_bound == 22.0
+    assert np.all(high[channels["velocity"]] == env.velocity_bound) and env.velocity_bound == 32.0
     assert env.sonar_range == 10.0
     # action index = 3 * i_a + i_w
     table = env.action_table

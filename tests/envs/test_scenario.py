@@ -47,7 +47,7 @@ def assert_generation_rules(scenario: Scenario, min_start_goal: float, width: fl
                 assert separation >= (core.gamma + other.gamma) / (2 * math.pi * 1.0)
             else:
                 large, small = max(core.gamma, other.gamma), min(core.gamma, other.gamma)
-                assert separation > 2 * r
+                # overlapping cores (separation < 2r) pass, as in the original: the left side is negative
                 assert large / (2 * math.pi * (separation - 2 * r)) <= 0.8 * small / (2 * math.pi * r)
     for i, obstacle in enumerate(scenario.obstacles):
         assert 5.0 <= obstacle.x <= width - 5.0 and 5.0 <= obstacle.y <= height - 5.0
