@@ -244,15 +244,10 @@ def evaluate_planner(
 
 
 def _qp_statistics(model: Any) -> dict[str, Any] | None:
-    """DRIQN's QP solver counts, if the model exposes them."""
-    for name in ("qp_statistics", "qp_stats"):
-        value = getattr(model, name, None)
-        if callable(value):
-            value = value()
-        if isinstance(value, Mapping):
-            return dict(value)
-    counts = {name: getattr(model, name) for name in ("qp_fallback_count", "qp_solve_count") if hasattr(model, name)}
-    return counts or None
+    """DRIQN's QP counts (gradient steps and solver fallbacks); ``None`` for other models."""
+    if not hasattr(model, "n_qp_fallbacks"):
+        return None
+    return {"gradient_steps": int(model._n_updates), "fallbacks": int(model.n_qp_fallbacks), "backend": model.qp_backend}
 
 
 def train_and_evaluate(

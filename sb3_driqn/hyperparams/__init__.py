@@ -98,6 +98,8 @@ def _evaluate(key: str, text: str) -> Any:
 
 
 def _schedule(key: str, value: Any) -> Any:
+    if key == "body_learning_rate" and value == "learning_rate":
+        return value  # DRIQN's own spelling: the body follows the learning_rate schedule
     if isinstance(value, str):
         kind, _, initial = value.partition("_")
         if kind != "lin":

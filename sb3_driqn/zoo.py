@@ -1,0 +1,102 @@
+"""rl-baselines3-zoo integration: add IQN and DRIQN to rl_zoo3, then run rl_zoo3's own ``train`` or ``enjoy``.
+
+rl_zoo3 fixes the choices of ``--algo`` from its ``ALGOS`` dictionary when its parser is built, and evaluates
+``policy_kwargs`` and ``replay_buffer_class`` strings of the hyperparameter files in its own module. So
+:func:`register` adds our algorithms to ``ALGOS`` and our names (``GroupedReplayBuffer``,
+``NavigationFeaturesExtractor``) to that namespace, and imports :mod:`usv_nav` so that its environment ids
+exist, before :func:`main` hands over to rl_zoo3::
+
+    python -m sb3_driqn.zoo train --algo driqn --env usv_nav/MarineNavNoisy-v0 --env-kwargs level:0.4
+    python -m sb3_driqn.zoo train --algo iqn --env CartPole-v1 -n 20000
+    python -m sb3_driqn.zoo enjoy --algo driqn --env usv_nav/MarineNavNoisy-v0 -f logs/ --no-render
+
+Every other rl_zoo3 option works as documented by rl_zoo3. Without ``-conf``, IQN and DRIQN (and DQN on a
+``usv_nav`` environment) read the hyperparameter files shipped in :mod:`sb3_driqn.hyperparams`. DRIQN-W is
+DRIQN with ``-params "substitution:'whole_network'"``.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+
+from sb3_driqn.hyperparams import evaluation_namespace, hyperparams_path
+
+__all__ = ["ZOO_ALGOS", "register", "main"]
+
+#: The ``--algo`` names this module adds to rl_zoo3.
+ZOO_ALGOS = ("iqn", "driqn")
+_COMMANDS = ("train", "enjoy")
+
+
+def register() -> None:
+    """Add IQN, DRIQN and the names our hyperparameter files use to rl_zoo3 (idempotent)."""
+    try:
+        import rl_zoo3.exp_manager
+        import rl_zoo3.utils
+    except ImportError as error:
+        raise ImportError("the rl_zoo3 integration needs rl_zoo3: pip install 'sb3-driqn[zoo]'") from error
+    import usv_nav  # noqa: F401  (registers the usv_nav/... environment ids)
+
+    from sb3_driqn.driqn import DRIQN
+    from sb3_driqn.iqn import IQN
+
+    # One dict object, imported by rl_zoo3.train, enjoy and exp_manager: updating it updates them all.
+    rl_zoo3.utils.ALGOS["iqn"] = IQN
+    rl_zoo3.utils.ALGOS["driqn"] = DRIQN
+    for name, value in evaluation_namespace().items():
+        if name not in ("dict", "list", "tuple", "nn", "th"):
+            setattr(rl_zoo3.exp_manager, name, value)
+
+
+def _option_value(arguments: Sequence[str], *names: str) -> str | None:
+    for position, argument in enumerate(arguments):
+        for name in names:
+            if argument == name and position + 1 < len(arguments):
+                return arguments[position + 1]
+            if argument.startswith(name + "="):
+                return argument.split("=", 1)[1]
+    return None
+
+
+def _with_default_config(arguments: list[str]) -> list[str]:
+    """Add ``-conf <our file>`` when rl_zoo3 would otherwise look for a file of its own that lacks our entries."""
+    if _option_value(arguments, "-conf", "--conf-file") is not None:
+        return arguments
+    algo = _option_value(arguments, "--algo")
+    env_id = _option_value(arguments, "--env") or ""
+    if algo in ZOO_ALGOS or (algo == "dqn" and env_id.startswith("usv_nav/")):
+        return [*arguments, "-conf", str(hyperparams_path(algo))]
+    return arguments
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """``python -m sb3_driqn.zoo {train,enjoy} [rl_zoo3 options]``.
+
+    :param argv: the arguments (default: ``sys.argv[1:]``)
+    """
+    arguments = list(sys.argv[1:] if argv is None else argv)
+    if not arguments or arguments[0] in ("-h", "--help"):
+        print(__doc__)
+        print(f"usage: python -m sb3_driqn.zoo {{{','.join(_COMMANDS)}}} [rl_zoo3 options, see --help of each]")
+        return
+    command, options = arguments[0], arguments[1:]
+    if command not in _COMMANDS:
+        raise SystemExit(f"unknown command {command!r}; choose one of {list(_COMMANDS)} (then rl_zoo3's options)")
+    register()
+    if command == "train":
+        from rl_zoo3.train import train as zoo_command
+
+        options = _with_default_config(options)
+    else:
+        from rl_zoo3.enjoy import enjoy as zoo_command
+    saved_argv = sys.argv
+    sys.argv = [f"sb3_driqn.zoo {command}", *options]
+    try:
+        zoo_command()
+    finally:
+        sys.argv = saved_argv
+
+
+if __name__ == "__main__":
+    main()

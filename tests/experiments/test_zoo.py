@@ -1,0 +1,88 @@
+"""rl_zoo3 integration: registration, our YAML files read by rl_zoo3 itself, train and enjoy end to end."""
+
+import argparse
+import subprocess
+import sys
+
+import pytest
+import yaml
+
+from sb3_driqn.hyperparams import ALGORITHMS, hyperparams_path
+from sb3_driqn.zoo import _with_default_config, main, register
+
+rl_zoo3 = pytest.importorskip("rl_zoo3")
+
+
+def test_registration_adds_our_algorithms_and_names():
+    import rl_zoo3.exp_manager
+    import rl_zoo3.utils
+
+    from sb3_driqn.common.buffers import GroupedReplayBuffer
+    from sb3_driqn.driqn import DRIQN
+    from sb3_driqn.iqn import IQN
+
+    register()
+    register()  # idempotent
+    assert rl_zoo3.utils.ALGOS["iqn"] is IQN and rl_zoo3.utils.ALGOS["driqn"] is DRIQN
+    assert rl_zoo3.exp_manager.GroupedReplayBuffer is GroupedReplayBuffer
+    assert rl_zoo3.exp_manager.ALGOS is rl_zoo3.utils.ALGOS
+
+
+@pytest.mark.parametrize("algo", ALGORITHMS)
+def test_rl_zoo3_reads_and_preprocesses_every_entry(algo, tmp_path):
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    register()
+    for env_id in yaml.safe_load(hyperparams_path(algo).read_text()):
+        manager = ExperimentManager(
+            argparse.Namespace(), algo, env_id, str(tmp_path), config=str(hyperparams_path(algo)), verbose=0
+        )
+        hyperparams, _ = manager.read_hyperparameters()
+        processed, _, _, _ = manager._preprocess_hyperparams(hyperparams)
+        assert isinstance(processed["policy_kwargs"], dict), env_id
+        if algo == "driqn" and env_id.startswith("usv_nav/"):
+            assert processed["replay_buffer_class"].__name__ == "GroupedReplayBuffer"
+            assert processed["substitution"] == "output_layer"
+
+
+def test_default_configuration_file_is_ours_when_rl_zoo3_has_none():
+    assert _with_default_config(["--algo", "driqn", "--env", "CartPole-v1"])[-2:] == ["-conf", str(hyperparams_path("driqn"))]
+    assert _with_default_config(["--algo=iqn"])[-1] == str(hyperparams_path("iqn"))
+    assert _with_default_config(["--algo", "dqn", "--env", "usv_nav/MarineNav-v0"])[-1] == str(hyperparams_path("dqn"))
+    assert _with_default_config(["--algo", "dqn", "--env", "CartPole-v1"]) == ["--algo", "dqn", "--env", "CartPole-v1"]
+    assert _with_default_config(["--algo", "iqn", "-conf", "mine.yml"]) == ["--algo", "iqn", "-conf", "mine.yml"]
+
+
+def test_train_driqn_on_the_noisy_env_in_a_subprocess_then_enjoy(tmp_path):
+    command = [sys.executable, "-m", "sb3_driqn.zoo", "train", "--algo", "driqn", "--env", "usv_nav/MarineNavNoisy-v0"]
+    command += ["--env-kwargs", "level:0.4", "-n", "300", "-params", "learning_starts:100", "buffer_size:1000"]
+    command += ["-f", str(tmp_path), "--eval-freq", "-1", "--seed", "3", "--num-threads", "1"]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-4000:]
+    run = tmp_path / "driqn" / "usv_nav-MarineNavNoisy-v0_1"
+    # rl_zoo3 dumps an OrderedDict and reads it back with the unsafe loader; so do we (a file we just wrote)
+    saved = yaml.load((run / "usv_nav-MarineNavNoisy-v0" / "args.yml").read_text(), Loader=yaml.UnsafeLoader)
+    assert dict(saved)["env_kwargs"] == {"level": 0.4}
+
+    from sb3_driqn.driqn import DRIQN
+
+    model = DRIQN.load(run / "usv_nav-MarineNavNoisy-v0.zip", device="cpu")
+    assert model.num_timesteps == 300 and model.learning_starts == 100 and model.substitution == "output_layer"
+    assert model.replay_buffer is None or model.replay_buffer.buffer_size == 1000
+
+    # rl_zoo3's enjoy, in this process, on the run just written (the saved env_kwargs are reused)
+    main(["enjoy", "--algo", "driqn", "--env", "usv_nav/MarineNavNoisy-v0", "-f", str(tmp_path), "-n", "30", "--no-render"])
+
+
+def test_train_iqn_and_driqn_on_cartpole_in_process(tmp_path):
+    for algo in ("iqn", "driqn"):
+        arguments = ["--algo", algo, "--env", "CartPole-v1", "-n", "300", "-f", str(tmp_path), "--eval-freq", "-1"]
+        main(["train", *arguments, "-params", "learning_starts:100", "gradient_steps:16", "--seed", "0"])
+        assert (tmp_path / algo / "CartPole-v1_1" / "CartPole-v1.zip").is_file()
+
+
+def test_usage_errors():
+    with pytest.raises(SystemExit, match="unknown command 'fly'"):
+        main(["fly"])
+    with pytest.raises(SystemExit):  # rl_zoo3's own parser: not one of its --algo choices
+        main(["train", "--algo", "not_an_algo"])
