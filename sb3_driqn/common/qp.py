@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 import torch as th
+from scipy.linalg.lapack import dgesv as _lapack_solve
 
 __all__ = [
     "QP_BACKENDS",
@@ -207,13 +208,11 @@ def _face_step(gram: np.ndarray, losses: np.ndarray, weights: np.ndarray, free: 
     rhs = np.empty(size + 1)
     rhs[:size] = losses if size == len(losses) else losses[free]
     rhs[size] = 1.0
-    try:
-        solution = np.linalg.solve(kkt, rhs)[:size]
-        # Gaussian elimination is backward stable; a face of (numerically) zero curvature shows as a huge solution.
-        if np.max(np.abs(solution)) < 1e6:  # False for NaN as well
-            return solution - weights[free], False
-    except np.linalg.LinAlgError:
-        pass
+    _, _, solution, info = _lapack_solve(kkt, rhs)  # LU with partial pivoting (numpy's solve, less overhead)
+    solution = solution[:size]
+    # Gaussian elimination is backward stable; a face of (numerically) zero curvature shows as a huge solution.
+    if info == 0 and np.max(np.abs(solution)) < 1e6:  # False for NaN as well
+        return solution - weights[free], False
     # Robust path: eigen-decomposition of the reduced Hessian in an orthonormal basis of sum-zero directions.
     basis = _sum_zero_basis(size)
     gradient = sub_gram @ weights[free] - losses[free]
@@ -227,17 +226,22 @@ def _face_step(gram: np.ndarray, losses: np.ndarray, weights: np.ndarray, free: 
     return basis @ (-(eigenvectors[:, curved] @ (projected[curved] / eigenvalues[curved]))), False
 
 
-def _active_set(gram: np.ndarray, losses: np.ndarray, max_iterations: int) -> np.ndarray | None:
+def _active_set(
+    gram: np.ndarray, losses: np.ndarray, max_iterations: int, initial_support: np.ndarray | None = None
+) -> np.ndarray | None:
     """Primal active-set method on the simplex for a positive semi-definite P (normalised data).
 
-    Starts at the uniform weights with every index free. Each iteration moves towards the minimiser of the
-    objective on the affine hull of the free set and drops the first weight that reaches zero on the way;
-    at a face minimiser the bound multipliers ``nu_i = (P w - f)_i - mu`` decide whether an index re-enters.
-    Returns ``None`` if it did not converge.
+    Starts at the uniform weights on ``initial_support`` (default: every index), which is feasible. Each
+    iteration moves towards the minimiser of the objective on the affine hull of the free set and drops the
+    first weight that reaches zero on the way; at a face minimiser the bound multipliers
+    ``nu_i = (P w - f)_i - mu`` decide whether an index re-enters. A good initial support (the previous
+    solution's, in training) usually ends the search after one step. Returns ``None`` if it did not converge.
     """
     n_groups = len(losses)
-    weights = np.full(n_groups, 1.0 / n_groups)
-    is_free = np.ones(n_groups, dtype=bool)
+    is_free = np.ones(n_groups, dtype=bool) if initial_support is None else np.asarray(initial_support, dtype=bool).copy()
+    if not is_free.any():
+        is_free[:] = True
+    weights = is_free / float(is_free.sum())
     at_face_minimum = False
     for _ in range(max_iterations):
         free = np.flatnonzero(is_free)
@@ -309,7 +313,7 @@ def _support_enumeration(gram: np.ndarray, losses: np.ndarray) -> np.ndarray:
     return best_weights if best_weights is not None else fallback_weights
 
 
-def solve_exact_simplex_qp(gram: np.ndarray, losses: np.ndarray) -> np.ndarray:
+def solve_exact_simplex_qp(gram: np.ndarray, losses: np.ndarray, initial_support: np.ndarray | None = None) -> np.ndarray:
     """Exact minimiser of ``1/2 w^T P w - w^T f`` on the simplex (data normalised or not).
 
     Closed form for J <= 2; the active-set method for larger J, replaced by support enumeration (J <= 16)
@@ -317,6 +321,7 @@ def solve_exact_simplex_qp(gram: np.ndarray, losses: np.ndarray) -> np.ndarray:
 
     :param gram: P, shape (J, J), symmetric positive semi-definite.
     :param losses: f, shape (J,).
+    :param initial_support: optional guess of the support (boolean, shape (J,)) to start the active set from.
     :return: the weights, shape (J,).
     """
     gram = np.asarray(gram, dtype=np.float64)
@@ -328,7 +333,7 @@ def solve_exact_simplex_qp(gram: np.ndarray, losses: np.ndarray) -> np.ndarray:
         return _solve_two_groups(gram, losses)
     # The active-set method stops only at a point that satisfies the KKT conditions (stationary on its face
     # by construction, bound multipliers checked); support enumeration covers the rare non-convergence.
-    weights = _active_set(gram, losses, max_iterations=50 + 10 * n_groups)
+    weights = _active_set(gram, losses, max_iterations=50 + 10 * n_groups, initial_support=initial_support)
     if weights is not None:
         return weights
     if n_groups > _MAX_ENUMERATION_GROUPS:
@@ -508,24 +513,20 @@ class SimplexQPSolver:
         if gradients.ndim != 2:
             raise ValueError(f"gradients must have shape (J, d); got shape {tuple(gradients.shape)}")
         start = time.perf_counter()
-        finite_rows = (
-            th.isfinite(gradients).all(dim=1).cpu().numpy()
-            if isinstance(gradients, th.Tensor)
-            else np.isfinite(np.asarray(gradients)).all(axis=1)
-        )
         gram = gram_matrix(gradients)
-        result = self._solve(gram, losses, active, finite_rows, start)
-        weights_like = (
-            th.as_tensor(result.weights, dtype=gradients.dtype, device=gradients.device)
-            if isinstance(gradients, th.Tensor)
-            else result.weights
-        )
+        # A row of G with a NaN or an infinity gives a non-finite P_jj, so P's diagonal tells which rows are usable.
+        result = self._solve(gram, losses, active, np.isfinite(gram.diagonal()), start)
+        used = result.weights > 0
         if isinstance(gradients, th.Tensor):
-            safe = th.where(th.as_tensor(result.weights > 0, device=gradients.device)[:, None], gradients, 0.0)
-            direction = -self.eta * (weights_like @ safe)
+            weights = th.as_tensor(result.weights, dtype=gradients.dtype, device=gradients.device)
+            if not used.all():  # 0 * NaN would spread NaN from a dropped row
+                gradients = th.where(th.as_tensor(used, device=gradients.device)[:, None], gradients, 0.0)
+            direction = -self.eta * (weights @ gradients)
         else:
-            safe = np.where((result.weights > 0)[:, None], np.asarray(gradients, dtype=np.float64), 0.0)
-            direction = -self.eta * (result.weights @ safe)
+            gradients = np.asarray(gradients, dtype=np.float64)
+            if not used.all():
+                gradients = np.where(used[:, None], gradients, 0.0)
+            direction = -self.eta * (result.weights @ gradients)
         return _replace(result, direction=direction, solve_time=time.perf_counter() - start)
 
     def solve_gram(self, gram: np.ndarray, losses: ArrayOrTensor, active: ArrayOrTensor | None = None) -> SimplexQPResult:
@@ -592,8 +593,10 @@ class SimplexQPSolver:
             candidate, status, reason = self._interior_point(sub_gram, sub_losses)
             if candidate is not None:
                 return finish(candidate, status, self.backend, False)
+        previous = self._previous_weights
+        warm_start = previous[index] > 0 if previous is not None and len(previous) == n_groups else None
         try:
-            candidate = solve_exact_simplex_qp(sub_gram, sub_losses)
+            candidate = solve_exact_simplex_qp(sub_gram, sub_losses, initial_support=warm_start)
             exact_reason = "" if np.all(np.isfinite(candidate)) else "exact_non_finite"
         except (ArithmeticError, np.linalg.LinAlgError, ValueError) as error:
             candidate, exact_reason = None, f"exact_error:{type(error).__name__}"
