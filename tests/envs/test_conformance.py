@@ -4,9 +4,10 @@
 scenarios, hand-made unit cases, and the original evaluation scenarios. Replaying the recorded actions
 reproduces every recorded number: positions, headings, speeds, velocities, sub-step positions, rewards
 and energies bit for bit, the velocity/goal observations to 1e-12 (the original rotates with a BLAS
-matrix product) and the sonar to 1e-8 (the original intersects beams through ``tan``; see
-``test_golden_sonar_differences_are_the_originals_rounding``). Where METHOD section 1 says we differ
-on purpose (sonar ``break`` quirk, nearest-centre collision test, NaN at a core centre, time limit), the
+matrix product) and the sonar to 1e-9, except three near-vertical beams where the original's
+``tan``-based intersection is off by up to 1.9e-8 (see
+``test_golden_sonar_differences_are_the_originals_rounding``). Where METHOD section 1 says we differ on
+purpose (sonar ``break`` quirk, nearest-centre collision test, NaN at a core centre, time limit), the
 tests check our behaviour and say why.
 """
 

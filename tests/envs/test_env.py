@@ -308,3 +308,17 @@ def test_benchmark_script_writes_its_json(tmp_path):
     assert set(results["steps_per_second"]) == {"raw_env", "gym_make", "raw_env_numpy_variant"}
     assert results["steps_per_second"]["raw_env"]["median"] > 0 and results["reset_ms"]["median"] > 0
     assert "load_average_before" in results["conditions"]
+
+
+def test_substep_collision_option_changes_nothing_without_collision():
+    # no obstacles: the sub-step checks never fire, and the physics must be the same bit for bit
+    default = MarineNavEnv(num_obstacles=0)
+    strict = MarineNavEnv(num_obstacles=0, check_collision_every_substep=True)
+    default.reset(seed=9)
+    strict.reset(seed=9)
+    for action in [7, 7, 8, 6, 4, 5, 3, 1, 0, 2] * 3:
+        first, second = default.step(action), strict.step(action)
+        assert default.robot_state == strict.robot_state
+        assert default.last_substep_positions == strict.last_substep_positions
+        np.testing.assert_array_equal(first[0], second[0])
+        assert first[1:4] == second[1:4]
