@@ -201,3 +201,13 @@ def test_planners_reproduce_the_original_outcomes_on_200_random_scenarios(lin202
     assert result.summary["SR"] == pytest.approx(recorded["success"])
     assert result.summary["AT"] == pytest.approx(recorded["avg_time"])
     assert result.summary["AE"] == pytest.approx(recorded["avg_energy"])
+
+
+def test_apf_influence_cutoff_only_changes_reflections_beyond_d0():
+    goal = np.array([20.0, 5.0])
+    far = np.array([[12.0, 3.0]])  # beyond the influence distance: only possible under noise
+    near = np.array([[4.0, 1.0]])
+    original, textbook = APFPlanner(), APFPlanner(cutoff_at_influence_distance=True)
+    np.testing.assert_allclose(textbook.total_force(goal, far), textbook.total_force(goal, np.zeros((0, 2))))
+    assert not np.allclose(original.total_force(goal, far), original.total_force(goal, np.zeros((0, 2))))
+    np.testing.assert_array_equal(original.total_force(goal, near), textbook.total_force(goal, near))
