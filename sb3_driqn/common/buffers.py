@@ -257,6 +257,20 @@ class GroupedReplayBuffer(ReplayBuffer):
         env_indices = np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))
         return self._samples_at(batch_inds, env_indices, env), self.group_ids[batch_inds, env_indices].astype(np.int64)
 
+    def _non_empty_groups(self, batch_size_per_group: int) -> list[int]:
+        if not (_is_integer(batch_size_per_group) and batch_size_per_group >= 1):
+            raise ValueError(f"batch_size_per_group={batch_size_per_group!r} must be a positive integer")
+        starts = self._starts
+        non_empty = [group for group in range(self.n_groups) if starts[group + 1] > starts[group]]
+        if not non_empty:
+            raise ValueError("the replay buffer holds no transition yet; add some before sampling")
+        return non_empty
+
+    def _group_indices(self, group: int, batch_size: int) -> tuple[np.ndarray, np.ndarray]:
+        """(time indices, env indices) of ``batch_size`` transitions drawn uniformly from one group: O(batch)."""
+        picks = np.random.randint(self._starts[group], self._starts[group + 1], size=batch_size)
+        return np.divmod(self._order[picks].astype(np.int64), self.n_envs)
+
     def sample_groups(self, batch_size_per_group: int, env: VecNormalize | None = None) -> dict[int, ReplayBufferSamples]:
         """One mini-batch per non-empty group, each drawn uniformly (with replacement) from that group.
 
@@ -266,20 +280,27 @@ class GroupedReplayBuffer(ReplayBuffer):
         :param env: VecNormalize wrapper to normalise observations and rewards, if any
         :return: ``{group id: samples}`` in increasing group id
         """
-        if not (_is_integer(batch_size_per_group) and batch_size_per_group >= 1):
-            raise ValueError(f"batch_size_per_group={batch_size_per_group!r} must be a positive integer")
-        starts = self._starts
-        non_empty = [group for group in range(self.n_groups) if starts[group + 1] > starts[group]]
-        if not non_empty:
-            raise ValueError("the replay buffer holds no transition yet; add some before sampling")
+        non_empty = self._non_empty_groups(batch_size_per_group)
         if len(non_empty) == 1:
             return {non_empty[0]: self.sample(batch_size_per_group, env=env)}
-        batches = {}
-        for group in non_empty:
-            picks = np.random.randint(starts[group], starts[group + 1], size=batch_size_per_group)
-            batch_inds, env_indices = np.divmod(self._order[picks].astype(np.int64), self.n_envs)
-            batches[group] = self._samples_at(batch_inds, env_indices, env)
-        return batches
+        return {group: self._samples_at(*self._group_indices(group, batch_size_per_group), env) for group in non_empty}
+
+    def sample_groups_concatenated(
+        self, batch_size_per_group: int, env: VecNormalize | None = None
+    ) -> tuple[list[int], list[int], ReplayBufferSamples]:
+        """The mini-batches of :meth:`sample_groups` (same random draws) as one batch, groups in increasing id.
+
+        :param batch_size_per_group: number of transitions of each group's mini-batch
+        :param env: VecNormalize wrapper to normalise observations and rewards, if any
+        :return: the group ids, the number of samples of each, and the concatenated samples
+        """
+        non_empty = self._non_empty_groups(batch_size_per_group)
+        if len(non_empty) == 1:
+            return non_empty, [batch_size_per_group], self.sample(batch_size_per_group, env=env)
+        indices = [self._group_indices(group, batch_size_per_group) for group in non_empty]
+        batch_inds = np.concatenate([time_indices for time_indices, _ in indices])
+        env_indices = np.concatenate([env_index for _, env_index in indices])
+        return non_empty, [batch_size_per_group] * len(non_empty), self._samples_at(batch_inds, env_indices, env)
 
     # ------------------------------------------------------------------------------------------------------------------
     # Introspection

@@ -18,13 +18,14 @@ from typing import Any, ClassVar, TypeVar
 import numpy as np
 import torch as th
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import FloatSchedule, LinearSchedule
 from torch import nn
 
 from sb3_driqn.common.buffers import GroupedReplayBuffer
 from sb3_driqn.common.qp import QP_BACKENDS, SimplexQPResult, SimplexQPSolver
 from sb3_driqn.driqn.substitution import (
+    LayerRecord,
     assign_flat_gradient,
     capture_layer_io,
     linear_group_gradients,
@@ -276,41 +277,31 @@ class DRIQN(IQN):
         self.logger.record("train/qp_fallbacks", self.n_qp_fallbacks)
         self.logger.record("train/qp_status", status, exclude="tensorboard")
 
-    def _sample_groups(self, group_batch_size: int) -> tuple[list[int], list[int], ReplayBufferSamples]:
-        """One mini-batch per non-empty group, concatenated in increasing group id."""
-        batches = self.replay_buffer.sample_groups(group_batch_size, env=self._vec_normalize_env)
-        group_ids = list(batches)
-        sizes = [batch.rewards.shape[0] for batch in batches.values()]
-        if len(batches) == 1:
-            return group_ids, sizes, next(iter(batches.values()))
-        fields = zip(*batches.values())
-        return group_ids, sizes, ReplayBufferSamples(*[None if parts[0] is None else th.cat(parts) for parts in fields])
-
     def _gradient_step(self, group_batch_size: int) -> tuple[list[int], np.ndarray, float, SimplexQPResult]:
         """Sample, per-group losses and gradients, QP, gradient substitution, optimizer step."""
-        group_ids, sizes, replay_data = self._sample_groups(group_batch_size)
+        group_ids, sizes, replay_data = self.replay_buffer.sample_groups_concatenated(
+            group_batch_size, env=self._vec_normalize_env
+        )
         output_layer = self.policy.output_layer
         with capture_layer_io(output_layer) as record:
             per_sample_loss = self._compute_quantile_loss(replay_data, reduction="none")  # (batch,)
-        group_losses = th.stack([chunk.mean() for chunk in th.split(per_sample_loss, sizes)])  # (J,)
-
-        if self.substitution == "output_layer":
-            layer_input, layer_output = record.single()  # (batch, N, hidden), (batch, N, n_actions)
-            # A sample's loss depends only on its own outputs: one backward to z gives every group's dz.
-            (output_gradient,) = th.autograd.grad(group_losses.sum(), layer_output, retain_graph=True)
-            gradients = linear_group_gradients(output_layer, layer_input, output_gradient, sizes)  # (J, d)
+        if len(set(sizes)) == 1:
+            group_losses = per_sample_loss.view(len(sizes), sizes[0]).mean(dim=1)  # (J,)
         else:
-            gradients = parameter_group_gradients(group_losses, list(self.quantile_net.parameters()))  # (J, D)
+            group_losses = th.stack([chunk.mean() for chunk in th.split(per_sample_loss, sizes)])
         group_losses_value = group_losses.detach().cpu().numpy().astype(np.float64)
-        result = self.qp_solver.solve(gradients, group_losses_value)
 
         self.policy.optimizer.zero_grad()
-        if result.status == "no_valid_groups":
-            return group_ids, group_losses_value, float("nan"), result
         if self.substitution == "output_layer":
-            self._substitute_output_layer(sizes, result, layer_output, output_gradient)
+            result = self._output_layer_substitution(group_losses, group_losses_value, sizes, record)
         else:
-            assign_flat_gradient(self.quantile_net.parameters(), -result.direction)  # eta * G^T lambda
+            gradients = parameter_group_gradients(group_losses, list(self.quantile_net.parameters()))  # (J, D)
+            result = self.qp_solver.solve(gradients, group_losses_value)
+            if result.status != "no_valid_groups":
+                assign_flat_gradient(self.quantile_net.parameters(), -result.direction)  # eta * G^T lambda
+        if result.status == "no_valid_groups":
+            self.policy.optimizer.zero_grad()
+            return group_ids, group_losses_value, float("nan"), result
         if self.max_grad_norm is not None:
             th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
         self.policy.optimizer.step()
@@ -318,35 +309,64 @@ class DRIQN(IQN):
         loss = float(np.average(group_losses_value[valid], weights=np.asarray(sizes)[valid]))
         return group_ids, group_losses_value, loss, result
 
-    def _substitute_output_layer(
-        self, sizes: list[int], result: SimplexQPResult, layer_output: th.Tensor, output_gradient: th.Tensor
-    ) -> None:
-        """Body: backward of the lambda-weighted (or mean) loss from z, shrunk; output layer: eta * G^T lambda."""
-        used = th.as_tensor(result.weights > 0, device=output_gradient.device)
-        if self.body_loss == "weighted":
-            body_weights = th.as_tensor(result.weights, dtype=output_gradient.dtype, device=output_gradient.device)
-        else:  # the mean over all sampled transitions of the usable groups
-            used = th.as_tensor(result.active, device=output_gradient.device)
-            counts = th.as_tensor(sizes, dtype=output_gradient.dtype, device=output_gradient.device)
-            counts = th.where(used, counts, th.zeros_like(counts))
-            body_weights = counts / counts.sum()
-        repeats = th.as_tensor(sizes, device=output_gradient.device)
-        row_shape = (-1,) + (1,) * (output_gradient.ndim - 1)
-        row_weights = th.repeat_interleave(body_weights, repeats).view(row_shape)
-        upstream = output_gradient * row_weights
-        if not bool(used.all()):  # rows of dropped groups may hold NaN; 0 * NaN would spread it
-            upstream = th.where(th.repeat_interleave(used, repeats).view(row_shape), upstream, th.zeros_like(upstream))
-        layer_output.backward(upstream)
+    def _output_layer_substitution(
+        self, group_losses: th.Tensor, group_losses_value: np.ndarray, sizes: list[int], record: LayerRecord
+    ) -> SimplexQPResult:
+        """One backward pass of ``sum_j f_j``; at the output layer's output z a hook takes dz, forms G, solves the
+        QP and passes on the body's upstream gradient (dz reweighted by lambda, or by the mean-loss weights).
+        Then the body's gradient is shrunk and the output layer's is replaced by ``eta * G^T lambda``."""
+        output_layer = self.policy.output_layer
+        layer_input, layer_output = record.single()  # (batch, N, hidden), (batch, N, n_actions)
+        answer: dict[str, SimplexQPResult] = {}
+
+        def on_output_gradient(output_gradient: th.Tensor) -> th.Tensor | None:
+            # A sample's loss depends only on its own outputs, so dz of sum_j f_j holds every group's gradient.
+            gradients = linear_group_gradients(output_layer, layer_input, output_gradient, sizes)  # (J, d)
+            result = answer["result"] = self.qp_solver.solve(gradients, group_losses_value)
+            answer["direction"] = result.direction
+            if result.status == "no_valid_groups":
+                return th.zeros_like(output_gradient)
+            if len(sizes) == 1:
+                return None  # lambda = 1: the upstream gradient is dz itself (bit for bit the IQN update)
+            return self._body_upstream(output_gradient, sizes, result)
+
+        handle = layer_output.register_hook(on_output_gradient)
+        try:
+            group_losses.sum().backward()
+        finally:
+            handle.remove()
+        result = answer["result"]
+        if result.status == "no_valid_groups":
+            return result
         if self.body_grad_scale != 1.0:
             for parameter in self._body_parameters():
                 if parameter.grad is not None:
                     parameter.grad.mul_(self.body_grad_scale)
         if len(sizes) > 1:
-            assign_flat_gradient(self._output_parameters(), -result.direction)  # eta * G^T lambda
+            assign_flat_gradient(self._output_parameters(), -answer["direction"])  # eta * G^T lambda
         elif self.qp_eta != 1.0:
             # One group: lambda = 1 and G^T lambda is exactly the gradient the backward pass just wrote
             for parameter in self._output_parameters():
                 parameter.grad.mul_(self.qp_eta)
+        return result
+
+    def _body_upstream(self, output_gradient: th.Tensor, sizes: list[int], result: SimplexQPResult) -> th.Tensor:
+        """The body's upstream gradient: group j's rows of dz times lambda_j (gradient of ``sum_j lambda_j f_j``), or
+        times ``b_j / sum b`` (gradient of the mean loss over the usable groups' transitions)."""
+        device, dtype = output_gradient.device, output_gradient.dtype
+        if self.body_loss == "weighted":
+            used = th.as_tensor(result.weights > 0, device=device)
+            body_weights = th.as_tensor(result.weights, dtype=dtype, device=device)
+        else:  # the mean over all sampled transitions of the usable groups
+            used = th.as_tensor(result.active, device=device)
+            counts = th.where(used, th.as_tensor(sizes, dtype=dtype, device=device), th.zeros((), dtype=dtype, device=device))
+            body_weights = counts / counts.sum()
+        repeats = th.as_tensor(sizes, device=device)
+        row_shape = (-1,) + (1,) * (output_gradient.ndim - 1)
+        upstream = output_gradient * th.repeat_interleave(body_weights, repeats).view(row_shape)
+        if not bool(used.all()):  # rows of dropped groups may hold NaN; 0 * NaN would spread it
+            upstream = th.where(th.repeat_interleave(used, repeats).view(row_shape), upstream, th.zeros_like(upstream))
+        return upstream
 
     # ------------------------------------------------------------------------------------------------------------------
     # SB3 plumbing

@@ -261,3 +261,18 @@ def test_memory_at_one_million_transitions_within_ten_percent_of_sb3(optimize_me
     overhead = _nbytes(grouped) / _nbytes(plain) - 1
     assert overhead <= 0.10, f"{overhead:.1%}"
     assert grouped.group_ids.dtype == np.int8
+
+
+@pytest.mark.parametrize("n_groups", [1, 3])
+def test_concatenated_sampling_equals_per_group_sampling(n_groups):
+    buffer = make_buffer(buffer_size=30, n_envs=2)
+    for step in range(20):
+        add_step(buffer, step, [step % n_groups, (step + 1) % n_groups])
+    np.random.seed(11)
+    batches = buffer.sample_groups(7)
+    np.random.seed(11)
+    group_ids, sizes, concatenated = buffer.sample_groups_concatenated(7)
+    assert group_ids == list(batches) and sizes == [7] * len(batches)
+    for field, parts in zip(concatenated, zip(*batches.values())):
+        if field is not None:
+            assert th.equal(field, th.cat(parts))

@@ -1,0 +1,236 @@
+"""A short learning sanity run: DRIQN and IQN on a noisy navigation preset, with lambda logged over time.
+
+Trains ``--algorithms`` (DRIQN and IQN) for ``--steps`` environment steps with each of ``--seeds`` on
+``--env`` (``usv_nav/MarineNavNoisy-Level0.6-v0``: gaussian and poisson noise, J = 2 groups), with the original
+network (``NavigationPolicy``) and the original hyper-parameters except those a short run cannot afford
+(``learning_starts``, ``target_update_interval``, ``buffer_size``; see ``HYPERPARAMETERS``). DRIQN uses its
+defaults (cvxpy backend, per-group batch 32, body learning rate 1e-4 -> 1e-6). Per run it writes the SB3 logger
+CSV (``progress.csv``: lambda per group, group losses, counts, solver time, ...), the outcome of every training
+episode, and a greedy evaluation on ``--eval-episodes`` fixed seeds at the end. ``--plot`` draws the lambda curves
+and the training success rate into ``docs/figures/driqn_lambda.png`` and ``docs/figures/driqn_learning.png``.
+
+This is a sanity check of the machinery, not a result: the paper trains 1.5e6 steps with 9 seeds.
+
+Usage: ``python benchmarks/bench_driqn_learning.py [--steps 60000] [--seeds 0 1]``, then ``--plot`` (only plots).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import platform
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+import usv_nav  # noqa: F401  (registers the environments)
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import configure
+
+from sb3_driqn import DRIQN, IQN
+from sb3_driqn.common.io import atomic_write_json
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results" / "driqn_learning"
+FIGURES = ROOT / "docs" / "figures"
+HYPERPARAMETERS = dict(
+    learning_rate=1e-4,
+    batch_size=32,
+    gamma=0.99,
+    train_freq=4,
+    gradient_steps=1,
+    exploration_fraction=0.1,
+    exploration_initial_eps=1.0,
+    exploration_final_eps=0.05,
+    max_grad_norm=0.5,
+    # shortened for a short run (original: learning_starts 10,000, target update 10,000, buffer 1e6)
+    learning_starts=2_000,
+    target_update_interval=2_000,
+)
+
+
+class EpisodeOutcomes(BaseCallback):
+    """Record the outcome, return, length and noise group of every finished training episode."""
+
+    def __init__(self):
+        super().__init__()
+        self.episodes: list[dict] = []
+        self._returns: dict[int, float] = {}
+
+    def _on_step(self) -> bool:
+        rewards, dones, infos = self.locals["rewards"], self.locals["dones"], self.locals["infos"]
+        for index, (reward, done, info) in enumerate(zip(rewards, dones, infos)):
+            self._returns[index] = self._returns.get(index, 0.0) + float(reward)
+            if done:
+                self.episodes.append(
+                    {
+                        "timestep": int(self.num_timesteps),
+                        "outcome": info.get("outcome", "unknown"),
+                        "return": self._returns.pop(index),
+                        "length": int(info.get("episode", {}).get("l", 0)) if isinstance(info.get("episode"), dict) else None,
+                        "noise_group": info.get("noise_group"),
+                    }
+                )
+        return True
+
+
+def evaluate(model, env_id: str, episodes: int, seed: int) -> dict:
+    env = gym.make(env_id)
+    outcomes = []
+    for episode in range(episodes):
+        observation, info = env.reset(seed=10_000 + seed * 1_000 + episode)
+        done = False
+        while not done:
+            action, _ = model.predict(observation, deterministic=True)
+            observation, _, terminated, truncated, info = env.step(action)
+            done = terminated or truncated
+        outcomes.append(info["outcome"])
+    return {name: outcomes.count(name) / episodes for name in ("success", "collision", "timeout")}
+
+
+def train_one(algorithm: str, seed: int, args) -> dict:
+    run_dir = args.output / f"{algorithm}_seed{seed}"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    model_class = DRIQN if algorithm == "DRIQN" else IQN
+    model = model_class(
+        "NavigationPolicy", args.env, buffer_size=max(args.steps, 10_000), seed=seed, device="cpu", **HYPERPARAMETERS
+    )
+    model.set_logger(configure(str(run_dir), ["csv"]))
+    callback = EpisodeOutcomes()
+    started = time.time()
+    model.learn(args.steps, callback=callback, log_interval=1)
+    wall = time.time() - started
+    evaluation = evaluate(model, args.env, args.eval_episodes, seed)
+    episodes = callback.episodes
+    last = episodes[len(episodes) * 4 // 5 :]
+    summary = {
+        "algorithm": algorithm,
+        "seed": seed,
+        "steps": args.steps,
+        "wall_time_s": wall,
+        "episodes": len(episodes),
+        "training_outcomes_last_fifth": {
+            name: (sum(e["outcome"] == name for e in last) / len(last)) if last else None
+            for name in ("success", "collision", "timeout")
+        },
+        "greedy_evaluation": evaluation,
+        "qp_fallbacks": getattr(model, "n_qp_fallbacks", None),
+        "group_counts": model.replay_buffer.group_counts().tolist() if algorithm == "DRIQN" else None,
+    }
+    atomic_write_json(run_dir / "episodes.json", episodes)
+    atomic_write_json(run_dir / "summary.json", summary)
+    print(summary, flush=True)
+    return summary
+
+
+def read_progress(path: Path) -> dict[str, np.ndarray]:
+    with open(path) as handle:
+        rows = list(csv.DictReader(handle))
+    columns = {}
+    for key in rows[0] if rows else []:
+        try:
+            values = [float(row[key]) if row.get(key) not in (None, "") else np.nan for row in rows]
+        except ValueError:  # a text column (e.g. train/qp_status)
+            continue
+        columns[key] = np.asarray(values)
+    return columns
+
+
+def plot(args) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    FIGURES.mkdir(parents=True, exist_ok=True)
+    runs = sorted(path for path in args.output.iterdir() if path.is_dir()) if args.output.is_dir() else []
+    driqn_runs = [run for run in runs if run.name.startswith("DRIQN") and (run / "progress.csv").exists()]
+    if driqn_runs:
+        figure, axes = plt.subplots(1, 2, figsize=(11, 3.6))
+        for run in driqn_runs:
+            progress = read_progress(run / "progress.csv")
+            steps = progress["time/total_timesteps"]
+            for group in (0, 1):
+                key = f"train/lambda_{group}"
+                if key in progress:
+                    valid = ~np.isnan(progress[key])
+                    axes[0].plot(steps[valid], progress[key][valid], label=f"{run.name} lambda_{group}", lw=1)
+            for group in (0, 1):
+                key = f"train/group_loss_{group}"
+                if key in progress:
+                    valid = ~np.isnan(progress[key])
+                    axes[1].plot(steps[valid], progress[key][valid], label=f"{run.name} f_{group}", lw=1)
+        axes[0].set(xlabel="environment steps", ylabel="lambda (mean since last log)", title="DRO weights per noise group")
+        axes[0].axhline(0.5, color="grey", lw=0.5, ls="--")
+        axes[1].set(xlabel="environment steps", ylabel="IQN loss", yscale="log", title="per-group loss f_j")
+        for axis in axes:
+            axis.legend(fontsize=7)
+        figure.tight_layout()
+        figure.savefig(FIGURES / "driqn_lambda.png", dpi=120)
+        plt.close(figure)
+    outcome_runs = [run for run in runs if (run / "episodes.json").exists()]
+    if outcome_runs:
+        import json
+
+        figure, axis = plt.subplots(figsize=(6.5, 3.6))
+        for run in outcome_runs:
+            episodes = json.loads((run / "episodes.json").read_text())
+            if len(episodes) < 5:
+                continue
+            success = np.array([episode["outcome"] == "success" for episode in episodes], dtype=float)
+            window = max(5, len(episodes) // 20)
+            rolling = np.convolve(success, np.ones(window) / window, mode="valid")
+            steps = [episode["timestep"] for episode in episodes][window - 1 :]
+            axis.plot(steps, rolling, label=run.name, lw=1.2, ls="-" if run.name.startswith("DRIQN") else "--")
+        axis.set(
+            xlabel="environment steps", ylabel="training success rate (rolling)", title="training episodes, noise level 0.6"
+        )
+        axis.legend(fontsize=8)
+        figure.tight_layout()
+        figure.savefig(FIGURES / "driqn_learning.png", dpi=120)
+        plt.close(figure)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--steps", type=int, default=60_000)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    parser.add_argument("--algorithms", nargs="+", default=["DRIQN", "IQN"])
+    parser.add_argument("--env", default="usv_nav/MarineNavNoisy-Level0.6-v0")
+    parser.add_argument("--eval-episodes", type=int, default=30)
+    parser.add_argument("--output", type=Path, default=RESULTS)
+    parser.add_argument("--plot", action="store_true", help="only draw the figures from existing results")
+    args = parser.parse_args()
+    if args.plot:
+        plot(args)
+        return
+    th.set_num_threads(1)
+    started = time.time()
+    for seed in args.seeds:
+        for algorithm in args.algorithms:
+            train_one(algorithm, seed, args)
+    # every run found in the output folder (several invocations, e.g. one per seed in parallel, share it)
+    import json
+
+    summaries = [json.loads(path.read_text()) for path in sorted(args.output.glob("*_seed*/summary.json"))]
+    atomic_write_json(
+        args.output / "summary.json",
+        {
+            "benchmark": "short learning sanity run, DRIQN vs IQN",
+            "env": args.env,
+            "hyperparameters": HYPERPARAMETERS,
+            "runs": summaries,
+            "cpu_count": os.cpu_count(),
+            "load_average_at_end": os.getloadavg(),
+            "platform": platform.platform(),
+            "wall_time_s_of_this_invocation": time.time() - started,
+        },
+    )
+    plot(args)
+
+
+if __name__ == "__main__":
+    main()
