@@ -150,6 +150,10 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument(
         "--eval-scenarios", type=_positive_int, help="scenarios in the evaluation suite (default: the preset's, 15)"
     )
+    reproduce.add_argument(
+        "--heldout-scenarios", type=_non_negative_int, help="also evaluate each final model on a held-out suite of N"
+    )
+    reproduce.add_argument("--heldout-seed", type=_non_negative_int, help="seed of the held-out suite")
     reproduce.add_argument("--levels", type=float, nargs="+", help="noise levels instead of the table's")
     reproduce.add_argument("--methods", nargs="+", help="only these methods (APF BA DQN IQN DRIQN DRIQN-W)")
     reproduce.add_argument("--workers", type=_positive_int, default=1, help="parallel runs, local backend (default 1)")
@@ -170,6 +174,12 @@ def build_parser() -> argparse.ArgumentParser:
     table.add_argument("results", type=Path, help="a directory written by `sb3-driqn reproduce` (or its runs/)")
     table.add_argument("--table", type=int, nargs="+", default=sorted(TABLES), choices=sorted(TABLES), help="tables")
     table.add_argument("--format", choices=("markdown", "latex"), default="markdown", help="printed format")
+    table.add_argument(
+        "--source",
+        choices=("final", "heldout"),
+        default="final",
+        help="final evaluation on the suite (default) or on the held-out suite",
+    )
     table.add_argument("--output", type=Path, help="also write table<N>.md and .tex here")
     return parser
 
@@ -339,7 +349,12 @@ def _reproduce(args: argparse.Namespace) -> int:
     from sb3_driqn.experiments.runner import reproduce
 
     preset = get_preset(args.preset).with_overrides(
-        n_seeds=args.seeds, total_timesteps=args.timesteps, eval_freq=args.eval_freq, n_eval_scenarios=args.eval_scenarios
+        n_seeds=args.seeds,
+        total_timesteps=args.timesteps,
+        eval_freq=args.eval_freq,
+        n_eval_scenarios=args.eval_scenarios,
+        n_heldout_scenarios=args.heldout_scenarios,
+        heldout_suite_seed=args.heldout_seed,
     )
     output = args.output or Path("results") / preset.name
     _writable_directory(output)
@@ -359,6 +374,9 @@ def _reproduce(args: argparse.Namespace) -> int:
     for number in sorted(result.tables):
         _print()
         _print(result.tables[number]["markdown"])
+    for number in sorted(result.heldout_tables):
+        _print()
+        _print(result.heldout_tables[number]["markdown"])
     _print(result.sweep.format())
     if result.tables:
         _print(f"tables: {output / 'tables'}")
@@ -387,7 +405,7 @@ def _table(args: argparse.Namespace) -> int:
     runs = _results_runs_dir(args.results)
     if args.output is not None:
         _writable_directory(args.output)
-    texts = render_tables(args.table, runs, args.output)
+    texts = render_tables(args.table, runs, args.output, source=args.source)
     for number in sorted(texts):
         _print(texts[number][args.format])
     for number in sorted(set(args.table) - set(texts)):

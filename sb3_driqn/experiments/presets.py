@@ -247,6 +247,9 @@ class ProtocolPreset:
     :param eval_freq: evaluate every this many training steps
     :param n_eval_scenarios: size of the fixed evaluation suite
     :param eval_suite_seed: seed the suite's scenarios (and their noise) are drawn from
+    :param n_heldout_scenarios: if > 0, each final model is also evaluated on a held-out suite of this size
+        (drawn from ``heldout_suite_seed``, which neither training nor the periodic evaluations use)
+    :param heldout_suite_seed: seed of the held-out suite and its noise
     :param hyperparam_overrides: per algorithm (``"dqn"``, ``"iqn"``, ``"driqn"``), values replacing those of
         the packaged hyperparameter files (e.g. a shorter warm-up for short runs); empty for the paper preset
     :param description: one line for listings
@@ -258,6 +261,8 @@ class ProtocolPreset:
     eval_freq: int
     n_eval_scenarios: int = 15
     eval_suite_seed: int = 20_240_601
+    n_heldout_scenarios: int = 0
+    heldout_suite_seed: int = 90_210_357
     hyperparam_overrides: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     description: str = ""
 
@@ -266,6 +271,10 @@ class ProtocolPreset:
             value = getattr(self, argument)
             if int(value) != value or value < 1:
                 raise ValueError(f"{argument}={value!r} must be a positive integer (preset {self.name!r})")
+        if int(self.n_heldout_scenarios) != self.n_heldout_scenarios or self.n_heldout_scenarios < 0:
+            raise ValueError(f"n_heldout_scenarios={self.n_heldout_scenarios!r} must be a non-negative integer")
+        if self.heldout_suite_seed == self.eval_suite_seed:
+            raise ValueError(f"heldout_suite_seed={self.heldout_suite_seed!r} must differ from eval_suite_seed")
 
     @property
     def seeds(self) -> tuple[int, ...]:
@@ -278,6 +287,8 @@ class ProtocolPreset:
         total_timesteps: int | None = None,
         eval_freq: int | None = None,
         n_eval_scenarios: int | None = None,
+        n_heldout_scenarios: int | None = None,
+        heldout_suite_seed: int | None = None,
     ) -> ProtocolPreset:
         """A copy with some fields replaced (``None`` keeps the preset's value)."""
         changes = {
@@ -287,6 +298,8 @@ class ProtocolPreset:
                 "total_timesteps": total_timesteps,
                 "eval_freq": eval_freq,
                 "n_eval_scenarios": n_eval_scenarios,
+                "n_heldout_scenarios": n_heldout_scenarios,
+                "heldout_suite_seed": heldout_suite_seed,
             }.items()
             if value is not None
         }
@@ -400,6 +413,8 @@ def build_units(
                             "eval_freq": preset.eval_freq,
                             "n_eval_scenarios": preset.n_eval_scenarios,
                             "eval_suite_seed": preset.eval_suite_seed,
+                            "n_heldout_scenarios": preset.n_heldout_scenarios,
+                            "heldout_suite_seed": preset.heldout_suite_seed,
                             # every strategy the method has, so that any table can reuse the run
                             "strategies": list(method.strategies),
                             "hyperparam_overrides": dict(preset.hyperparam_overrides.get(method.algo, {})),

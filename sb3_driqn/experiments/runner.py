@@ -59,6 +59,9 @@ PLANNERS = ("apf", "bug")
 METHOD_ORDER = tuple(METHODS)
 MODEL_FILE = "model.zip"
 FINAL_EVALUATION_FILE = "final_evaluation.json"
+HELDOUT_EVALUATION_FILE = "heldout_evaluation.json"
+#: Where table cells come from: the final evaluation on the suite, or the one on the held-out suite.
+TABLE_SOURCES = ("final", "heldout")
 
 
 def algorithm_class(algo: str) -> type:
@@ -178,10 +181,6 @@ def build_model(
     return model, {"policy": arguments.policy, **kwargs}
 
 
-def _summaries(evaluations: Mapping[str, Any]) -> dict[str, Any]:
-    return {strategy: evaluation.summary for strategy, evaluation in evaluations.items()}
-
-
 def _final_evaluation(
     policy: Any,
     strategies: Sequence[str],
@@ -210,12 +209,36 @@ def _final_evaluation(
     }
 
 
-def _write_final_evaluation(run_dir: Path, evaluations: Mapping[str, Any]) -> None:
+def _write_evaluations(path: Path, evaluations: Mapping[str, Any], trajectories: bool = True) -> None:
     atomic_write_json(
-        run_dir / FINAL_EVALUATION_FILE,
-        {strategy: evaluation.to_dict(include_trajectories=True) for strategy, evaluation in evaluations.items()},
+        path,
+        {strategy: evaluation.to_dict(include_trajectories=trajectories) for strategy, evaluation in evaluations.items()},
         indent=None,
     )
+
+
+def _final_and_heldout(
+    policy: Any,
+    strategies: Sequence[str],
+    env_factory: Callable[[], Any],
+    output_dir: Path,
+    n_eval_scenarios: int,
+    eval_suite_seed: int,
+    n_heldout_scenarios: int,
+    heldout_suite_seed: int,
+    n_envs: int,
+    summary_key: Callable[[str], str] = str,
+) -> dict[str, Any]:
+    """Final evaluation on the suite (with trajectories) and, if asked, on the held-out suite; files and summaries."""
+    record: dict[str, Any] = {}
+    evaluations = _final_evaluation(policy, strategies, env_factory, n_eval_scenarios, eval_suite_seed, n_envs)
+    _write_evaluations(output_dir / FINAL_EVALUATION_FILE, evaluations)
+    record["final"] = {summary_key(strategy): evaluation.summary for strategy, evaluation in evaluations.items()}
+    if n_heldout_scenarios > 0:
+        heldout = _final_evaluation(policy, strategies, env_factory, n_heldout_scenarios, heldout_suite_seed, n_envs)
+        _write_evaluations(output_dir / HELDOUT_EVALUATION_FILE, heldout, trajectories=False)
+        record["heldout"] = {summary_key(strategy): evaluation.summary for strategy, evaluation in heldout.items()}
+    return record
 
 
 def evaluate_planner(
@@ -226,21 +249,31 @@ def evaluate_planner(
     env_kwargs: Mapping[str, Any] | None = None,
     n_eval_scenarios: int = 15,
     eval_suite_seed: int = 20_240_601,
+    n_heldout_scenarios: int = 0,
+    heldout_suite_seed: int = 90_210_357,
     n_envs: int = 5,
 ) -> dict[str, Any]:
-    """Evaluate the APF or Bug planner on the suite; write ``final_evaluation.json``; return the result record."""
+    """Evaluate the APF or Bug planner on the suite (and the held-out suite when ``n_heldout_scenarios > 0``);
+    write ``final_evaluation.json`` (and ``heldout_evaluation.json``); return the result record."""
     from usv_nav.planners import make_planner
 
     if planner not in PLANNERS:
         raise ValueError(f"planner={planner!r} is not a planner; choose one of {list(PLANNERS)}")
     output_dir = Path(output_dir)
     started = time.time()
-    evaluations = _final_evaluation(
-        make_planner(planner), ["greedy"], make_env_factory(env_id, env_kwargs), n_eval_scenarios, eval_suite_seed, n_envs
+    record = _final_and_heldout(
+        make_planner(planner),
+        ["greedy"],
+        make_env_factory(env_id, env_kwargs),
+        output_dir,
+        n_eval_scenarios,
+        eval_suite_seed,
+        n_heldout_scenarios,
+        heldout_suite_seed,
+        n_envs,
+        summary_key=lambda strategy: "none",  # planners have no strategy: their summary is stored under "none"
     )
-    _write_final_evaluation(output_dir, evaluations)
-    # planners have no strategy: their summary is stored under "none"
-    return {"final": {"none": evaluations["greedy"].summary}, "wall_time_s": time.time() - started}
+    return {**record, "wall_time_s": time.time() - started}
 
 
 def _qp_statistics(model: Any) -> dict[str, Any] | None:
@@ -263,6 +296,8 @@ def train_and_evaluate(
     eval_freq: int = 10_000,
     n_eval_scenarios: int = 15,
     eval_suite_seed: int = 20_240_601,
+    n_heldout_scenarios: int = 0,
+    heldout_suite_seed: int = 90_210_357,
     strategies: Sequence[str] | None = None,
     tensorboard_log: str | None = None,
     progress_bar: bool = False,
@@ -288,6 +323,9 @@ def train_and_evaluate(
     :param eval_freq: evaluate every this many steps (0: only the final evaluation)
     :param n_eval_scenarios: size of the evaluation suite
     :param eval_suite_seed: the suite's seed
+    :param n_heldout_scenarios: if > 0, also evaluate the final model on a held-out suite of this size
+        (``heldout_evaluation.json``, ``record["heldout"]``)
+    :param heldout_suite_seed: the held-out suite's seed
     :param strategies: strategies to evaluate (default: both for IQN/DRIQN, greedy for DQN)
     :param tensorboard_log: TensorBoard directory (``None``: no TensorBoard)
     :param progress_bar: show SB3's training progress bar
@@ -353,9 +391,19 @@ def train_and_evaluate(
         "qp": _qp_statistics(model),
     }
     if navigation:
-        evaluations = _final_evaluation(model, strategies, env_factory, n_eval_scenarios, eval_suite_seed, eval_n_envs)
-        _write_final_evaluation(output_dir, evaluations)
-        record["final"] = _summaries(evaluations)
+        record.update(
+            _final_and_heldout(
+                model,
+                strategies,
+                env_factory,
+                output_dir,
+                n_eval_scenarios,
+                eval_suite_seed,
+                n_heldout_scenarios,
+                heldout_suite_seed,
+                eval_n_envs,
+            )
+        )
     env.close()
     return record
 
@@ -403,6 +451,8 @@ def execute_run(unit: SweepUnit, run_dir: Path) -> dict[str, Any]:
         "env_kwargs": setting.env_kwargs,
         "n_eval_scenarios": int(config["n_eval_scenarios"]),
         "eval_suite_seed": int(config["eval_suite_seed"]),
+        "n_heldout_scenarios": int(config.get("n_heldout_scenarios", 0)),
+        "heldout_suite_seed": int(config.get("heldout_suite_seed", 90_210_357)),
     }
     if not method.trained:
         record = evaluate_planner(method.algo, run_dir, **common)
@@ -421,14 +471,21 @@ def execute_run(unit: SweepUnit, run_dir: Path) -> dict[str, Any]:
     return {"method": method.name, "setting": setting.to_json(), "seed": int(config["seed"]), **record}
 
 
-def collect_table(spec: TableSpec, results: Mapping[str, Mapping[str, Any]]) -> tuple[dict, list[str] | None, dict]:
+def collect_table(
+    spec: TableSpec, results: Mapping[str, Mapping[str, Any]], source: str = "final"
+) -> tuple[dict, list[str] | None, dict]:
     """The rows of table ``spec`` from finished run records (``run_id -> result.json`` contents).
 
+    :param spec: the table
+    :param results: the run records
+    :param source: ``"final"`` (the final evaluation on the suite) or ``"heldout"`` (on the held-out suite)
     :return: ``(rows, levels, counts)``: rows and levels for :func:`sb3_driqn.experiments.tables.results_table`
         (mean and std over seeds), and the number of seeds behind each (row, level) cell
     """
     from sb3_driqn.experiments.tables import rows_from_summaries
 
+    if source not in TABLE_SOURCES:
+        raise ValueError(f"source={source!r} is not a table source; choose one of {list(TABLE_SOURCES)}")
     with_levels = len(spec.settings) > 1
     summaries: dict[str, dict[str | None, list]] = {}
     counts: dict[str, dict[str | None, int]] = {}
@@ -439,17 +496,18 @@ def collect_table(spec: TableSpec, results: Mapping[str, Mapping[str, Any]]) -> 
         for setting in spec.settings:
             level_key = f"{setting.level:g}" if with_levels else None
             found = [
-                record["final"][strategy or "none"]
+                record[source][strategy or "none"]
                 for record in results.values()
                 if record.get("method") == method
                 and NoiseSetting.from_json(record["setting"]) == setting
-                and (strategy or "none") in record.get("final", {})
+                and (strategy or "none") in (record.get(source) or {})
             ]
             summaries[label][level_key] = found
             counts[label][level_key] = len(found)
     rows_with_data = {label: per_level for label, per_level in summaries.items() if any(per_level.values())}
     if not rows_with_data:
-        raise ValueError(f"no finished runs for table {spec.number}; run `sb3-driqn reproduce --table {spec.number}` first")
+        what = "finished runs" if source == "final" else "finished runs with a held-out evaluation"
+        raise ValueError(f"no {what} for table {spec.number}; run `sb3-driqn reproduce --table {spec.number}` first")
     # Levels without any run are left out; a row missing some of the other levels keeps undefined cells there.
     present = [level for level in summaries[next(iter(rows_with_data))] if any(p[level] for p in rows_with_data.values())]
     rows, _ = rows_from_summaries(
@@ -465,13 +523,18 @@ def collect_table(spec: TableSpec, results: Mapping[str, Mapping[str, Any]]) -> 
 
 
 def render_tables(
-    numbers: Sequence[int], results_dir: str | os.PathLike, output_dir: str | os.PathLike | None = None
+    numbers: Sequence[int],
+    results_dir: str | os.PathLike,
+    output_dir: str | os.PathLike | None = None,
+    source: str = "final",
 ) -> dict[int, dict[str, str]]:
     """Render each table from the finished runs of a results directory, and write them to ``output_dir``.
 
     :param numbers: the tables (1, 2, 3)
     :param results_dir: the sweep directory (``<reproduce output>/runs``)
-    :param output_dir: where ``table<N>.md`` and ``table<N>.tex`` go (``None``: nothing written)
+    :param output_dir: where ``table<N>.md`` and ``table<N>.tex`` go (``table<N>_heldout.*`` for the held-out
+        source; ``None``: nothing written)
+    :param source: ``"final"`` (the suite of the periodic evaluations) or ``"heldout"`` (the held-out suite)
     :return: ``{table number: {"markdown": text, "latex": text}}`` for the tables that have finished runs
     :raises ValueError: when no requested table has any finished run
     """
@@ -483,21 +546,25 @@ def render_tables(
     for number in numbers:
         spec = get_table(number)
         try:
-            rows, levels, counts = collect_table(spec, results)
+            rows, levels, counts = collect_table(spec, results, source)
         except ValueError as error:
             problems.append(str(error))
             continue
         # the paper has the Improvement row in Table 1 only
         options = {"columns": spec.columns, "levels": levels, "improvement": spec.number == 1}
         seeds = sorted({n for per_level in counts.values() for n in per_level.values() if n})
-        caption = f"Table {spec.number}: {spec.title} (mean ± std over seeds; runs per cell: {', '.join(map(str, seeds))})"
+        suite = "" if source == "final" else ", held-out suite"
+        caption = (
+            f"Table {spec.number}: {spec.title}{suite} (mean ± std over seeds; runs per cell: {', '.join(map(str, seeds))})"
+        )
         markdown = f"{caption}\n\n" + results_table(rows, fmt="markdown", **options)
         latex_caption = caption.replace("±", r"$\pm$")
         latex = results_table(rows, fmt="latex", caption=latex_caption, label=f"tab:table{number}", **options)
         texts[number] = {"markdown": markdown, "latex": latex}
         if output_dir is not None:
-            atomic_write_text(Path(output_dir) / f"table{number}.md", markdown)
-            atomic_write_text(Path(output_dir) / f"table{number}.tex", latex)
+            stem = f"table{number}" if source == "final" else f"table{number}_heldout"
+            atomic_write_text(Path(output_dir) / f"{stem}.md", markdown)
+            atomic_write_text(Path(output_dir) / f"{stem}.tex", latex)
     if not texts:
         raise ValueError("; ".join(problems))
     return texts
@@ -509,12 +576,14 @@ class ReproductionResult:
 
     :param sweep: the sweep summary (finished, skipped, failed runs)
     :param tables: per table number, its ``markdown`` and ``latex`` text (tables without finished runs are missing)
+    :param heldout_tables: the same from the held-out evaluations (empty without a held-out suite)
     :param figures: paths of the figures written
     :param output_dir: the output directory
     """
 
     sweep: SweepSummary
     tables: dict[int, dict[str, str]] = field(default_factory=dict)
+    heldout_tables: dict[int, dict[str, str]] = field(default_factory=dict)
     figures: list[Path] = field(default_factory=list)
     output_dir: Path = Path(".")
 
@@ -537,7 +606,8 @@ def reproduce(
 
     Layout of ``output_dir``: ``runs/<method>/<setting>/seed_<k>/`` (one directory per run, see
     :mod:`sb3_driqn.experiments.sweep`), ``runs/sweep.json``, ``tables/table<N>.{md,tex}``,
-    ``figures/*.png``. Re-running the same call skips the finished runs.
+    ``figures/*.png``; with a held-out suite (``preset.n_heldout_scenarios > 0``) also
+    ``tables/table<N>_heldout.{md,tex}``. Re-running the same call skips the finished runs.
     """
     output_dir = Path(output_dir)
     units = build_units(tables, preset, methods=methods, levels=levels)
@@ -557,6 +627,11 @@ def reproduce(
         result.tables = render_tables(tables, output_dir / "runs", output_dir / "tables")
     except ValueError:
         result.tables = {}
+    if preset.n_heldout_scenarios > 0:
+        try:
+            result.heldout_tables = render_tables(tables, output_dir / "runs", output_dir / "tables", source="heldout")
+        except ValueError:
+            result.heldout_tables = {}
     if figures:
         result.figures = write_figures(output_dir / "runs", output_dir / "figures")
     return result

@@ -13,13 +13,6 @@ from sb3_driqn.cli import main, parse_assignments
 TINY = ["learning_starts:100", "buffer_size:2000", "target_update_interval:200"]
 
 
-@pytest.fixture(scope="module", autouse=True)
-def noisy_env_ids():
-    import usv_nav.noise
-
-    usv_nav.noise.register_noisy_envs()  # idempotent; `import usv_nav` is meant to do it
-
-
 @pytest.fixture(scope="module")
 def trained_dqn(tmp_path_factory):
     output = tmp_path_factory.mktemp("train") / "dqn"

@@ -100,6 +100,10 @@ def test_wrong_names_are_refused_with_the_allowed_values():
         build_units([], get_preset("quick"))
     with pytest.raises(ValueError, match="n_seeds=0 must be a positive integer"):
         get_preset("quick").with_overrides(n_seeds=0)
+    with pytest.raises(ValueError, match="heldout_suite_seed=.* must differ from eval_suite_seed"):
+        get_preset("quick").with_overrides(heldout_suite_seed=get_preset("quick").eval_suite_seed)
+    with pytest.raises(ValueError, match="n_heldout_scenarios=-1 must be a non-negative integer"):
+        get_preset("quick").with_overrides(n_heldout_scenarios=-1)
     with pytest.raises(ValueError, match="is not of the form"):
         NoiseSetting.parse("gaussian")
     assert set(METHODS) == {"APF", "BA", "DQN", "IQN", "DRIQN", "DRIQN-W"}

@@ -23,13 +23,6 @@ from sb3_driqn.experiments.sweep import load_results, run_sweep
 TINY = {"learning_starts": 100, "buffer_size": 2_000, "target_update_interval": 200}
 
 
-@pytest.fixture(scope="module", autouse=True)
-def noisy_env_ids():
-    import usv_nav.noise
-
-    usv_nav.noise.register_noisy_envs()  # idempotent; `import usv_nav` is meant to do it
-
-
 def tiny_preset(**changes):
     preset = get_preset("quick").with_overrides(n_seeds=2, total_timesteps=400, eval_freq=200, n_eval_scenarios=3)
     changes.setdefault("hyperparam_overrides", {algo: dict(TINY) for algo in ("dqn", "iqn", "driqn")})
@@ -82,7 +75,7 @@ def test_model_files_that_are_not_ours_are_refused(tmp_path):
 
 
 def test_sweep_of_table_units_gives_tables_and_figures(tmp_path):
-    preset = tiny_preset()
+    preset = tiny_preset(n_heldout_scenarios=2)
     units = build_units([1], preset, methods=["APF", "DQN"], levels=[0.6])
     assert [u.run_id for u in units] == [
         "APF/gaussian+poisson-0.6/seed_0",
@@ -110,6 +103,17 @@ def test_sweep_of_table_units_gives_tables_and_figures(tmp_path):
     assert (tmp_path / "tables/table1.tex").read_text().startswith(r"\begin{table*}")
     with pytest.raises(ValueError, match="no finished runs for table 3"):
         render_tables([3], tmp_path / "runs")
+
+    # the held-out suite: its own summaries, files and tables
+    assert dqn["heldout"]["greedy"]["n_episodes"] == 2 and "trajectory" not in json.dumps(
+        json.loads((tmp_path / "runs/DQN/gaussian+poisson-0.6/seed_1/heldout_evaluation.json").read_text())
+    )
+    heldout_rows, _, _ = collect_table(get_table(1), results, source="heldout")
+    assert heldout_rows["APF"]["SR"]["0.6"]["mean"] == results["APF/gaussian+poisson-0.6/seed_0"]["heldout"]["none"]["SR"]
+    heldout = render_tables([1], tmp_path / "runs", tmp_path / "tables", source="heldout")
+    assert "held-out suite" in heldout[1]["markdown"] and (tmp_path / "tables/table1_heldout.tex").is_file()
+    with pytest.raises(ValueError, match="source='best' is not a table source"):
+        collect_table(get_table(1), results, source="best")
 
     figures = write_figures(tmp_path / "runs", tmp_path / "figures")
     names = sorted(path.name for path in figures)
