@@ -391,7 +391,7 @@ def _plot(args: argparse.Namespace) -> int:
     runs = _results_runs_dir(args.results)
     output = args.output or (args.results / "figures")
     _writable_directory(output)
-    figures = write_figures(runs, output)
+    figures = write_figures(runs, output, progress=not args.no_progress)
     if not figures:
         raise CommandError(f"no finished runs with evaluations under {runs}")
     for figure in figures:

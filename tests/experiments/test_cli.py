@@ -29,12 +29,17 @@ def test_train_writes_the_run(trained_dqn):
     assert set(summary["final"]) == {"greedy"}
 
 
-def test_train_summary_is_printed(tmp_path, capsys):
-    arguments = ["train", "--algo", "iqn", "--env", "usv_nav/MarineNav-v0", "--timesteps", "200", "--eval-freq", "0"]
-    assert main([*arguments, "--eval-scenarios", "2", "--hyperparams", *TINY, "--output", str(tmp_path), "--no-progress"]) == 0
+def test_train_driqn_w_prints_a_summary_with_the_qp_counts(tmp_path, capsys):
+    arguments = ["train", "--algo", "driqn-w", "--env", "usv_nav/MarineNavNoisy-v0", "--timesteps", "200"]
+    arguments += ["--eval-freq", "0", "--eval-scenarios", "2", "--hyperparams", *TINY, "--output", str(tmp_path)]
+    assert main([*arguments, "--no-progress"]) == 0
     printed = capsys.readouterr().out
-    assert "== IQN on usv_nav/MarineNav-v0 (seed 0) ==" in printed and "trained 200 steps" in printed
-    assert "| IQN | Greedy |" in printed and "| IQN | Adaptive |" in printed
+    assert "== DRIQN-W on usv_nav/MarineNavNoisy-v0 (seed 0) ==" in printed and "trained 200 steps" in printed
+    assert "QP solver: gradient_steps 25, fallbacks 0, backend cvxpy" in printed  # one step every 4 after step 100
+    assert "| DRIQN-W | Greedy |" in printed and "| DRIQN-W | Adaptive |" in printed
+    from sb3_driqn.experiments.runner import load_model
+
+    assert load_model(tmp_path / "model.zip").substitution == "whole_network"
 
 
 def test_evaluate_a_model_and_a_planner(trained_dqn, tmp_path, capsys):
