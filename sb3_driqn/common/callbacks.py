@@ -16,6 +16,7 @@ learning curves or to resume training (``resume=True``).
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 import time
@@ -323,6 +324,7 @@ class NavigationEvalCallback(EventCallback):
         self.history: EvaluationHistory | None = None
         self.last_evaluations: dict[str, NavigationEvaluation] = {}
         self._next_evaluation = 0
+        self._restored_history: EvaluationHistory | None = None
 
     # -- files -------------------------------------------------------------------------------------------------------
     @property
@@ -362,8 +364,14 @@ class NavigationEvalCallback(EventCallback):
         self.history = EvaluationHistory(self.strategies, self._scenario_ids())
         if self.log_path is not None:
             self.log_path.mkdir(parents=True, exist_ok=True)
-            if self.resume and self.evaluations_path.exists():
-                self._resume_history()
+        if self.resume and self._restored_history is not None:
+            self._resume_history(self._restored_history, where="the restored evaluation history")
+            self._restored_history = None
+            if self.log_path is not None:  # the files on disk may hold evaluations the interrupted run made later
+                self.history.save(self.evaluations_path, self.csv_path)
+        elif self.resume and self.log_path is not None and self.evaluations_path.exists():
+            self._resume_history(load_evaluations(self.evaluations_path), where=str(self.evaluations_path))
+        if self.log_path is not None:
             from usv_nav.scenario import save_scenarios
 
             save_scenarios(self.scenarios, self.log_path / "eval_scenarios.json")
@@ -373,11 +381,23 @@ class NavigationEvalCallback(EventCallback):
             self.callback_on_new_best.init_callback(self.model)
         self._next_evaluation = self._following_evaluation(self.num_timesteps)
 
-    def _resume_history(self) -> None:
-        loaded = load_evaluations(self.evaluations_path)
+    def restore_history(self, history: EvaluationHistory) -> None:
+        """Continue ``history`` (e.g. the one saved in a training checkpoint) instead of ``evaluations.npz``.
+
+        Used at the next ``init_callback`` (``learn``): the history is truncated to the model's ``num_timesteps``,
+        the best score is recomputed from it, and it is written to ``log_path`` at once. Sets ``resume=True``.
+
+        :param history: the evaluations to continue (not modified)
+        """
+        if not isinstance(history, EvaluationHistory):
+            raise ValueError(f"history must be an EvaluationHistory, got {type(history).__name__}")
+        self._restored_history = copy.deepcopy(history)
+        self.resume = True
+
+    def _resume_history(self, loaded: EvaluationHistory, where: str) -> None:
         if loaded.scenario_ids != self.history.scenario_ids or loaded.strategies != self.history.strategies:
             raise EvaluationFileError(
-                f"{self.evaluations_path} was written for scenarios {loaded.scenario_ids} and strategies "
+                f"{where} was written for scenarios {loaded.scenario_ids} and strategies "
                 f"{loaded.strategies}, not {self.history.scenario_ids} and {self.history.strategies}; use another log_path"
             )
         loaded.truncate(self.num_timesteps)

@@ -1,0 +1,310 @@
+"""Checkpoint and resume: a run killed with SIGKILL and resumed ends exactly where an uninterrupted run ends.
+
+The recipe below (a tiny IQN or DRIQN on the noisy navigation env, with a NavigationEvalCallback on a 2-scenario
+suite) is executed both in a real subprocess, which kills itself with SIGKILL a little after its checkpoint at
+``HALF`` steps (after one more evaluation has reached the disk), and in this process for the uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_driqn.common.callbacks import load_evaluations
+from sb3_driqn.common.checkpoint import (
+    CheckpointError,
+    TrainingCheckpointCallback,
+    find_checkpoint,
+    list_checkpoints,
+    load_checkpoint,
+    resume_training,
+    save_checkpoint,
+)
+
+TOTAL, HALF, EVAL_FREQ = 320, 160, 40
+KILL_AT = HALF + EVAL_FREQ + 4  # one evaluation after the checkpoint is on disk when the process dies
+
+RECIPE = textwrap.dedent(
+    f"""
+    import gymnasium as gym
+    import torch as th
+    import usv_nav
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from sb3_driqn import DRIQN, IQN
+    from sb3_driqn.common.callbacks import NavigationEvalCallback
+
+    th.set_num_threads(1)
+    TOTAL, HALF, EVAL_FREQ = {TOTAL}, {HALF}, {EVAL_FREQ}
+    SMALL = dict(
+        policy_kwargs=dict(net_arch=[16]), n_quantiles=4, n_target_quantiles=4, n_policy_quantiles=8, n_cosines=8,
+        learning_starts=48, buffer_size=1000, batch_size=8, train_freq=4, target_update_interval=40, seed=3,
+    )
+
+
+    def build_model(algo):
+        env = DummyVecEnv([lambda: Monitor(gym.make("usv_nav/MarineNavNoisy-v0", max_episode_steps=30))])
+        if algo == "driqn":
+            return DRIQN("MlpPolicy", env, qp_backend="exact", **SMALL)
+        return IQN("MlpPolicy", env, **SMALL)
+
+
+    def build_eval(log_path):
+        return NavigationEvalCallback(
+            scenarios=usv_nav.make_eval_suite(2, seed=11), eval_freq=EVAL_FREQ, max_episode_steps=15,
+            noise={{"conditions": ["gaussian", "poisson"], "level": 0.6}}, log_path=log_path, verbose=0,
+        )
+    """
+)
+
+CHILD = RECIPE + textwrap.dedent(
+    f"""
+    import os, signal, sys
+    from stable_baselines3.common.callbacks import BaseCallback
+    from sb3_driqn.common.checkpoint import TrainingCheckpointCallback
+
+
+    class KillSelf(BaseCallback):
+        def _on_step(self):
+            if self.num_timesteps == {KILL_AT}:
+                os.kill(os.getpid(), signal.SIGKILL)
+            return True
+
+
+    algo, root = sys.argv[1], sys.argv[2]
+    model = build_model(algo)
+    evaluation = build_eval(root + "/eval")
+    checkpoints = TrainingCheckpointCallback(HALF, root + "/checkpoints")
+    model.learn(TOTAL, callback=[evaluation, checkpoints, KillSelf()])
+    raise SystemExit("the process should have been killed")
+    """
+)
+
+
+def name(num_timesteps: int) -> str:
+    return f"checkpoint_{num_timesteps:012d}"
+
+
+def recipe() -> dict:
+    namespace: dict = {}
+    exec(RECIPE, namespace)  # noqa: S102 - the same code the child runs
+    return namespace
+
+
+def assert_same_parameters(first, second) -> None:
+    first_state, second_state = first.policy.state_dict(), second.policy.state_dict()
+    assert first_state.keys() == second_state.keys()
+    for name in first_state:
+        assert th.equal(first_state[name], second_state[name]), f"{name} differs"
+    first_optimizer, second_optimizer = first.policy.optimizer.state_dict(), second.policy.optimizer.state_dict()
+    for key, state in first_optimizer["state"].items():
+        for name, value in state.items():
+            assert th.equal(value, second_optimizer["state"][key][name]), f"optimizer state {key}/{name} differs"
+
+
+def assert_same_history(first, second) -> None:
+    assert first.timesteps == second.timesteps
+    first_arrays, second_arrays = first.to_arrays(), second.to_arrays()
+    for key, value in first_arrays.items():
+        np.testing.assert_array_equal(value, second_arrays[key], err_msg=key)
+
+
+@pytest.mark.parametrize("algo", ["iqn", "driqn"])
+def test_sigkilled_run_resumes_exactly_like_an_uninterrupted_run(tmp_path, algo):
+    root = tmp_path / "killed"
+    environment = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    child = subprocess.run(
+        [sys.executable, "-c", CHILD, algo, str(root)], env=environment, capture_output=True, text=True, timeout=300
+    )
+    assert child.returncode == -signal.SIGKILL, child.stderr[-3000:]
+    # what the dead process left: one complete checkpoint at HALF, and an evaluation made after it
+    assert [path.name for path in list_checkpoints(root / "checkpoints")] == [name(HALF)]
+    assert find_checkpoint(root / "checkpoints").name == name(HALF)
+    on_disk = load_evaluations(root / "eval" / "evaluations.npz")
+    assert on_disk.timesteps == list(range(EVAL_FREQ, HALF + EVAL_FREQ + 1, EVAL_FREQ))
+
+    steps = recipe()
+    straight = steps["build_model"](algo)
+    straight_evaluation = steps["build_eval"](tmp_path / "straight")
+    straight.learn(TOTAL, callback=straight_evaluation)
+
+    resumed = resume_training(root / "checkpoints", TOTAL, callback=steps["build_eval"](root / "eval"))
+    assert resumed.num_timesteps == straight.num_timesteps == TOTAL
+    assert resumed._n_updates == straight._n_updates and resumed._n_calls == straight._n_calls
+    assert resumed._episode_num == straight._episode_num
+    assert resumed.exploration_rate == straight.exploration_rate
+    assert_same_parameters(straight, resumed)  # online and target networks, Adam moments
+    np.testing.assert_array_equal(straight.replay_buffer.observations, resumed.replay_buffer.observations)
+    if algo == "driqn":
+        np.testing.assert_array_equal(straight.replay_buffer.group_ids, resumed.replay_buffer.group_ids)
+        assert resumed.n_qp_fallbacks == straight.n_qp_fallbacks
+
+    # evaluation history: every multiple of EVAL_FREQ exactly once, the same values as the uninterrupted run
+    history = load_evaluations(root / "eval" / "evaluations.npz")
+    assert history.timesteps == list(range(EVAL_FREQ, TOTAL + 1, EVAL_FREQ))
+    assert_same_history(load_evaluations(tmp_path / "straight" / "evaluations.npz"), history)
+    # the resumed run went on checkpointing into the same directory
+    assert find_checkpoint(root / "checkpoints").name == name(TOTAL)
+
+
+# ----------------------------------------------------------------------------------------------------------------------
+# Files, rotation, damage
+# ----------------------------------------------------------------------------------------------------------------------
+
+
+def tiny_cartpole_iqn(n_envs: int = 1, normalize: bool = False, seed: int = 0):
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from sb3_driqn import IQN
+
+    env = make_vec_env("CartPole-v1", n_envs=n_envs, seed=seed)
+    if normalize:
+        env = VecNormalize(env)
+    return IQN(
+        "MlpPolicy",
+        env,
+        learning_starts=30,
+        buffer_size=500,
+        batch_size=8,
+        train_freq=2,
+        target_update_interval=20,
+        n_quantiles=4,
+        n_target_quantiles=4,
+        n_policy_quantiles=4,
+        n_cosines=4,
+        policy_kwargs=dict(net_arch=[8]),
+        seed=seed,
+    )
+
+
+class StopAt(Exception):
+    pass
+
+
+def interrupt_at(step: int):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Interrupt(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps >= step:
+                raise StopAt
+            return True
+
+    return Interrupt()
+
+
+def test_several_envs_with_vec_normalize_resume_exactly(tmp_path):
+    straight = tiny_cartpole_iqn(n_envs=2, normalize=True)
+    straight.learn(120)
+    interrupted = tiny_cartpole_iqn(n_envs=2, normalize=True)
+    with pytest.raises(StopAt):
+        interrupted.learn(120, callback=[TrainingCheckpointCallback(60, tmp_path), interrupt_at(90)])
+    resumed = resume_training(tmp_path, 120)
+    assert_same_parameters(straight, resumed)
+    np.testing.assert_array_equal(straight.get_env().obs_rms.mean, resumed.get_env().obs_rms.mean)
+    np.testing.assert_array_equal(straight.get_env().returns, resumed.get_env().returns)
+
+
+def test_rotation_pointer_and_manifest(tmp_path):
+    model = tiny_cartpole_iqn()
+    callback = TrainingCheckpointCallback(20, tmp_path, keep_last=2)
+    model.learn(70, callback=callback)
+    names = [path.name for path in list_checkpoints(tmp_path)]
+    assert names == [name(60), name(70)]  # periodic 20, 40, 60 (two kept) and final 70
+    assert (tmp_path / "latest").read_text().strip() == name(70)
+    checkpoint = load_checkpoint(tmp_path)
+    assert checkpoint.num_timesteps == 70 and checkpoint.manifest["reason"] == "final"
+    assert checkpoint.manifest["exact_resume"] and checkpoint.settings["save_freq"] == 20
+    assert set(checkpoint.manifest["files"]) == {"model.zip", "replay_buffer.pkl", "env.pkl", "rng.pkl", "state.pkl"}
+    assert checkpoint.model.replay_buffer.pos == model.replay_buffer.pos
+    # the pointer names a missing directory: the newest complete regular checkpoint is used
+    (tmp_path / "latest").write_text(name(999) + "\n")
+    assert find_checkpoint(tmp_path).name == name(70)
+
+
+def test_a_failed_write_keeps_the_previous_checkpoint_and_leftovers_are_cleaned(tmp_path, monkeypatch):
+    from sb3_driqn.common import checkpoint as checkpoint_module
+
+    model = tiny_cartpole_iqn()
+    model.learn(40)
+    first = save_checkpoint(model, tmp_path)
+    model.learn(20, reset_num_timesteps=False)
+    original = checkpoint_module._write_checkpoint_files
+
+    def dies_half_way(model, directory, *args):
+        model.save(directory / "model.zip")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(checkpoint_module, "_write_checkpoint_files", dies_half_way)
+    with pytest.raises(OSError, match="disk full"):
+        save_checkpoint(model, tmp_path)
+    assert list_checkpoints(tmp_path) == [first] and find_checkpoint(tmp_path) == first
+    assert not [path for path in tmp_path.iterdir() if path.name.startswith(".incomplete")]
+
+    # a writer killed mid-way leaves a temporary directory: never read, removed by the next save
+    leftover = tmp_path / ".incomplete-checkpoint_000000060-999999999"
+    leftover.mkdir()
+    (leftover / "model.zip").write_bytes(b"partial")
+    assert find_checkpoint(tmp_path) == first
+    monkeypatch.setattr(checkpoint_module, "_write_checkpoint_files", original)
+    second = save_checkpoint(model, tmp_path)
+    assert not leftover.exists() and list_checkpoints(tmp_path) == [second]
+
+
+def test_damaged_or_missing_checkpoints_give_clear_errors(tmp_path):
+    model = tiny_cartpole_iqn()
+    model.learn(40)
+    path = save_checkpoint(model, tmp_path / "run")
+    with open(path / "replay_buffer.pkl", "r+b") as handle:  # same size, other bytes
+        handle.seek(100)
+        handle.write(b"\x00\x01\x02\x03")
+    with pytest.raises(CheckpointError, match="does not match its SHA-256"):
+        load_checkpoint(path)
+    with open(path / "replay_buffer.pkl", "ab") as handle:
+        handle.write(b"more")
+    with pytest.raises(CheckpointError, match="has .* bytes, the manifest says"):
+        load_checkpoint(path, verify=False)
+    with pytest.raises(CheckpointError, match="does not exist"):
+        load_checkpoint(tmp_path / "nowhere")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(CheckpointError, match="no complete checkpoint"):
+        load_checkpoint(tmp_path / "empty")
+    with pytest.raises(ValueError, match="save_freq=0 must be a positive integer"):
+        TrainingCheckpointCallback(0, tmp_path)
+    with pytest.raises(ValueError, match="total_timesteps=0 must be a positive integer"):
+        resume_training(tmp_path / "run", 0)
+
+
+def test_no_final_checkpoint_after_a_stop_in_the_middle_of_a_rollout(tmp_path):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class StopAt35(BaseCallback):
+        def _on_step(self) -> bool:
+            return self.num_timesteps < 35
+
+    model = tiny_cartpole_iqn()
+    model.learn(100, callback=[TrainingCheckpointCallback(20, tmp_path), StopAt35()])
+    assert [path.name for path in list_checkpoints(tmp_path)] == [name(20)]
+
+
+def test_resume_without_the_evaluation_callback_warns_and_a_finished_run_returns_at_once(tmp_path):
+    steps = recipe()
+    model = steps["build_model"]("iqn")
+    evaluation = steps["build_eval"](tmp_path / "eval")
+    model.learn(EVAL_FREQ, callback=[evaluation, TrainingCheckpointCallback(EVAL_FREQ, tmp_path / "checkpoints")])
+    with pytest.warns(UserWarning, match="no NavigationEvalCallback was given"):
+        resumed = resume_training(tmp_path / "checkpoints", EVAL_FREQ)
+    assert resumed.num_timesteps == EVAL_FREQ
+    checkpoint = load_checkpoint(tmp_path / "checkpoints")
+    assert checkpoint.evaluations.timesteps == [EVAL_FREQ]
+    assert checkpoint.manifest["evaluation"]["log_path"] == str(Path(tmp_path / "eval"))
