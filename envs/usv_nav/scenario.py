@@ -416,7 +416,12 @@ def load_scenarios(path: str | os.PathLike[str]) -> list[Scenario]:
         message names the file and the field
     """
     path = Path(path)
-    text = path.read_text(encoding="utf-8")
+    if not path.is_file():
+        raise FileNotFoundError(f"scenario file {path} does not exist" + (" (it is a directory)" if path.is_dir() else ""))
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as error:
+        raise ScenarioError(f"{path}: not a JSON text file (byte {error.start} is not UTF-8)") from None
     try:
         data = json.loads(text)
     except json.JSONDecodeError as error:

@@ -1,0 +1,588 @@
+"""Every row of ``docs/errors.md``: a bad input and the exact error the user gets.
+
+``BAD_INPUTS`` is the single source of the table: ``python tests/test_bad_inputs.py`` writes ``docs/errors.md``
+from it, ``test_bad_input`` checks that each input really gives that exception with that message, and
+``test_the_doc_is_the_table`` that the doc is exactly what the list renders, so doc and code cannot drift.
+Messages are compared whole, with the temporary folder written ``<tmp>``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+DOC = REPO_ROOT / "docs" / "errors.md"
+NAVIGATION_ID = "usv_nav/MarineNavNoisy-v0"
+
+
+@dataclass(frozen=True)
+class BadInput:
+    """One row: where, what the user wrote, the exception (or CLI exit status) and its exact message."""
+
+    area: str
+    given: str
+    error: str
+    message: str
+    trigger: Callable[[Path], Any]
+
+
+class CommandFailed(Exception):
+    """What a failed ``sb3-driqn`` command shows: the exit status and the last line it printed on stderr."""
+
+
+def cli(*argv: str) -> Callable[[Path], Any]:
+    """A trigger running ``sb3-driqn <argv>`` (``{tmp}`` replaced by the temporary folder)."""
+
+    def run(tmp: Path) -> None:
+        from sb3_driqn.cli import main
+
+        arguments = [argument.replace("{tmp}", str(tmp)) for argument in argv]
+        stderr = io.StringIO()
+        with contextlib.redirect_stderr(stderr), contextlib.redirect_stdout(io.StringIO()):
+            try:
+                status = main(arguments)
+            except SystemExit as exit_:  # argparse
+                status = exit_.code
+        if status != 0:
+            lines = stderr.getvalue().strip().splitlines()
+            raise CommandFailed(f"exit status {status}", lines[-1] if lines else "")
+
+    return run
+
+
+# -- inputs that need files ---------------------------------------------------------------------------------------------
+
+
+def write(tmp: Path, name: str, text: str) -> Path:
+    path = tmp / name
+    path.write_text(text)
+    return path
+
+
+def saved_model(tmp: Path, algo: str) -> Path:
+    """A tiny saved model of ``algo`` ("iqn", "driqn", "ppo") on CartPole."""
+    path = tmp / f"{algo}.zip"
+    if algo == "ppo":
+        from stable_baselines3 import PPO
+
+        PPO("MlpPolicy", "CartPole-v1", n_steps=64, batch_size=64, policy_kwargs=dict(net_arch=[4])).save(path)
+    else:
+        from sb3_driqn import DRIQN, IQN
+
+        (DRIQN if algo == "driqn" else IQN)("MlpPolicy", "CartPole-v1", policy_kwargs=dict(net_arch=[4])).save(path)
+    return path
+
+
+def truncated_model(tmp: Path) -> Path:
+    data = saved_model(tmp, "iqn").read_bytes()
+    path = tmp / "truncated.zip"
+    path.write_bytes(data[: len(data) // 2])
+    return path
+
+
+def navigation_env():
+    import gymnasium as gym
+
+    return gym.make(NAVIGATION_ID)
+
+
+def make_env(**kwargs: Any) -> Callable[[Path], Any]:
+    def run(tmp: Path) -> Any:
+        from usv_nav import MarineNavEnv
+
+        return MarineNavEnv(**kwargs)
+
+    return run
+
+
+def make_noisy(**kwargs: Any) -> Callable[[Path], Any]:
+    def run(tmp: Path) -> Any:
+        from usv_nav.noise import make_noisy_env
+
+        return make_noisy_env(**kwargs)
+
+    return run
+
+
+def make_algorithm(algo: str, **kwargs: Any) -> Callable[[Path], Any]:
+    def run(tmp: Path) -> Any:
+        from sb3_driqn import DRIQN, IQN
+
+        return (DRIQN if algo == "DRIQN" else IQN)("MlpPolicy", navigation_env(), **kwargs)
+
+    return run
+
+
+def step_with(action: Any) -> Callable[[Path], Any]:
+    def run(tmp: Path) -> Any:
+        from usv_nav import MarineNavEnv
+
+        env = MarineNavEnv()
+        env.reset(seed=0)
+        return env.step(action)
+
+    return run
+
+
+def reset_noisy_with(options: dict) -> Callable[[Path], Any]:
+    def run(tmp: Path) -> Any:
+        env = navigation_env()
+        return env.reset(seed=0, options=options)
+
+    return run
+
+
+def predict_with(**kwargs: Any) -> Callable[[Path], Any]:
+    def run(tmp: Path) -> Any:
+        from sb3_driqn import IQN
+
+        env = navigation_env()
+        model = IQN("MlpPolicy", env, policy_kwargs=dict(net_arch=[4]))
+        return model.predict(env.observation_space.sample(), **kwargs)
+
+    return run
+
+
+def load_scenarios_from(name: str, text: str | bytes | None) -> Callable[[Path], Any]:
+    def run(tmp: Path) -> Any:
+        import usv_nav
+
+        path = tmp / name
+        if isinstance(text, bytes):
+            path.write_bytes(text)
+        elif text is not None:
+            path.write_text(text)
+        return usv_nav.load_scenarios(path)
+
+    return run
+
+
+def load_model_with(loader: str, make_file: Callable[[Path], Path]) -> Callable[[Path], Any]:
+    def run(tmp: Path) -> Any:
+        from sb3_driqn import DRIQN, IQN
+
+        return {"IQN": IQN, "DRIQN": DRIQN}[loader].load(make_file(tmp))
+
+    return run
+
+
+def resume_from(make_dir: Callable[[Path], Path]) -> Callable[[Path], Any]:
+    def run(tmp: Path) -> Any:
+        from sb3_driqn.common.checkpoint import resume_training
+
+        return resume_training(make_dir(tmp), 100)
+
+    return run
+
+
+def empty_dir(tmp: Path) -> Path:
+    path = tmp / "run"
+    path.mkdir()
+    return path
+
+
+def damaged_checkpoint(tmp: Path) -> Path:
+    from sb3_driqn import IQN
+    from sb3_driqn.common.checkpoint import save_checkpoint
+
+    model = IQN("MlpPolicy", "CartPole-v1", policy_kwargs=dict(net_arch=[4]), buffer_size=100)
+    path = save_checkpoint(model, tmp / "checkpoints")
+    with open(path / "model.zip", "r+b") as handle:
+        handle.seek(10)
+        handle.write(b"XXXX")
+    return path
+
+
+def with_files(files: dict[str, str], trigger: Callable[[Path], Any]) -> Callable[[Path], Any]:
+    def run(tmp: Path) -> Any:
+        for name, text in files.items():
+            write(tmp, name, text)
+        return trigger(tmp)
+
+    return run
+
+
+def with_model(algo: str, trigger: Callable[[Path], Any]) -> Callable[[Path], Any]:
+    def run(tmp: Path) -> Any:
+        saved_model(tmp, algo)
+        return trigger(tmp)
+
+    return run
+
+
+def with_truncated_model(trigger: Callable[[Path], Any]) -> Callable[[Path], Any]:
+    def run(tmp: Path) -> Any:
+        truncated_model(tmp)
+        return trigger(tmp)
+
+    return run
+
+
+TRAIN = ("train", "--algo", "iqn", "--output", "{tmp}/out", "--no-progress")
+KNOWN_CONDITIONS = "['gaussian', 'none', 'occlusion', 'poisson', 'poisson_shot', 'salt_and_pepper']"
+
+BAD_INPUTS: list[BadInput] = [
+    # -- environment ---------------------------------------------------------------------------------------------------
+    BadInput(
+        "environment",
+        "`MarineNavEnv(num_obstacles=-1)`",
+        "ValueError",
+        "num_obstacles=-1 must be an integer >= 0",
+        make_env(num_obstacles=-1),
+    ),
+    BadInput(
+        "environment",
+        "`MarineNavEnv(sonar_range=float('nan'))`",
+        "ValueError",
+        "sonar_range=nan must be finite",
+        make_env(sonar_range=float("nan")),
+    ),
+    BadInput(
+        "environment",
+        "`MarineNavEnv(max_episode_steps=0)`",
+        "ValueError",
+        "max_episode_steps=0 must be an integer >= 1",
+        make_env(max_episode_steps=0),
+    ),
+    BadInput(
+        "environment",
+        "`env.step(9)` (9 actions: 0..8)",
+        "ValueError",
+        "action=9 is not in the action space: use an integer in [0, 8]",
+        step_with(9),
+    ),
+    BadInput(
+        "environment",
+        "`env.reset(options={'scenario': {'start': [0, 0]}})`",
+        "ScenarioError (a ValueError)",
+        "reset(options={'scenario': ...}): missing field 'goal'",
+        lambda tmp: make_env()(tmp).reset(options={"scenario": {"start": [0, 0]}}),
+    ),
+    # -- noise ---------------------------------------------------------------------------------------------------------
+    BadInput(
+        "noise",
+        "`make_noisy_env(noise=['fog'])` (or `--noise fog`)",
+        "ValueError",
+        f"unknown noise condition 'fog'; the known conditions are {KNOWN_CONDITIONS} "
+        "(add one with usv_nav.noise.register_noise_condition)",
+        make_noisy(noise=["fog"]),
+    ),
+    BadInput(
+        "noise",
+        "`make_noisy_env(level=-0.5)`",
+        "ValueError",
+        "level=-0.5 for noise condition 'gaussian' must be a finite number >= 0 (the noise variance, e.g. 0.6, 0.4 or 0.2)",
+        make_noisy(level=-0.5),
+    ),
+    BadInput(
+        "noise",
+        "`gym.make('usv_nav/MarineNavNoisy-v0', level='high')`",
+        "ValueError",
+        "level='high' for noise condition 'gaussian' must be a number (the noise variance, e.g. 0.6, 0.4 or 0.2)",
+        lambda tmp: __import__("gymnasium").make(NAVIGATION_ID, level="high"),
+    ),
+    BadInput(
+        "noise",
+        "`make_noisy_env(weights=[1.0])` (two conditions)",
+        "ValueError",
+        "weights=[1.0] has 1 entries but there are 2 conditions ['gaussian', 'poisson']; give one weight per condition "
+        "(or None for uniform)",
+        make_noisy(weights=[1.0]),
+    ),
+    BadInput(
+        "noise",
+        "`make_noisy_env(channels=['lidar'])`",
+        "ValueError",
+        "unknown channel(s) ['lidar'] in channels=['lidar']; the channels are ['goal', 'sonar', 'velocity']",
+        make_noisy(channels=["lidar"]),
+    ),
+    BadInput(
+        "noise",
+        "`make_noisy_env(noise=[])`",
+        "ValueError",
+        f"the list of noise conditions is empty; give at least one of {KNOWN_CONDITIONS} (['none'] for a noise-free episode)",
+        make_noisy(noise=[]),
+    ),
+    BadInput(
+        "noise",
+        "`env.reset(options={'noise_group': 5})` (two conditions)",
+        "ValueError",
+        "options['noise_group']=5 is out of range; it must be in [0, 1], the index of one of ['gaussian', 'poisson']",
+        reset_noisy_with({"noise_group": 5}),
+    ),
+    # -- algorithm arguments -------------------------------------------------------------------------------------------
+    BadInput(
+        "algorithm",
+        "`IQN('MlpPolicy', env, n_quantiles=0)`",
+        "ValueError",
+        "n_quantiles=0 must be a positive integer",
+        make_algorithm("IQN", n_quantiles=0),
+    ),
+    BadInput(
+        "algorithm",
+        "`IQN('MlpPolicy', env, huber_kappa=-1)`",
+        "ValueError",
+        "huber_kappa=-1 must be >= 0 (0: plain quantile regression loss)",
+        make_algorithm("IQN", huber_kappa=-1),
+    ),
+    BadInput(
+        "algorithm",
+        "`IQN('MlpPolicy', env, strategy='cautious')`",
+        "ValueError",
+        "strategy='cautious' is not a risk strategy; allowed: 'greedy', 'adaptive'",
+        make_algorithm("IQN", strategy="cautious"),
+    ),
+    BadInput(
+        "algorithm",
+        "`model.predict(observation, cvar=1.5)`",
+        "ValueError",
+        "cvar=1.5 is not a CVaR level; allowed: values in (0, 1] (1 = risk-neutral)",
+        predict_with(cvar=1.5),
+    ),
+    BadInput(
+        "algorithm",
+        "`DRIQN('MlpPolicy', env, substitution='everything')`",
+        "ValueError",
+        "substitution='everything' is not supported; choose one of ('output_layer', 'whole_network')",
+        make_algorithm("DRIQN", substitution="everything"),
+    ),
+    BadInput(
+        "algorithm",
+        "`DRIQN('MlpPolicy', env, qp_backend='gurobi')`",
+        "ValueError",
+        "qp_backend='gurobi' is not supported; choose one of ('cvxpy', 'clarabel', 'exact')",
+        make_algorithm("DRIQN", qp_backend="gurobi"),
+    ),
+    # -- YAML hyperparameter files -------------------------------------------------------------------------------------
+    BadInput(
+        "YAML file",
+        "`--hyperparams-file typo.yml` with `n_quantile: 8`",
+        "exit status 2",
+        "sb3-driqn train: error: hyperparameters for IQN on usv_nav/MarineNavNoisy-v0 are not accepted: "
+        "IQN.__init__() got an unexpected keyword argument 'n_quantile'",
+        with_files(
+            {"typo.yml": f"{NAVIGATION_ID}:\n  n_timesteps: 100\n  n_quantile: 8\n"},
+            cli(*TRAIN, "--hyperparams-file", "{tmp}/typo.yml"),
+        ),
+    ),
+    BadInput(
+        "YAML file",
+        "`--hyperparams-file other.yml` without an entry for the env",
+        "exit status 2",
+        "sb3-driqn train: error: no hyperparameters for env 'usv_nav/MarineNavNoisy-v0' in <tmp>/other.yml; "
+        "entries: ['CartPole-v1']",
+        with_files({"other.yml": "CartPole-v1:\n  n_timesteps: 100\n"}, cli(*TRAIN, "--hyperparams-file", "{tmp}/other.yml")),
+    ),
+    BadInput(
+        "YAML file",
+        '`policy_kwargs: "dict(net_arch=[64,"` in a YAML file',
+        "exit status 2",
+        "sb3-driqn train: error: hyperparameter policy_kwargs='dict(net_arch=[64,' could not be evaluated: "
+        "SyntaxError: '[' was never closed (<string>, line 1)",
+        with_files(
+            {"pk.yml": f'{NAVIGATION_ID}:\n  policy_kwargs: "dict(net_arch=[64,"\n'},
+            cli(*TRAIN, "--hyperparams-file", "{tmp}/pk.yml"),
+        ),
+    ),
+    BadInput(
+        "YAML file",
+        "`learning_rate: fast` in a YAML file",
+        "exit status 2",
+        "sb3-driqn train: error: learning_rate='fast': a schedule string must be 'lin_<initial value>', e.g. 'lin_1e-4'",
+        with_files(
+            {"lr.yml": f"{NAVIGATION_ID}:\n  learning_rate: fast\n"}, cli(*TRAIN, "--hyperparams-file", "{tmp}/lr.yml")
+        ),
+    ),
+    # -- CLI arguments -------------------------------------------------------------------------------------------------
+    BadInput(
+        "CLI",
+        "`sb3-driqn train --algo ppo`",
+        "exit status 2",
+        "sb3-driqn train: error: argument --algo: invalid choice: 'ppo' (choose from 'dqn', 'iqn', 'driqn', 'driqn-w')",
+        cli("train", "--algo", "ppo"),
+    ),
+    BadInput(
+        "CLI",
+        "`sb3-driqn train --algo iqn --timesteps 0`",
+        "exit status 2",
+        "sb3-driqn train: error: argument --timesteps: '0' must be a positive integer",
+        cli(*TRAIN, "--timesteps", "0"),
+    ),
+    BadInput(
+        "CLI",
+        "`sb3-driqn train --algo iqn --env usv_nav/MarineNav-v9`",
+        "exit status 2",
+        "sb3-driqn train: error: env='usv_nav/MarineNav-v9' is not a registered Gymnasium id; did you mean "
+        "'usv_nav/MarineNav-v0'?",
+        cli(*TRAIN, "--env", "usv_nav/MarineNav-v9"),
+    ),
+    BadInput(
+        "CLI",
+        "`sb3-driqn train --algo iqn --hyperparams learning_starts`",
+        "exit status 2",
+        "sb3-driqn train: error: --hyperparams 'learning_starts' must be written key:value (e.g. level:0.4)",
+        cli(*TRAIN, "--hyperparams", "learning_starts"),
+    ),
+    BadInput(
+        "CLI",
+        "`sb3-driqn reproduce --preset huge`",
+        "exit status 2",
+        "sb3-driqn reproduce: error: argument --preset: invalid choice: 'huge' (choose from 'paper', 'quick')",
+        cli("reproduce", "--preset", "huge"),
+    ),
+    BadInput(
+        "CLI",
+        "`sb3-driqn evaluate --model missing.zip`",
+        "exit status 2",
+        "sb3-driqn evaluate: error: model file <tmp>/missing.zip does not exist",
+        cli("evaluate", "--model", "{tmp}/missing.zip"),
+    ),
+    # -- model files ---------------------------------------------------------------------------------------------------
+    BadInput(
+        "model file",
+        "`sb3-driqn evaluate --model ppo.zip` (a PPO model)",
+        "exit status 2",
+        "sb3-driqn evaluate: error: <tmp>/ppo.zip holds a model of another algorithm (policy "
+        "stable_baselines3.common.policies); sb3-driqn loads ['dqn', 'iqn', 'driqn']",
+        with_model("ppo", cli("evaluate", "--model", "{tmp}/ppo.zip")),
+    ),
+    BadInput(
+        "model file",
+        "`sb3-driqn evaluate --model iqn.zip --algo driqn`",
+        "exit status 2",
+        "sb3-driqn evaluate: error: model file <tmp>/iqn.zip holds a IQN model, not DRIQN; use --algo iqn",
+        with_model("iqn", cli("evaluate", "--model", "{tmp}/iqn.zip", "--algo", "driqn")),
+    ),
+    # -- scenario files ------------------------------------------------------------------------------------------------
+    BadInput(
+        "scenario file",
+        "`usv_nav.load_scenarios('bad.json')` with text that is not JSON",
+        "ScenarioError (a ValueError)",
+        "<tmp>/bad.json: not valid JSON (Expecting property name enclosed in double quotes at line 1, column 2)",
+        load_scenarios_from("bad.json", "{not json"),
+    ),
+    BadInput(
+        "scenario file",
+        "`usv_nav.load_scenarios('list.json')` with a scenario lacking its goal",
+        "ScenarioError (a ValueError)",
+        "<tmp>/list.json: [0]: missing field 'goal'",
+        load_scenarios_from("list.json", json.dumps([{"start": [1, 2]}])),
+    ),
+    BadInput(
+        "scenario file",
+        "`usv_nav.load_scenarios('missing.json')`",
+        "FileNotFoundError",
+        "scenario file <tmp>/missing.json does not exist",
+        load_scenarios_from("missing.json", None),
+    ),
+    BadInput(
+        "scenario file",
+        "`usv_nav.load_scenarios('binary.json')` with bytes that are not text",
+        "ScenarioError (a ValueError)",
+        "<tmp>/binary.json: not a JSON text file (byte 0 is not UTF-8)",
+        load_scenarios_from("binary.json", b"\xff\xfe\x00binary"),
+    ),
+    BadInput(
+        "scenario file",
+        "`sb3-driqn evaluate --planner apf --scenario-file bad.json`",
+        "exit status 2",
+        "sb3-driqn evaluate: error: <tmp>/bad.json: not valid JSON (Expecting property name enclosed in double quotes "
+        "at line 1, column 2)",
+        with_files({"bad.json": "{not json"}, cli("evaluate", "--planner", "apf", "--scenario-file", "{tmp}/bad.json")),
+    ),
+    # -- checkpoints ---------------------------------------------------------------------------------------------------
+    BadInput(
+        "checkpoint",
+        "`resume_training('run', 100)` on a folder without checkpoints",
+        "CheckpointError (a ValueError)",
+        "no complete checkpoint under <tmp>/run (expected checkpoint_<steps>/ directories)",
+        resume_from(empty_dir),
+    ),
+    BadInput(
+        "checkpoint",
+        "`resume_training(checkpoint, 100)` after a byte of `model.zip` changed",
+        "CheckpointError (a ValueError)",
+        "checkpoint file <tmp>/checkpoints/checkpoint_000000000000/model.zip does not match its SHA-256 in the manifest: "
+        "the file is damaged",
+        resume_from(damaged_checkpoint),
+    ),
+]
+
+
+def normalise(text: str, tmp: Path) -> str:
+    return text.replace(str(tmp), "<tmp>")
+
+
+def observed_error(row: BadInput, tmp: Path) -> tuple[str, str]:
+    """The (error, message) the user gets for ``row``."""
+    try:
+        row.trigger(tmp)
+    except CommandFailed as failure:
+        status, line = failure.args
+        return status, normalise(line, tmp)
+    except Exception as error:
+        name = type(error).__name__
+        if name not in ("ValueError", "FileNotFoundError") and isinstance(error, ValueError):
+            name = f"{name} (a ValueError)"
+        return name, normalise(str(error), tmp)
+    return "no error", ""
+
+
+@pytest.mark.parametrize("row", BAD_INPUTS, ids=[f"{row.area}:{row.given}" for row in BAD_INPUTS])
+def test_bad_input(row: BadInput, tmp_path: Path) -> None:
+    error, message = observed_error(row, tmp_path)
+    assert (error, message) == (row.error, row.message)
+
+
+def _cell(text: str) -> str:
+    return text.replace("|", "\\|")
+
+
+def render_doc(rows: list[BadInput]) -> str:
+    """The text of ``docs/errors.md``."""
+    lines = [
+        "# Errors: what a bad input gives",
+        "",
+        "Each row is a mistake a user can make and the exact error that comes back (`<tmp>` is the folder the",
+        "files were in). Every error names the argument or file, the value, and what is allowed, so the message",
+        "says what to fix. The command line prints one line, `sb3-driqn <command>: error: ...`, and exits with",
+        "status 2 (`--debug` shows the traceback instead).",
+        "",
+        "The table is generated from the list `BAD_INPUTS` in `tests/test_bad_inputs.py`, whose test runs every row",
+        "and compares the error and the message, so this page cannot drift from the code",
+        "(`python tests/test_bad_inputs.py` rewrites it).",
+        "",
+        "| # | area | bad input | error | message |",
+        "|---|---|---|---|---|",
+    ]
+    for number, row in enumerate(rows, start=1):
+        lines.append(f"| {number} | {row.area} | {_cell(row.given)} | {row.error} | `{_cell(row.message)}` |")
+    return "\n".join(lines) + "\n"
+
+
+def test_the_doc_is_the_table() -> None:
+    assert len(BAD_INPUTS) >= 20
+    assert {row.area for row in BAD_INPUTS} >= {
+        "environment",
+        "noise",
+        "algorithm",
+        "YAML file",
+        "CLI",
+        "model file",
+        "scenario file",
+    }
+    assert DOC.read_text() == render_doc(BAD_INPUTS), "docs/errors.md is stale: run python tests/test_bad_inputs.py"
+
+
+if __name__ == "__main__":
+    DOC.write_text(render_doc(BAD_INPUTS))
+    print(f"wrote {DOC} ({len(BAD_INPUTS)} rows)", file=sys.stderr)
