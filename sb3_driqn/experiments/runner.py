@@ -692,6 +692,7 @@ def write_figures(
             if (run_dir / "evaluations.npz").is_file():
                 curves.setdefault(result["method"], []).append(run_dir / "evaluations.npz")
         if curves:
+            curves = {method: sorted(curves[method]) for method in METHOD_ORDER if method in curves}  # the tables' order
             figure = plots.plot_learning_curves(curves, title=f"Learning curves, {setting.label}")
             written += plots.save_figure(figure, figures_dir / f"learning_curves_{setting.name}")
             plt.close(figure)
