@@ -1,0 +1,69 @@
+site_name: sb3-driqn
+site_description: Distributionally robust implicit quantile networks (IQN, DRIQN) for Stable-Baselines3, with a USV navigation simulator under observational noise
+repo_url: https://github.com/sb3-driqn/sb3-driqn
+edit_uri: ""
+docs_dir: docs
+strict: true
+
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - navigation.top
+    - content.code.copy
+    - search.highlight
+
+nav:
+  - Home: index.md
+  - Getting started: getting_started.md
+  - Simulator: simulator.md
+  - Noise: noise.md
+  - Evaluation: evaluation.md
+  - CLI reference: cli.md
+  - Errors: errors.md
+  - Ray cluster: ray.md
+  - API reference: api.md
+
+plugins:
+  - search
+  - mkdocstrings:
+      default_handler: python
+      handlers:
+        python:
+          paths: [., envs]
+          options:
+            docstring_style: sphinx
+            docstring_options:
+              warn_unknown_params: false
+            show_source: false
+            show_root_heading: true
+            show_root_full_path: false
+            members_order: source
+            heading_level: 3
+            merge_init_into_class: true
+            separate_signature: true
+            show_signature_annotations: true
+            filters: ["!^_"]
+
+markdown_extensions:
+  - admonition
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.highlight
+  - pymdownx.superfences
+  - pymdownx.details
+  - pymdownx.tabbed:
+      alternate_style: true
+  - pymdownx.arithmatex:
+      generic: true
+
+validation:
+  nav:
+    omitted_files: info
+    not_found: warn
+  links:
+    not_found: warn
+    anchors: warn
+    absolute_links: info
+    unrecognized_links: info
