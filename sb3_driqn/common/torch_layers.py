@@ -9,7 +9,7 @@ from gymnasium import spaces
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
-__all__ = ["CosineEmbedding", "NavigationFeaturesExtractor"]
+__all__ = ["CosineEmbedding", "NavigationFeaturesExtractor", "StateEmbeddingExtractor"]
 
 
 class CosineEmbedding(nn.Module):
@@ -44,6 +44,29 @@ class CosineEmbedding(nn.Module):
         """
         cosines = th.cos(fractions.unsqueeze(-1) * self.frequencies)  # (batch, n_fractions, n_cosines)
         return th.relu(self.linear(cosines))
+
+
+class StateEmbeddingExtractor(BaseFeaturesExtractor):
+    """
+    Learned state embedding phi(s) = activation(Linear(flatten(s))): the state features of an implicit quantile
+    network on vector observations (the default of IQN's ``MlpPolicy``). Multiplying the raw observation with the
+    fraction embedding instead would let a state near zero hide the fraction from the layers after the product.
+
+    :param observation_space: the observation space (flattened)
+    :param features_dim: size of the embedding
+    :param activation_fn: activation after the linear layer
+    """
+
+    def __init__(self, observation_space: spaces.Space, features_dim: int = 64, activation_fn: type[nn.Module] = nn.ReLU):
+        if features_dim < 1:
+            raise ValueError(f"features_dim={features_dim!r} must be a positive integer")
+        super().__init__(observation_space, features_dim)
+        self.flatten = nn.Flatten()
+        self.linear = nn.Linear(spaces.flatdim(observation_space), features_dim)
+        self.activation = activation_fn()
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        return self.activation(self.linear(self.flatten(observations)))
 
 
 class NavigationFeaturesExtractor(BaseFeaturesExtractor):

@@ -20,7 +20,6 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.torch_layers import (
     BaseFeaturesExtractor,
     CombinedExtractor,
-    FlattenExtractor,
     NatureCNN,
     create_mlp,
 )
@@ -28,7 +27,7 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from sb3_driqn.common.risk import check_cvar, cvar_distorted_fractions, evenly_spaced_fractions
-from sb3_driqn.common.torch_layers import CosineEmbedding, NavigationFeaturesExtractor
+from sb3_driqn.common.torch_layers import CosineEmbedding, NavigationFeaturesExtractor, StateEmbeddingExtractor
 
 __all__ = [
     "CnnPolicy",
@@ -186,7 +185,8 @@ class IQNPolicy(BasePolicy):
     :param n_policy_quantiles: number of fractions K averaged to rank actions
     :param net_arch: sizes of the hidden layers after the product (default [64, 64]; [512] with NatureCNN)
     :param activation_fn: Activation function
-    :param features_extractor_class: Features extractor to use.
+    :param features_extractor_class: Features extractor to use (phi); default ``StateEmbeddingExtractor``, a learned
+        ``relu(Linear(flatten(obs)))`` as wide as ``net_arch[0]`` unless ``features_extractor_kwargs`` says otherwise
     :param features_extractor_kwargs: Keyword arguments to pass to the features extractor.
     :param normalize_images: Whether to normalize images or not, dividing by 255.0 (True by default)
     :param optimizer_class: The optimizer to use, ``th.optim.Adam`` by default
@@ -206,12 +206,18 @@ class IQNPolicy(BasePolicy):
         n_policy_quantiles: int = 32,
         net_arch: list[int] | None = None,
         activation_fn: type[nn.Module] = nn.ReLU,
-        features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
+        features_extractor_class: type[BaseFeaturesExtractor] = StateEmbeddingExtractor,
         features_extractor_kwargs: dict[str, Any] | None = None,
         normalize_images: bool = True,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
     ):
+        if net_arch is None:
+            net_arch = _default_net_arch(features_extractor_class)
+        if issubclass(features_extractor_class, StateEmbeddingExtractor):
+            features_extractor_kwargs = dict(features_extractor_kwargs or {})
+            # The embedding is as wide as the first hidden layer unless told otherwise
+            features_extractor_kwargs.setdefault("features_dim", net_arch[0] if len(net_arch) > 0 else 64)
         super().__init__(
             observation_space,
             action_space,
@@ -221,8 +227,6 @@ class IQNPolicy(BasePolicy):
             optimizer_kwargs=optimizer_kwargs,
             normalize_images=normalize_images,
         )
-        if net_arch is None:
-            net_arch = _default_net_arch(features_extractor_class)
 
         self.n_cosines = n_cosines
         self.cosine_index_start = cosine_index_start
@@ -307,6 +311,11 @@ class IQNPolicy(BasePolicy):
         if levels.ndim == 0:
             cvar_value: float | th.Tensor = float(levels)
         else:
+            n_observations = next(iter(obs_tensor.values())).shape[0] if isinstance(obs_tensor, dict) else obs_tensor.shape[0]
+            if levels.size != n_observations:
+                raise ValueError(
+                    f"cvar has {levels.size} levels for {n_observations} observations; give one level, or one per observation"
+                )
             cvar_value = th.as_tensor(levels.reshape(-1), dtype=th.float32, device=self.device)
         with th.no_grad():
             actions = self._predict(obs_tensor, deterministic=deterministic, cvar=cvar_value)

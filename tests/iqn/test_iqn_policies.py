@@ -9,7 +9,7 @@ import torch as th
 from gymnasium import spaces
 
 from sb3_driqn import IQN
-from sb3_driqn.common.torch_layers import CosineEmbedding, NavigationFeaturesExtractor
+from sb3_driqn.common.torch_layers import CosineEmbedding, NavigationFeaturesExtractor, StateEmbeddingExtractor
 from sb3_driqn.iqn import NavigationPolicy, load_original_iqn_weights
 from sb3_driqn.iqn.policies import ORIGINAL_IQN_KEY_MAP
 
@@ -187,3 +187,20 @@ def test_load_original_weights_rejects_other_networks():
         load_original_iqn_weights(model.policy, state_dict)
     with pytest.raises(ValueError, match="missing keys"):
         load_original_iqn_weights(model.policy, {"head.weight": th.zeros(1)})
+
+
+def test_mlp_policy_learns_a_state_embedding():
+    model = IQN("MlpPolicy", "CartPole-v1", buffer_size=10, policy_kwargs=dict(net_arch=[32, 16]), seed=0)
+    extractor = model.quantile_net.features_extractor
+    assert isinstance(extractor, StateEmbeddingExtractor)
+    assert (extractor.linear.in_features, extractor.features_dim) == (4, 32)  # as wide as net_arch[0]
+    assert model.quantile_net.cosine_embedding.linear.out_features == 32
+    observation = th.zeros(1, 4)  # a zero state must not hide the fraction from the layers after the product
+    quantiles = model.quantile_net(observation, th.tensor([[0.05, 0.95]]))
+    assert not th.allclose(quantiles[0, 0], quantiles[0, 1])
+    wide = IQN(
+        "MlpPolicy", "CartPole-v1", buffer_size=10, policy_kwargs=dict(features_extractor_kwargs=dict(features_dim=24)), seed=0
+    )
+    assert wide.quantile_net.features_extractor.features_dim == 24 and wide.policy.net_arch == [64, 64]
+    with pytest.raises(ValueError, match="features_dim"):
+        StateEmbeddingExtractor(spaces.Box(0, 1, shape=(3,)), features_dim=0)

@@ -187,6 +187,8 @@ def test_predict_risk_arguments():
         assert model.action_space.contains(int(action))
     with pytest.raises(ValueError, match="cvar"):
         model.predict(observation, cvar=0.0)
+    with pytest.raises(ValueError, match="2 levels for 1 observations"):
+        model.predict(observation, cvar=[0.5, 0.6])
     with pytest.raises(ValueError, match="strategy"):
         model.predict(observation, strategy="neutral")
     assert IQN.supports_cvar is True
