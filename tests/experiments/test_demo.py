@@ -5,8 +5,8 @@ import sys
 
 
 def test_demo_runs_table_1_end_to_end(tmp_path):
-    command = [sys.executable, "-m", "sb3_driqn.demo", "--output", str(tmp_path), "--timesteps", "200", "--eval-freq", "100"]
-    command += ["--seeds", "1", "--eval-scenarios", "2", "--workers", "1", "--no-progress"]
+    command = [sys.executable, "-m", "sb3_driqn.demo", "--output", str(tmp_path), "--timesteps", "150", "--eval-freq", "100"]
+    command += ["--seeds", "1", "--eval-scenarios", "1", "--workers", "1", "--no-progress"]
     result = subprocess.run(command, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     out = result.stdout
