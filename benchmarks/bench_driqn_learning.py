@@ -139,6 +139,13 @@ def read_progress(path: Path) -> dict[str, np.ndarray]:
     return columns
 
 
+def _rolling(values: np.ndarray, window: int) -> np.ndarray:
+    """Trailing mean over up to ``window`` values (shorter at the start)."""
+    cumulative = np.concatenate([[0.0], np.cumsum(values)])
+    counts = np.minimum(np.arange(1, len(values) + 1), window)
+    return (cumulative[1:] - cumulative[np.arange(1, len(values) + 1) - counts]) / counts
+
+
 def plot(args) -> None:
     import matplotlib
 
@@ -149,28 +156,56 @@ def plot(args) -> None:
     runs = sorted(path for path in args.output.iterdir() if path.is_dir()) if args.output.is_dir() else []
     driqn_runs = [run for run in runs if run.name.startswith("DRIQN") and (run / "progress.csv").exists()]
     if driqn_runs:
-        figure, axes = plt.subplots(1, 2, figsize=(11, 3.6))
-        for run in driqn_runs:
+        figure, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+        statistics = {}
+        for color, run in zip(("tab:blue", "tab:orange", "tab:green", "tab:red"), driqn_runs):
             progress = read_progress(run / "progress.csv")
-            steps = progress["time/total_timesteps"]
-            for group in (0, 1):
-                key = f"train/lambda_{group}"
-                if key in progress:
-                    valid = ~np.isnan(progress[key])
-                    axes[0].plot(steps[valid], progress[key][valid], label=f"{run.name} lambda_{group}", lw=1)
-            for group in (0, 1):
-                key = f"train/group_loss_{group}"
-                if key in progress:
-                    valid = ~np.isnan(progress[key])
-                    axes[1].plot(steps[valid], progress[key][valid], label=f"{run.name} f_{group}", lw=1)
-        axes[0].set(xlabel="environment steps", ylabel="lambda (mean since last log)", title="DRO weights per noise group")
-        axes[0].axhline(0.5, color="grey", lw=0.5, ls="--")
-        axes[1].set(xlabel="environment steps", ylabel="IQN loss", yscale="log", title="per-group loss f_j")
+            if "train/lambda_0" not in progress:
+                continue
+            valid = ~np.isnan(progress["train/lambda_0"])
+            steps = progress["time/total_timesteps"][valid]
+            weight = progress["train/lambda_0"][valid]
+            losses = [progress[f"train/group_loss_{group}"][valid] for group in (0, 1)]
+            axes[0].plot(steps, weight, color=color, lw=0.4, alpha=0.25)
+            axes[0].plot(steps, _rolling(weight, args.smoothing), color=color, lw=1.6, label=f"{run.name}")
+            for group, style in ((0, "-"), (1, "--")):
+                axes[1].plot(
+                    steps,
+                    _rolling(losses[group], args.smoothing),
+                    color=color,
+                    ls=style,
+                    lw=1.2,
+                    label=f"{run.name} f_{group}",
+                )
+            statistics[run.name] = {
+                "logged_windows": int(valid.sum()),
+                "mean_lambda_0": float(weight.mean()),
+                "std_lambda_0_between_windows": float(weight.std()),
+                "share_of_windows_all_weight_on_one_group": float(np.mean((weight <= 1e-3) | (weight >= 1 - 1e-3))),
+                "mean_group_loss": [float(values.mean()) for values in losses],
+                "correlation_lambda_0_with_f0_minus_f1": float(np.corrcoef(weight, losses[0] - losses[1])[0, 1]),
+            }
+        axes[0].axhline(0.5, color="grey", lw=0.6, ls=":")
+        axes[0].set(
+            xlabel="environment steps",
+            ylabel="lambda_0 (lambda_1 = 1 - lambda_0)",
+            ylim=(-0.02, 1.02),
+            title=f"weight of group 0 (gaussian); thin: per log window, thick: rolling mean of {args.smoothing}",
+        )
+        axes[1].set(
+            xlabel="environment steps",
+            ylabel="IQN loss (rolling mean)",
+            title="per-group loss f_j (solid: 0 gaussian, dashed: 1 poisson)",
+        )
+        axes[0].title.set_fontsize(9)
+        axes[1].title.set_fontsize(9)
         for axis in axes:
             axis.legend(fontsize=7)
         figure.tight_layout()
         figure.savefig(FIGURES / "driqn_lambda.png", dpi=120)
         plt.close(figure)
+        atomic_write_json(args.output / "lambda_statistics.json", statistics)
+        print(statistics)
     outcome_runs = [run for run in runs if (run / "episodes.json").exists()]
     if outcome_runs:
         import json
@@ -203,6 +238,7 @@ def main() -> None:
     parser.add_argument("--eval-episodes", type=int, default=30)
     parser.add_argument("--output", type=Path, default=RESULTS)
     parser.add_argument("--plot", action="store_true", help="only draw the figures from existing results")
+    parser.add_argument("--smoothing", type=int, default=100, help="log windows in the rolling means of the figures")
     args = parser.parse_args()
     if args.plot:
         plot(args)

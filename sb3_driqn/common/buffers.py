@@ -266,9 +266,14 @@ class GroupedReplayBuffer(ReplayBuffer):
             raise ValueError("the replay buffer holds no transition yet; add some before sampling")
         return non_empty
 
-    def _group_indices(self, group: int, batch_size: int) -> tuple[np.ndarray, np.ndarray]:
-        """(time indices, env indices) of ``batch_size`` transitions drawn uniformly from one group: O(batch)."""
-        picks = np.random.randint(self._starts[group], self._starts[group + 1], size=batch_size)
+    def _group_indices(self, groups: list[int], batch_size: int) -> tuple[np.ndarray, np.ndarray]:
+        """(time indices, env indices) of ``batch_size`` transitions drawn uniformly from each group, groups one
+        after the other (one random draw for all groups): O(J * batch)."""
+        starts = np.asarray(self._starts, dtype=np.int64)
+        groups_array = np.asarray(groups, dtype=np.int64)
+        low = np.repeat(starts[groups_array], batch_size)
+        high = np.repeat(starts[groups_array + 1], batch_size)
+        picks = np.random.randint(low, high)
         return np.divmod(self._order[picks].astype(np.int64), self.n_envs)
 
     def sample_groups(self, batch_size_per_group: int, env: VecNormalize | None = None) -> dict[int, ReplayBufferSamples]:
@@ -283,7 +288,11 @@ class GroupedReplayBuffer(ReplayBuffer):
         non_empty = self._non_empty_groups(batch_size_per_group)
         if len(non_empty) == 1:
             return {non_empty[0]: self.sample(batch_size_per_group, env=env)}
-        return {group: self._samples_at(*self._group_indices(group, batch_size_per_group), env) for group in non_empty}
+        batch_inds, env_indices = self._group_indices(non_empty, batch_size_per_group)
+        return {
+            group: self._samples_at(batch_inds[rows], env_indices[rows], env)
+            for group, rows in zip(non_empty, np.split(np.arange(len(batch_inds)), len(non_empty)))
+        }
 
     def sample_groups_concatenated(
         self, batch_size_per_group: int, env: VecNormalize | None = None
@@ -297,9 +306,7 @@ class GroupedReplayBuffer(ReplayBuffer):
         non_empty = self._non_empty_groups(batch_size_per_group)
         if len(non_empty) == 1:
             return non_empty, [batch_size_per_group], self.sample(batch_size_per_group, env=env)
-        indices = [self._group_indices(group, batch_size_per_group) for group in non_empty]
-        batch_inds = np.concatenate([time_indices for time_indices, _ in indices])
-        env_indices = np.concatenate([env_index for _, env_index in indices])
+        batch_inds, env_indices = self._group_indices(non_empty, batch_size_per_group)
         return non_empty, [batch_size_per_group] * len(non_empty), self._samples_at(batch_inds, env_indices, env)
 
     # ------------------------------------------------------------------------------------------------------------------

@@ -527,7 +527,9 @@ class SimplexQPSolver:
             if not used.all():
                 gradients = np.where(used[:, None], gradients, 0.0)
             direction = -self.eta * (result.weights @ gradients)
-        return _replace(result, direction=direction, solve_time=time.perf_counter() - start)
+        object.__setattr__(result, "direction", direction)  # the result was created here: fill in the frozen fields
+        object.__setattr__(result, "solve_time", time.perf_counter() - start)
+        return result
 
     def solve_gram(self, gram: np.ndarray, losses: ArrayOrTensor, active: ArrayOrTensor | None = None) -> SimplexQPResult:
         """Solve from ``P = G G^T`` directly (no direction is returned).
@@ -661,12 +663,6 @@ def _checked(candidate: np.ndarray | None, status: str, gram: np.ndarray, losses
     if value > best_vertex + _VERTEX_CHECK_TOLERANCE:
         return None, "worse_than_vertex"
     return candidate, ""
-
-
-def _replace(result: SimplexQPResult, **changes: Any) -> SimplexQPResult:
-    from dataclasses import replace
-
-    return replace(result, **changes)
 
 
 def solve_simplex_qp(

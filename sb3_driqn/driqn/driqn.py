@@ -361,10 +361,18 @@ class DRIQN(IQN):
             used = th.as_tensor(result.active, device=device)
             counts = th.where(used, th.as_tensor(sizes, dtype=dtype, device=device), th.zeros((), dtype=dtype, device=device))
             body_weights = counts / counts.sum()
+        all_used = bool(used.all())
+        if len(set(sizes)) == 1:  # equal group sizes: weight a (J, b, ...) view of dz
+            grouped_shape = (len(sizes), sizes[0], *output_gradient.shape[1:])
+            weight_shape = (len(sizes),) + (1,) * (output_gradient.ndim)
+            upstream = output_gradient.view(grouped_shape) * body_weights.view(weight_shape)
+            if not all_used:  # rows of dropped groups may hold NaN; 0 * NaN would spread it
+                upstream = th.where(used.view(weight_shape), upstream, th.zeros_like(upstream))
+            return upstream.view_as(output_gradient)
         repeats = th.as_tensor(sizes, device=device)
         row_shape = (-1,) + (1,) * (output_gradient.ndim - 1)
         upstream = output_gradient * th.repeat_interleave(body_weights, repeats).view(row_shape)
-        if not bool(used.all()):  # rows of dropped groups may hold NaN; 0 * NaN would spread it
+        if not all_used:
             upstream = th.where(th.repeat_interleave(used, repeats).view(row_shape), upstream, th.zeros_like(upstream))
         return upstream
 
