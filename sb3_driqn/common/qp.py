@@ -156,18 +156,28 @@ def _sum_zero_basis(size: int) -> np.ndarray:
     return basis
 
 
+def _closed_form_two_groups(p11: float, p12: float, p22: float, f1: float, f2: float) -> float:
+    """Weight t of group 1 (lambda = (t, 1 - t)) minimising the dual for J = 2; any scale of P and f.
+
+    ``q(t) = 1/2 (t^2 P11 + 2 t (1 - t) P12 + (1 - t)^2 P22) - t f1 - (1 - t) f2`` has slope
+    ``t (P11 - 2 P12 + P22) + P12 - P22 - f1 + f2``, so ``t* = (P22 - P12 + f1 - f2) / |g1 - g2|^2`` clipped to [0, 1];
+    without curvature (g1 = g2) the slope's sign picks a vertex.
+    """
+    curvature = p11 - 2.0 * p12 + p22  # |g_1 - g_2|^2
+    slope_at_zero = p12 - p22 - (f1 - f2)  # dq/dt at t = 0
+    if curvature > _CURVATURE_TOLERANCE * (p11 + p22):
+        return min(1.0, max(0.0, -slope_at_zero / curvature))
+    if slope_at_zero < 0.0:
+        return 1.0
+    if slope_at_zero > 0.0:
+        return 0.0
+    return 0.5
+
+
 def _solve_two_groups(gram: np.ndarray, losses: np.ndarray) -> np.ndarray:
-    """Closed form for J = 2: minimise over t in [0, 1] with lambda = (t, 1 - t)."""
-    curvature = gram[0, 0] - 2.0 * gram[0, 1] + gram[1, 1]  # |g_1 - g_2|^2
-    slope_at_zero = gram[0, 1] - gram[1, 1] - losses[0] + losses[1]  # dq/dt at t = 0
-    if curvature > _CURVATURE_TOLERANCE * max(1.0, gram[0, 0] + gram[1, 1]):
-        t = float(np.clip(-slope_at_zero / curvature, 0.0, 1.0))
-    elif slope_at_zero < 0.0:
-        t = 1.0
-    elif slope_at_zero > 0.0:
-        t = 0.0
-    else:
-        t = 0.5
+    """Closed form for J = 2 (see :func:`_closed_form_two_groups`)."""
+    (p11, p12), (_, p22) = gram.tolist()
+    t = _closed_form_two_groups(p11, p12, p22, float(losses[0]), float(losses[1]))
     return np.array([t, 1.0 - t])
 
 
@@ -582,6 +592,14 @@ class SimplexQPSolver:
             return finish(np.zeros(0), "no_valid_groups", "none", True, "no_valid_groups")
         if len(index) == 1:
             return finish(np.ones(1), "trivial", "trivial", False)
+        if self.backend == "exact" and len(index) == 2:
+            # The closed form needs no normalisation: it is invariant to the scale of P and f and uses f1 - f2.
+            (p11, p12), (_, p22) = (self.eta * raw_gram).tolist()
+            f1, f2 = raw_losses.tolist()
+            if p11 + p22 == 0.0 and f1 == f2:
+                return finish(np.full(2, 0.5), "trivial", "trivial", False)
+            t = _closed_form_two_groups(p11, p12, p22, f1, f2)
+            return finish(np.array([t, 1.0 - t]), "optimal", "exact", False)
         sub_gram, sub_losses, scale = normalize_simplex_qp(raw_gram, raw_losses, self.eta)
         if scale == 0.0:
             return finish(np.full(len(index), 1.0 / len(index)), "trivial", "trivial", False)
