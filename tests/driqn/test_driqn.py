@@ -296,3 +296,16 @@ def test_navigation_noise_groups_reach_the_buffer():
     counts = model.replay_buffer.group_counts()
     assert counts.sum() == 400 and model.replay_buffer.n_groups <= 2
     assert model._n_updates > 0
+
+
+def test_several_environments_label_their_own_transitions():
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    env = DummyVecEnv([lambda: GroupedCartPole(2), lambda: GroupedCartPole(2)])
+    model = DRIQN("MlpPolicy", env, learning_starts=40, batch_size=8, buffer_size=400, seed=4, **SMALL)
+    model.learn(200)
+    buffer = model.replay_buffer
+    assert buffer.n_envs == 2 and buffer.group_counts().sum() == 200
+    buffer.check_consistency()
+    assert set(np.unique(buffer.group_ids[: buffer.pos])) <= {0, 1}
+    assert model._n_updates > 0 and model.logger.name_to_value["train/qp_fallbacks"] == 0
