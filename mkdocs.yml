@@ -18,6 +18,8 @@ nav:
   - Getting started: getting_started.md
   - Simulator: simulator.md
   - Noise: noise.md
+  - IQN: iqn.md
+  - DRIQN: driqn.md
   - Evaluation: evaluation.md
   - CLI reference: cli.md
   - Errors: errors.md
