@@ -23,6 +23,7 @@ from stable_baselines3.common.utils import FloatSchedule, LinearSchedule
 from torch import nn
 
 from sb3_driqn.common.buffers import GroupedReplayBuffer
+from sb3_driqn.common.guards import guarded_gradient_check, record_nonfinite_step
 from sb3_driqn.common.qp import QP_BACKENDS, SimplexQPResult, SimplexQPSolver
 from sb3_driqn.driqn.substitution import (
     LayerRecord,
@@ -244,12 +245,12 @@ class DRIQN(IQN):
         losses_by_group: dict[int, list[float]] = defaultdict(list)
         status = ""
         for _ in range(gradient_steps):
-            group_ids, group_losses, loss, result = self._gradient_step(group_batch_size)
+            group_ids, group_losses, loss, result, stepped = self._gradient_step(group_batch_size)
             status = result.status
             solve_times.append(result.solve_time)
             if result.fallback:
                 self.n_qp_fallbacks += 1
-            if result.status == "no_valid_groups":
+            if not stepped:
                 continue
             losses.append(loss)
             dro_losses.append(float(result.weights @ np.nan_to_num(group_losses)))
@@ -276,9 +277,13 @@ class DRIQN(IQN):
         self.logger.record_mean("train/qp_solve_time_ms", 1e3 * float(np.mean(solve_times)))
         self.logger.record("train/qp_fallbacks", self.n_qp_fallbacks)
         self.logger.record("train/qp_status", status, exclude="tensorboard")
+        self.logger.record("train/skipped_steps", getattr(self, "n_skipped_steps", 0))
 
-    def _gradient_step(self, group_batch_size: int) -> tuple[list[int], np.ndarray, float, SimplexQPResult]:
-        """Sample, per-group losses and gradients, QP, gradient substitution, optimizer step."""
+    def _gradient_step(self, group_batch_size: int) -> tuple[list[int], np.ndarray, float, SimplexQPResult, bool]:
+        """Sample, per-group losses and gradients, QP, gradient substitution, optimizer step.
+
+        :return: group ids, group losses, mean loss, the QP result, and whether the optimizer stepped
+        """
         group_ids, sizes, replay_data = self.replay_buffer.sample_groups_concatenated(
             group_batch_size, env=self._vec_normalize_env
         )
@@ -299,15 +304,17 @@ class DRIQN(IQN):
             result = self.qp_solver.solve(gradients, group_losses_value)
             if result.status != "no_valid_groups":
                 assign_flat_gradient(self.quantile_net.parameters(), -result.direction)  # eta * G^T lambda
-        if result.status == "no_valid_groups":
+        if result.status == "no_valid_groups":  # every group's loss or gradient is NaN or infinite
             self.policy.optimizer.zero_grad()
-            return group_ids, group_losses_value, float("nan"), result
-        if self.max_grad_norm is not None:
-            th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+            record_nonfinite_step(self, "loss of every group")
+            return group_ids, group_losses_value, float("nan"), result, False
+        # Clip as IQN does; skip (and count) the step if the substituted gradient is not finite.
+        if not guarded_gradient_check(self, self.policy.parameters(), self.max_grad_norm, optimizer=self.policy.optimizer):
+            return group_ids, group_losses_value, float("nan"), result, False
         self.policy.optimizer.step()
         valid = np.isfinite(group_losses_value)
         loss = float(np.average(group_losses_value[valid], weights=np.asarray(sizes)[valid]))
-        return group_ids, group_losses_value, loss, result
+        return group_ids, group_losses_value, loss, result, True
 
     def _output_layer_substitution(
         self, group_losses: th.Tensor, group_losses_value: np.ndarray, sizes: list[int], record: LayerRecord

@@ -65,7 +65,8 @@ def _step_and_independent_expectation(model: DRIQN, group_batch_size: int):
     np_state, th_state = np.random.get_state(), th.random.get_rng_state()
     model.policy.optimizer.step = lambda *args, **kwargs: None  # keep parameters fixed
     model.policy.set_training_mode(True)
-    group_ids, _, _, result = model._gradient_step(group_batch_size)
+    group_ids, _, _, result, stepped = model._gradient_step(group_batch_size)
+    assert stepped
     actual = [parameter.grad.clone() for parameter in model.quantile_net.parameters()]
 
     np.random.set_state(np_state)
@@ -239,7 +240,7 @@ def test_groups_without_data_are_left_out():
         group = 0 if step % 2 else 2
         buffer.add(np.zeros((1, 4)), np.zeros((1, 4)), np.array([step % 2]), np.ones(1), np.zeros(1), [{"noise_group": group}])
     model.replay_buffer = buffer
-    group_ids, losses, _, result = model._gradient_step(8)
+    group_ids, losses, _, result, _ = model._gradient_step(8)
     assert group_ids == [0, 2] and len(result.weights) == 2 and result.weights.sum() == pytest.approx(1.0)
 
 
@@ -309,3 +310,29 @@ def test_several_environments_label_their_own_transitions():
     buffer.check_consistency()
     assert set(np.unique(buffer.group_ids[: buffer.pos])) <= {0, 1}
     assert model._n_updates > 0 and model.logger.name_to_value["train/qp_fallbacks"] == 0
+
+
+def test_non_finite_groups_are_dropped_and_all_non_finite_steps_are_skipped():
+    model = filled_model(n_groups=3, qp_backend="exact", max_grad_norm=0.5)
+    original = model._compute_quantile_loss
+    bad_rows = {"count": 8}
+
+    def with_bad_rows(replay_data, reduction="mean"):
+        per_sample = original(replay_data, reduction)
+        poison = th.ones_like(per_sample)
+        poison[: bad_rows["count"]] = float("nan")  # the first group (8 samples each) becomes NaN
+        return per_sample * poison
+
+    model._compute_quantile_loss = with_bad_rows
+    before = [p.clone() for p in model.policy.parameters()]
+    group_ids, losses, _, result, stepped = model._gradient_step(8)
+    assert stepped and np.isnan(losses[0]) and result.weights[0] == 0 and result.weights[1:].sum() == pytest.approx(1)
+    assert all(th.isfinite(p).all() for p in model.policy.parameters())
+    assert not all(th.equal(a, b) for a, b in zip(before, model.policy.parameters()))
+
+    bad_rows["count"] = 24  # every group
+    before = [p.clone() for p in model.policy.parameters()]
+    with pytest.warns(RuntimeWarning, match="no_valid_groups"):
+        _, _, _, result, stepped = model._gradient_step(8)
+    assert not stepped and result.status == "no_valid_groups" and model.n_skipped_steps == 1
+    assert all(th.equal(a, b) for a, b in zip(before, model.policy.parameters()))
