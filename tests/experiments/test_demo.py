@@ -3,7 +3,10 @@
 import subprocess
 import sys
 
+import pytest
 
+
+@pytest.mark.slow
 def test_demo_runs_table_1_end_to_end(tmp_path):
     command = [sys.executable, "-m", "sb3_driqn.demo", "--output", str(tmp_path), "--timesteps", "150", "--eval-freq", "100"]
     command += ["--seeds", "1", "--eval-scenarios", "1", "--workers", "1", "--no-progress"]
