@@ -486,6 +486,7 @@ class MarineNavEnv(gym.Env):
     # ------------------------------------------------------------------------------------------ internals
     def _check_scenario(self, scenario: Scenario) -> None:
         where = f"scenario {scenario.name!r}" if scenario.name is not None else "scenario"
+        scenario.check_values(where)
         for argument, recorded in scenario.parameters.items():
             if not hasattr(self, argument):
                 continue
@@ -603,6 +604,11 @@ def _action_set(name: str, value: Any) -> tuple[float, ...]:
     numbers = tuple(_real(f"{name}[{i}]", v) for i, v in enumerate(value))
     if max(numbers) <= 0.0:
         raise ValueError(f"{name}={value!r} must have a positive maximum (it scales the energy and the drag)")
+    if not math.isfinite(max(abs(number) for number in numbers) / max(numbers)):
+        raise ValueError(
+            f"{name}={value!r}: the largest magnitude divided by the maximum (an action's energy) overflows; "
+            "use a maximum that is not negligibly small"
+        )
     return numbers
 
 

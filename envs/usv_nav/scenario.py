@@ -35,6 +35,9 @@ START_GOAL_MARGIN = 2.0
 OBSTACLE_MARGIN = 5.0
 #: Draws the original generator makes for start/goal, for the cores and for the obstacles (each).
 MAX_DRAWS = 500
+#: Largest magnitude of any number of a scenario (positions in m, circulations, radii, heading, speed): larger
+#: values only overflow the dynamics (a circulation of 1e300 makes the flow, then the position, infinite).
+MAX_SCENARIO_MAGNITUDE = 1.0e6
 
 #: Parameters an original ``eval_config.json`` entry records, under our argument names, with the
 #: original field that holds each (checked against the environment when such a scenario is loaded).
@@ -157,6 +160,20 @@ class Scenario:
     parameters: Mapping[str, Any] = field(default_factory=dict, compare=False)
 
     # -------------------------------------------------------------------------------- our format
+    def check_values(self, where: str = "scenario") -> None:
+        """Raise :class:`ScenarioError` unless every number is finite and within :data:`MAX_SCENARIO_MAGNITUDE`
+        (radii, circulations > 0, speed >= 0): what :meth:`from_dict` checks, for a ``Scenario`` built directly."""
+        _point(self.start, f"{where}: start")
+        _point(self.goal, f"{where}: goal")
+        _number(self.initial_heading, f"{where}: initial_heading")
+        _number(self.initial_speed, f"{where}: initial_speed", non_negative=True)
+        for index, core in enumerate(self.cores):
+            _point((core.x, core.y), f"{where}: cores[{index}] position")
+            _number(core.gamma, f"{where}: cores[{index}].gamma", positive=True)
+        for index, obstacle in enumerate(self.obstacles):
+            _point((obstacle.x, obstacle.y), f"{where}: obstacles[{index}] position")
+            _number(obstacle.radius, f"{where}: obstacles[{index}].radius", positive=True)
+
     def to_dict(self) -> dict[str, Any]:
         """This scenario as a dict in our JSON format (plain floats, lists and bools)."""
         data: dict[str, Any] = {
@@ -656,6 +673,8 @@ def _number(value: Any, where: str, positive: bool = False, non_negative: bool =
     number = float(value)
     if not math.isfinite(number):
         raise ScenarioError(f"{where} must be finite, got {value!r}")
+    if abs(number) > MAX_SCENARIO_MAGNITUDE:
+        raise ScenarioError(f"{where} must be at most {MAX_SCENARIO_MAGNITUDE:g} in magnitude, got {value!r}")
     if positive and number <= 0.0:
         raise ScenarioError(f"{where} must be > 0, got {value!r}")
     if non_negative and number < 0.0:
