@@ -376,6 +376,10 @@ class _CvxpyProblem:
         if not self.problem.is_dpp():
             raise RuntimeError("the simplex QP is expected to be DPP; cvxpy would recompile it at every solve")
         self.solver_options = solver_options
+        # cvxpy builds a Clarabel solver on the first solve and updates it in place afterwards, and the two paths
+        # differ in the last bits. One solve on placeholder data here makes every real solve an update, so an
+        # answer does not depend on whether the problem is new (e.g. after resuming from a checkpoint).
+        self.solve(np.eye(n_groups), np.zeros(n_groups))
 
     def solve(self, gram: np.ndarray, losses: np.ndarray) -> tuple[np.ndarray | None, str]:
         import cvxpy as cp

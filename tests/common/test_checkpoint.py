@@ -54,7 +54,7 @@ RECIPE = textwrap.dedent(
     def build_model(algo):
         env = DummyVecEnv([lambda: Monitor(gym.make("usv_nav/MarineNavNoisy-v0", max_episode_steps=30))])
         if algo == "driqn":
-            return DRIQN("MlpPolicy", env, qp_backend="exact", **SMALL)
+            return DRIQN("MlpPolicy", env, **SMALL)  # qp_backend="cvxpy"
         return IQN("MlpPolicy", env, **SMALL)
 
 
