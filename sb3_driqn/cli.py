@@ -2,7 +2,8 @@
 
 ::
 
-    sb3-driqn train --algo driqn --env usv_nav/MarineNavNoisy-v0 --level 0.4 --timesteps 200000
+    sb3-driqn train --algo driqn --env usv_nav/MarineNavNoisy-v0 --level 0.4 --timesteps 200000 --output runs/d
+    sb3-driqn train --resume runs/d     # after a crash: continue from the last checkpoint
     sb3-driqn evaluate --model runs/train/driqn/model.zip --strategy both
     sb3-driqn evaluate --planner apf --noise gaussian,poisson --level 0.6
     sb3-driqn reproduce --table 1 --preset quick --workers 2 --output results/quick
@@ -104,7 +105,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     # -- train --------------------------------------------------------------------------------------------------------
     train = commands.add_parser("train", help="train DQN, IQN, DRIQN or DRIQN-W on an environment")
-    train.add_argument("--algo", required=True, choices=ALGO_CHOICES, help="algorithm (driqn-w: whole-network substitution)")
+    train.add_argument(
+        "--algo", choices=ALGO_CHOICES, help="algorithm (driqn-w: whole-network substitution); required unless --resume"
+    )
+    train.add_argument(
+        "--resume",
+        type=Path,
+        metavar="DIR",
+        help="continue the run in DIR (an --output of an earlier train) from its last checkpoint; its arguments "
+        "are reused, --timesteps sets a new total",
+    )
     _add_env_arguments(train)
     train.add_argument("--seed", type=_non_negative_int, default=0, help="training seed (default 0)")
     train.add_argument("--timesteps", type=_positive_int, help="training steps (default: the hyperparameter file's)")
@@ -119,6 +129,16 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--output", type=Path, help="output directory (default runs/train/<algo>-<env>-seed<seed>)")
     train.add_argument("--threads", type=_positive_int, default=1, help="torch threads (default 1)")
     train.add_argument("--verbose", type=int, default=0, choices=(0, 1, 2), help="SB3 verbosity (default 0)")
+    train.add_argument(
+        "--checkpoint-freq",
+        type=_non_negative_int,
+        default=50_000,
+        help="full checkpoint (model, replay buffer, envs, random states) every N steps into <output>/checkpoints "
+        "(default 50000; 0: none)",
+    )
+    train.add_argument(
+        "--keep-checkpoints", action="store_true", help="keep the last checkpoint after the run finished (default: delete)"
+    )
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     # -- evaluate -----------------------------------------------------------------------------------------------------
@@ -230,9 +250,27 @@ def _print(text: str = "") -> None:
 # -- commands -----------------------------------------------------------------------------------------------------------
 
 
+def _resume(args: argparse.Namespace) -> int:
+    from sb3_driqn.common.io import atomic_write_json
+    from sb3_driqn.experiments.runner import resume_run
+
+    record = resume_run(args.resume, total_timesteps=args.timesteps, progress_bar=not args.no_progress)
+    atomic_write_json(args.resume / "train_summary.json", record)
+    overrides = record.get("hyperparams", {})
+    name = record["algo"].upper()
+    if name == "DRIQN" and "whole_network" in str(overrides.get("substitution", "")):
+        name = "DRIQN-W"
+    _print(_train_summary(name, record, args.resume))
+    return 0
+
+
 def _train(args: argparse.Namespace) -> int:
     from sb3_driqn.experiments.runner import train_and_evaluate
 
+    if args.resume is not None:
+        return _resume(args)
+    if args.algo is None:
+        raise CommandError("--algo is required (or --resume DIR to continue a run)")
     algo = "driqn" if args.algo == "driqn-w" else args.algo
     overrides = parse_assignments(args.hyperparams, "--hyperparams")
     if args.algo == "driqn-w":
@@ -264,6 +302,8 @@ def _train(args: argparse.Namespace) -> int:
         progress_bar=not args.no_progress,
         num_threads=args.threads,
         verbose=args.verbose,
+        checkpoint_freq=args.checkpoint_freq,
+        keep_checkpoints=args.keep_checkpoints,
     )
     from sb3_driqn.common.io import atomic_write_json
 
@@ -276,12 +316,20 @@ def _train_summary(name: str, record: dict[str, Any], output: Path) -> str:
     lines = [
         "",
         f"== {name} on {record['env_id']} (seed {record['seed']}) ==",
-        f"trained {record['total_timesteps']} steps in {record['train_time_s']:.1f} s "
-        f"({record['steps_per_second']:.0f} steps/s)",
+        f"trained {record['total_timesteps']} steps in {record['train_time_s']:.1f} s"
+        + (f" ({record['steps_per_second']:.0f} steps/s)" if record.get("steps_per_second") else ""),
     ]
+    if record.get("resumed_from") is not None:
+        lines.append(f"resumed from the checkpoint at {record['resumed_from']} steps")
     qp = record.get("qp")
     if qp:
         lines.append("QP solver: " + ", ".join(f"{key} {value}" for key, value in qp.items()))
+    guard = record.get("guard")
+    if guard:
+        lines.append(
+            f"numerical guard: {guard['skipped_steps']} of {guard['gradient_steps']} gradient steps skipped "
+            "(non-finite loss or gradient)"
+        )
     if record.get("final"):
         lines.append("final evaluation on the suite:")
         lines.append(_metrics_table(record["final"], name))
@@ -417,7 +465,8 @@ _COMMANDS = {"train": _train, "evaluate": _evaluate, "reproduce": _reproduce, "p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``sb3-driqn``; returns the exit status (0 success, 1 runs failed, 2 usage error)."""
+    """Entry point of ``sb3-driqn``; returns the exit status (0 success, 1 runs failed or training diverged, 2 usage
+    error)."""
     os.environ.setdefault("MPLBACKEND", "Agg")
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -434,6 +483,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"sb3-driqn {args.command}: interrupted (finished runs are kept; run the same command to resume)", file=sys.stderr
         )
         return 130
+    except FloatingPointError as error:  # sb3_driqn.common.guards.NonFiniteTrainingError: the run diverged
+        if args.debug:
+            raise
+        print(f"sb3-driqn {args.command}: error: {error}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -67,6 +67,7 @@ __all__ = [
     "Checkpoint",
     "CheckpointError",
     "TrainingCheckpointCallback",
+    "checkpoint_summary",
     "find_checkpoint",
     "list_checkpoints",
     "load_checkpoint",
@@ -341,12 +342,21 @@ def save_checkpoint(
         raise
     if update_latest:
         atomic_write_text(save_path / LATEST_FILE, name + "\n")
-    if keep_last is not None and reason in ("periodic", "final"):
-        regular = [path for path in list_checkpoints(save_path) if _is_regular(path)]
-        for old_checkpoint in regular[:-keep_last]:
-            if old_checkpoint != final:
-                shutil.rmtree(old_checkpoint, ignore_errors=True)
+    if reason in ("periodic", "final"):
+        regular = [path for path in list_checkpoints(save_path) if _is_regular(path) and path != final]
+        # checkpoints of more steps than this one belong to a run that was abandoned (resumed from an earlier
+        # checkpoint, or a new run in the same directory): they would be taken for the newest
+        stale = [path for path in regular if _steps_of(path) > model.num_timesteps]
+        older = [path for path in regular if _steps_of(path) <= model.num_timesteps]
+        removed = stale + (older[: max(len(older) - (keep_last - 1), 0)] if keep_last is not None else [])
+        for old_checkpoint in removed:
+            shutil.rmtree(old_checkpoint, ignore_errors=True)
     return final
+
+
+def _steps_of(path: Path) -> int:
+    match = _CHECKPOINT_NAME.match(path.name)
+    return int(match.group(1)) if match else -1
 
 
 def _is_regular(path: Path) -> bool:

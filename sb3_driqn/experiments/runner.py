@@ -49,6 +49,7 @@ __all__ = [
     "make_env_factory",
     "render_tables",
     "reproduce",
+    "resume_run",
     "train_and_evaluate",
 ]
 
@@ -59,6 +60,10 @@ PLANNERS = ("apf", "bug")
 METHOD_ORDER = tuple(METHODS)
 MODEL_FILE = "model.zip"
 FINAL_EVALUATION_FILE = "final_evaluation.json"
+#: Where a training run keeps its checkpoints, and the file that records how it was started (for ``--resume``).
+CHECKPOINT_DIR = "checkpoints"
+RUN_CONFIG_FILE = "run_config.json"
+DEFAULT_CHECKPOINT_FREQ = 50_000
 HELDOUT_EVALUATION_FILE = "heldout_evaluation.json"
 #: Where table cells come from: the final evaluation on the suite, or the one on the held-out suite.
 TABLE_SOURCES = ("final", "heldout")
@@ -144,7 +149,11 @@ def make_env_factory(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -
     env_kwargs = dict(env_kwargs or {})
 
     def factory() -> Any:
-        return gym.make(env_id, **env_kwargs)
+        try:
+            return gym.make(env_id, **env_kwargs)
+        except TypeError as error:  # an unknown keyword: say which, not where deep in gymnasium it surfaced
+            message = str(error).split(" was raised from the environment creator")[0]
+            raise ValueError(f"env_kwargs {env_kwargs} are not accepted by {env_id}: {message}") from error
 
     return factory
 
@@ -276,6 +285,11 @@ def evaluate_planner(
     return {**record, "wall_time_s": time.time() - started}
 
 
+def _guard_statistics(model: Any) -> dict[str, Any]:
+    """The numerical guard's count: gradient steps skipped for a non-finite loss or gradient."""
+    return {"skipped_steps": int(getattr(model, "n_skipped_steps", 0)), "gradient_steps": int(model._n_updates)}
+
+
 def _qp_statistics(model: Any) -> dict[str, Any] | None:
     """DRIQN's QP counts (gradient steps and solver fallbacks); ``None`` for other models."""
     if not hasattr(model, "n_qp_fallbacks"):
@@ -304,8 +318,17 @@ def train_and_evaluate(
     num_threads: int | None = 1,
     eval_n_envs: int = 5,
     verbose: int = 0,
+    checkpoint_freq: int = DEFAULT_CHECKPOINT_FREQ,
+    keep_checkpoints: bool = False,
+    resume: bool = False,
 ) -> dict[str, Any]:
     """Train one model, evaluating it during training, then save it and evaluate it once more.
+
+    Every ``checkpoint_freq`` steps a full checkpoint (model, optimizer, replay buffer, environments mid-episode,
+    random states, evaluation history; :mod:`sb3_driqn.common.checkpoint`) replaces the previous one in
+    ``output_dir/checkpoints``. With ``resume=True`` a run that has a checkpoint there continues from it (to the
+    same result as an uninterrupted run, on CPU) instead of starting again; sweeps resume their unfinished runs so.
+    The arguments are recorded in ``run_config.json`` (``sb3-driqn train --resume`` reads them).
 
     On a navigation environment the evaluations run on the fixed suite (``n_eval_scenarios`` scenarios from
     ``eval_suite_seed``, with the environment's noise) through
@@ -332,11 +355,24 @@ def train_and_evaluate(
     :param num_threads: torch threads (``None``: leave torch's default)
     :param eval_n_envs: environments stepped side by side during evaluations
     :param verbose: SB3 verbosity
-    :return: a JSON-ready record: final summaries per strategy, timings, QP statistics (DRIQN)
+    :param checkpoint_freq: steps between checkpoints (0: none)
+    :param keep_checkpoints: keep the last checkpoint once the run has finished (default: delete it, a finished
+        run has its ``model.zip``; a checkpoint holds the whole replay buffer)
+    :param resume: continue from the checkpoint in ``output_dir/checkpoints`` if there is one
+    :return: a JSON-ready record: final summaries per strategy, timings, QP statistics (DRIQN), skipped steps
     """
+    import shutil
+
     import torch as th
     from stable_baselines3.common.monitor import Monitor
 
+    from sb3_driqn.common.checkpoint import (
+        TrainingCheckpointCallback,
+        checkpoint_summary,
+        list_checkpoints,
+        resume_training,
+    )
+    from sb3_driqn.common.io import to_jsonable
     from sb3_driqn.hyperparams import load_hyperparams, model_arguments
 
     if algo not in TRAINABLE_ALGOS:
@@ -351,32 +387,84 @@ def train_and_evaluate(
     total_timesteps = int(total_timesteps if total_timesteps is not None else entry_arguments.n_timesteps)
     if total_timesteps < 1:
         raise ValueError(f"total_timesteps={total_timesteps!r} must be a positive integer")
+    if isinstance(checkpoint_freq, bool) or not isinstance(checkpoint_freq, int) or checkpoint_freq < 0:
+        raise ValueError(f"checkpoint_freq={checkpoint_freq!r} must be a non-negative integer (0: no checkpoints)")
     env_factory = make_env_factory(env_id, env_kwargs)
-    env = Monitor(env_factory())
-    model, constructor_arguments = build_model(
-        algo,
-        env,
-        env_id=env_id,
-        hyperparams_file=hyperparams_file,
-        overrides=overrides,
-        seed=seed,
-        tensorboard_log=tensorboard_log,
-        verbose=verbose,
-    )
-    supports_cvar = getattr(model, "supports_cvar", False)
+    checkpoint_dir = output_dir / CHECKPOINT_DIR
+    resuming = resume and bool(list_checkpoints(checkpoint_dir))
+    run_config_path = output_dir / RUN_CONFIG_FILE
+    if resuming:
+        env = env_factory()  # only to tell what kind of environment it is; the checkpoint has the training envs
+        hyperparams = _read_json_file(run_config_path).get("hyperparams", {}) if run_config_path.is_file() else {}
+        model = None
+    else:
+        env = Monitor(env_factory())
+        model, constructor_arguments = build_model(
+            algo,
+            env,
+            env_id=env_id,
+            hyperparams_file=hyperparams_file,
+            overrides=overrides,
+            seed=seed,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+        )
+        hyperparams = {key: repr(value) for key, value in constructor_arguments.items()}
+    supports_cvar = getattr(algorithm_class(algo), "supports_cvar", False)
     strategies = list(strategies or (("greedy", "adaptive") if supports_cvar else ("greedy",)))
     navigation = _is_navigation_env(env)
-    callback = None
+    run_config = {
+        "algo": algo,
+        "env_id": env_id,
+        "env_kwargs": env_kwargs,
+        "seed": seed,
+        "total_timesteps": total_timesteps,
+        "hyperparams_file": None if hyperparams_file is None else str(hyperparams_file),
+        "overrides": dict(overrides or {}),
+        "eval_freq": eval_freq,
+        "n_eval_scenarios": n_eval_scenarios,
+        "eval_suite_seed": eval_suite_seed,
+        "n_heldout_scenarios": n_heldout_scenarios,
+        "heldout_suite_seed": heldout_suite_seed,
+        "strategies": strategies,
+        "tensorboard_log": tensorboard_log,
+        "num_threads": num_threads,
+        "eval_n_envs": eval_n_envs,
+        "verbose": verbose,
+        "checkpoint_freq": checkpoint_freq,
+        "keep_checkpoints": keep_checkpoints,
+        "hyperparams": hyperparams,
+    }
+    atomic_write_json(run_config_path, to_jsonable(run_config))
+    callbacks: list[Any] = []
     if navigation and eval_freq > 0:
-        callback = _navigation_callback(
-            output_dir, env_factory, strategies, eval_freq, n_eval_scenarios, eval_suite_seed, eval_n_envs, verbose
+        callbacks.append(
+            _navigation_callback(
+                output_dir, env_factory, strategies, eval_freq, n_eval_scenarios, eval_suite_seed, eval_n_envs, verbose
+            )
         )
+    if checkpoint_freq > 0:
+        # no checkpoint at the end: model.zip is written then, and a finished run needs none
+        callbacks.append(TrainingCheckpointCallback(checkpoint_freq, checkpoint_dir, save_on_training_end=False))
 
     started = time.time()
-    model.learn(total_timesteps, callback=callback, progress_bar=progress_bar)
+    if resuming:
+        resumed_from = int(checkpoint_summary(checkpoint_dir)["num_timesteps"])
+        model = resume_training(
+            checkpoint_dir,
+            total_timesteps,
+            callback=callbacks,
+            device="cpu",
+            progress_bar=progress_bar,
+            keep_checkpointing=False,
+        )
+    else:
+        resumed_from = None
+        model.learn(total_timesteps, callback=callbacks or None, progress_bar=progress_bar)
     train_time = time.time() - started
     with atomic_output_path(output_dir / MODEL_FILE) as temporary:
         model.save(temporary)
+    steps_done = max(total_timesteps - (resumed_from or 0), 0)
 
     record: dict[str, Any] = {
         "algo": algo,
@@ -384,11 +472,13 @@ def train_and_evaluate(
         "env_kwargs": env_kwargs,
         "seed": seed,
         "total_timesteps": total_timesteps,
+        "resumed_from": resumed_from,
         "train_time_s": train_time,
-        "steps_per_second": total_timesteps / train_time if train_time > 0 else None,
-        "hyperparams": {key: repr(value) for key, value in constructor_arguments.items()},
+        "steps_per_second": steps_done / train_time if train_time > 0 and steps_done > 0 else None,
+        "hyperparams": hyperparams,
         "model": str(output_dir / MODEL_FILE),
         "qp": _qp_statistics(model),
+        "guard": _guard_statistics(model),
     }
     if navigation:
         record.update(
@@ -405,7 +495,49 @@ def train_and_evaluate(
             )
         )
     env.close()
+    if not keep_checkpoints and checkpoint_dir.is_dir():
+        shutil.rmtree(checkpoint_dir, ignore_errors=True)
     return record
+
+
+def _read_json_file(path: Path) -> Any:
+    import json
+
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as error:
+        raise ValueError(f"{path} is not readable JSON ({type(error).__name__}: {error})") from error
+
+
+def resume_run(
+    output_dir: str | os.PathLike, *, total_timesteps: int | None = None, progress_bar: bool = False
+) -> dict[str, Any]:
+    """Continue a run of :func:`train_and_evaluate` (``sb3-driqn train --resume``) from its last checkpoint.
+
+    :param output_dir: the run's directory (with ``run_config.json`` and ``checkpoints/``)
+    :param total_timesteps: a new total number of steps (default: the run's)
+    :param progress_bar: show SB3's progress bar
+    :raises ValueError: not a run directory, or no checkpoint to resume from
+    """
+    from sb3_driqn.common.checkpoint import list_checkpoints
+
+    output_dir = Path(output_dir)
+    if not output_dir.is_dir():
+        raise ValueError(f"run directory {output_dir} does not exist")
+    config_path = output_dir / RUN_CONFIG_FILE
+    if not config_path.is_file():
+        raise ValueError(f"{output_dir} is not a run directory of `sb3-driqn train` (it has no {RUN_CONFIG_FILE})")
+    config = _read_json_file(config_path)
+    if not list_checkpoints(output_dir / CHECKPOINT_DIR):
+        finished = " (the run has finished: its model is model.zip)" if (output_dir / MODEL_FILE).is_file() else ""
+        raise ValueError(
+            f"{output_dir} has no checkpoint to resume from{finished}; checkpoints are written every "
+            f"{config.get('checkpoint_freq')} steps into {output_dir / CHECKPOINT_DIR}"
+        )
+    config.pop("hyperparams", None)
+    if total_timesteps is not None:
+        config["total_timesteps"] = int(total_timesteps)
+    return train_and_evaluate(output_dir=output_dir, progress_bar=progress_bar, resume=True, **config)
 
 
 def _navigation_callback(
@@ -466,6 +598,8 @@ def execute_run(unit: SweepUnit, run_dir: Path) -> dict[str, Any]:
             overrides=overrides,
             eval_freq=int(config["eval_freq"]),
             strategies=[strategy for strategy in config["strategies"] if strategy is not None],
+            checkpoint_freq=int(config.get("checkpoint_freq", DEFAULT_CHECKPOINT_FREQ)),
+            resume=True,  # an unfinished run of an earlier sweep continues from its checkpoint
             **common,
         )
     return {"method": method.name, "setting": setting.to_json(), "seed": int(config["seed"]), **record}

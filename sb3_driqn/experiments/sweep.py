@@ -20,8 +20,9 @@ directory under the sweep's output directory) and a JSON-serialisable ``config``
 Every file is written atomically (:mod:`sb3_driqn.common.io`), so a crash, a killed worker or a Ctrl-C loses
 at most the runs that were in progress. Re-running the same sweep skips finished runs and starts the others
 again (unfinished runs from the beginning, or from whatever checkpoint the run function finds in its
-directory). A run that raises is reported (traceback file, ``sweep.json`` summary, console) and does not stop
-the other runs.
+directory: :func:`~sb3_driqn.experiments.runner.execute_run` continues a training run from its last checkpoint).
+A run that raises is reported (traceback file, its last lines in the ``sweep.json`` summary, console) and does
+not stop the other runs.
 """
 
 from __future__ import annotations
@@ -62,6 +63,8 @@ STATUS_FILE = "status.json"
 RESULT_FILE = "result.json"
 ERROR_FILE = "error.txt"
 SUMMARY_FILE = "sweep.json"
+#: Lines of each failed run's traceback copied into ``sweep.json``.
+TRACEBACK_LINES_IN_SUMMARY = 40
 
 RunFunction = Callable[["SweepUnit", Path], Mapping[str, Any] | None]
 
@@ -106,6 +109,7 @@ class RunOutcome:
     :param error: one-line description of the failure
     :param traceback_path: the traceback file of a failed run
     :param result: what the run function returned (or the stored result of a skipped run)
+    :param traceback: the traceback text of a failed run (also in ``traceback_path``)
     """
 
     run_id: str
@@ -114,6 +118,7 @@ class RunOutcome:
     error: str | None = None
     traceback_path: str | None = None
     result: Any = None
+    traceback: str | None = None
 
 
 @dataclass
@@ -160,7 +165,14 @@ class SweepSummary:
             "interrupted": self.interrupted,
             "elapsed_s": round(self.elapsed_s, 3),
             "failures": [
-                {"run_id": o.run_id, "error": o.error, "traceback": o.traceback_path, "elapsed_s": round(o.elapsed_s, 3)}
+                {
+                    "run_id": o.run_id,
+                    "error": o.error,
+                    "traceback": o.traceback_path,
+                    # the end of the traceback, where the error is (the whole text is in the run's error.txt)
+                    "traceback_text": _tail(o.traceback, TRACEBACK_LINES_IN_SUMMARY),
+                    "elapsed_s": round(o.elapsed_s, 3),
+                }
                 for o in self.failed
             ],
             "runs": [{"run_id": o.run_id, "status": o.status, "elapsed_s": round(o.elapsed_s, 3)} for o in self.outcomes],
@@ -180,6 +192,13 @@ class SweepSummary:
         if not self.complete:
             lines.append("  re-run the same command to retry the failed and unfinished runs (finished runs are skipped)")
         return "\n".join(lines)
+
+
+def _tail(text: str | None, lines: int) -> str | None:
+    if text is None:
+        return None
+    kept = text.rstrip("\n").splitlines()[-lines:]
+    return "\n".join(kept) + "\n"
 
 
 def unit_state(run_dir: str | os.PathLike) -> str:
@@ -276,7 +295,7 @@ def run_unit(run_function: RunFunction, unit: SweepUnit, run_dir: str | os.PathL
         error_path = atomic_write_text(run_dir / ERROR_FILE, text)
         atomic_write_json(run_dir / STATUS_FILE, {**status, "state": "failed", "finished": time.time(), "elapsed_s": elapsed})
         message = f"{type(error).__name__}: {error}".splitlines()[0] if str(error) else type(error).__name__
-        return RunOutcome(unit.run_id, "failed", elapsed, message, str(error_path))
+        return RunOutcome(unit.run_id, "failed", elapsed, message, str(error_path), traceback=text)
     elapsed = time.time() - started
     atomic_write_json(run_dir / STATUS_FILE, {**status, "state": "done", "finished": time.time(), "elapsed_s": elapsed})
     atomic_write_text(run_dir / DONE_MARKER, f"{time.time()}\n")
@@ -288,7 +307,9 @@ def _record_lost_worker(unit: SweepUnit, run_dir: Path, description: str, elapse
     error_path = atomic_write_text(run_dir / ERROR_FILE, description + "\n")
     status = _read_status(run_dir)
     atomic_write_json(run_dir / STATUS_FILE, {**status, "state": "failed", "finished": time.time(), "elapsed_s": elapsed})
-    return RunOutcome(unit.run_id, "failed", elapsed, description.strip().splitlines()[-1], str(error_path))
+    return RunOutcome(
+        unit.run_id, "failed", elapsed, description.strip().splitlines()[-1], str(error_path), traceback=description
+    )
 
 
 def _progress_bar(total: int, enabled: bool, description: str):

@@ -58,7 +58,11 @@ def load_hyperparams(algo: str, env_id: str, path: str | os.PathLike | None = No
     try:
         entries = yaml.safe_load(path.read_text())
     except yaml.YAMLError as error:
-        raise ValueError(f"hyperparameter file {path} is not valid YAML: {error}") from error
+        # one line (PyYAML's own text quotes the offending lines with a caret under them)
+        problem = getattr(error, "problem", None) or str(error).splitlines()[0]
+        mark = getattr(error, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        raise ValueError(f"hyperparameter file {path} is not valid YAML: {problem}{where}") from error
     if not isinstance(entries, Mapping):
         raise ValueError(f"hyperparameter file {path} must map environment ids to hyperparameters")
     if env_id in entries:

@@ -308,3 +308,125 @@ def test_resume_without_the_evaluation_callback_warns_and_a_finished_run_returns
     checkpoint = load_checkpoint(tmp_path / "checkpoints")
     assert checkpoint.evaluations.timesteps == [EVAL_FREQ]
     assert checkpoint.manifest["evaluation"]["log_path"] == str(Path(tmp_path / "eval"))
+
+
+def test_a_new_run_in_the_same_directory_removes_the_stale_checkpoints_of_more_steps(tmp_path):
+    tiny_cartpole_iqn().learn(60, callback=TrainingCheckpointCallback(60, tmp_path))
+    assert [path.name for path in list_checkpoints(tmp_path)] == [name(60)]
+    tiny_cartpole_iqn(seed=1).learn(20, callback=TrainingCheckpointCallback(20, tmp_path))
+    assert [path.name for path in list_checkpoints(tmp_path)] == [name(20)]
+    assert load_checkpoint(tmp_path).num_timesteps == 20
+
+
+# ----------------------------------------------------------------------------------------------------------------------
+# sb3-driqn train --resume, and sweeps resuming their unfinished runs
+# ----------------------------------------------------------------------------------------------------------------------
+
+CLI_TRAIN = [
+    "train",
+    "--algo",
+    "driqn",
+    "--timesteps",
+    "300",
+    "--eval-freq",
+    "100",
+    "--eval-scenarios",
+    "2",
+    "--checkpoint-freq",
+    "160",  # a multiple of train_freq (4): checkpoints are taken at rollout starts
+    "--hyperparams",
+    "learning_starts:60",
+    "buffer_size:1000",
+    "target_update_interval:100",
+    "policy_kwargs:{net_arch: [16]}",
+    "--no-progress",
+]
+
+KILL_AFTER_FIRST_CHECKPOINT = textwrap.dedent(
+    """
+    import os, signal, sys
+    from sb3_driqn.common import checkpoint
+
+    save = checkpoint.TrainingCheckpointCallback.save
+
+    def save_then_die(self, *args, **kwargs):
+        save(self, *args, **kwargs)
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    checkpoint.TrainingCheckpointCallback.save = save_then_die
+    from sb3_driqn.cli import main
+
+    sys.exit(main(sys.argv[1:]))
+    """
+)
+
+
+def test_cli_train_killed_then_resumed_gives_the_uninterrupted_model(tmp_path, capsys):
+    from sb3_driqn import DRIQN
+    from sb3_driqn.cli import main
+
+    killed = tmp_path / "killed"
+    environment = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    child = subprocess.run(
+        [sys.executable, "-c", KILL_AFTER_FIRST_CHECKPOINT, *CLI_TRAIN, "--output", str(killed)],
+        env=environment,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert child.returncode == -signal.SIGKILL, child.stderr[-3000:]
+    assert find_checkpoint(killed / "checkpoints").name == name(160) and not (killed / "model.zip").exists()
+
+    assert main(["train", "--resume", str(killed), "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert "resumed from the checkpoint at 160 steps" in printed
+    assert "QP solver: gradient_steps 60, fallbacks 0, backend cvxpy" in printed
+    assert "numerical guard: 0 of 60 gradient steps skipped" in printed
+    assert main([*CLI_TRAIN, "--output", str(tmp_path / "straight")]) == 0
+
+    resumed, straight = DRIQN.load(killed / "model.zip"), DRIQN.load(tmp_path / "straight" / "model.zip")
+    assert_same_parameters(straight, resumed)
+    assert_same_history(
+        load_evaluations(tmp_path / "straight" / "evaluations.npz"), load_evaluations(killed / "evaluations.npz")
+    )
+    assert not (killed / "checkpoints").exists()  # a finished run keeps model.zip, not the checkpoint
+
+    assert main(["train", "--resume", str(killed), "--no-progress"]) == 2
+    assert "has no checkpoint to resume from (the run has finished: its model is model.zip)" in capsys.readouterr().err
+
+
+def test_a_sweep_resumes_its_unfinished_training_run_from_the_checkpoint(tmp_path, monkeypatch):
+    from sb3_driqn.common import checkpoint as checkpoint_module
+    from sb3_driqn.experiments.runner import execute_run
+    from sb3_driqn.experiments.sweep import SweepUnit, run_sweep, unit_state
+
+    config = {
+        "method": "IQN",
+        "setting": {"conditions": ["gaussian", "poisson"], "level": 0.6},
+        "seed": 0,
+        "total_timesteps": 240,
+        "eval_freq": 80,
+        "n_eval_scenarios": 2,
+        "eval_suite_seed": 3,
+        "strategies": ["greedy"],
+        "hyperparam_overrides": {"learning_starts": 60, "buffer_size": 1000, "policy_kwargs": {"net_arch": [16]}},
+        "checkpoint_freq": 120,
+    }
+    unit = SweepUnit("IQN/gaussian+poisson-0.6/seed_0", config)
+    save = checkpoint_module.TrainingCheckpointCallback.save
+
+    def save_then_interrupt(self, *args, **kwargs):
+        save(self, *args, **kwargs)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(checkpoint_module.TrainingCheckpointCallback, "save", save_then_interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep([unit], execute_run, tmp_path, progress=False)
+    run_dir = tmp_path / unit.run_id
+    assert unit_state(run_dir) == "unfinished" and find_checkpoint(run_dir / "checkpoints").name == name(120)
+
+    monkeypatch.setattr(checkpoint_module.TrainingCheckpointCallback, "save", save)
+    summary = run_sweep([unit], execute_run, tmp_path, progress=False)
+    assert [outcome.status for outcome in summary.outcomes] == ["done"]
+    assert summary.results()[unit.run_id]["resumed_from"] == 120
+    assert load_evaluations(run_dir / "evaluations.npz").timesteps == [80, 160, 240]

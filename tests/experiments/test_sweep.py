@@ -56,6 +56,8 @@ def test_sequential_sweep_records_results_failures_and_resumes(tmp_path):
     assert (stored["total"], stored["done"], stored["failed"], stored["complete"]) == (3, 2, 1, False)
     assert stored["failures"][0]["run_id"] == "m/setting/seed_1"
     assert stored["failures"][0]["traceback"] == str(run1 / "error.txt")
+    assert stored["failures"][0]["traceback_text"].endswith("RuntimeError: boom in m/setting/seed_1\n")
+    assert "double_or_fail" in stored["failures"][0]["traceback_text"]
     assert "FAILED m/setting/seed_1" in summary.format()
 
     # Re-run after fixing the cause: finished runs are skipped (not executed again), the failed one is retried.
