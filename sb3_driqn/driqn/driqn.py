@@ -174,6 +174,13 @@ class DRIQN(IQN):
             _init_setup_model=False,
             **kwargs,
         )
+        per_group = self.group_batch_size or self.batch_size
+        if per_group > self.buffer_size:
+            name = "group_batch_size" if self.group_batch_size else "batch_size"
+            raise ValueError(
+                f"{name}={per_group!r} is larger than the replay buffer (buffer_size={self.buffer_size!r}): every "
+                f"group's mini-batch would repeat transitions; lower {name} or raise buffer_size"
+            )
         if _init_setup_model:
             self._setup_model()
 
