@@ -64,6 +64,7 @@ def cli(*argv: str) -> Callable[[Path], Any]:
 
 def write(tmp: Path, name: str, text: str) -> Path:
     path = tmp / name
+    path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(text)
     return path
 
@@ -255,6 +256,22 @@ BAD_INPUTS: list[BadInput] = [
     ),
     BadInput(
         "environment",
+        "`MarineNavEnv(accelerations=[1e-311, -1.0])` (a negligible maximum)",
+        "ValueError",
+        "accelerations=[1e-311, -1.0]: the largest magnitude divided by the maximum (an action's energy) overflows; "
+        "use a maximum that is not negligibly small",
+        make_env(accelerations=[1e-311, -1.0]),
+    ),
+    BadInput(
+        "environment",
+        "`sb3-driqn train --algo iqn --env-kwargs num_obstacle:3` (a typo)",
+        "exit status 2",
+        "sb3-driqn train: error: env_kwargs {'num_obstacle': 3} are not accepted by usv_nav/MarineNavNoisy-v0: "
+        "MarineNavEnv.__init__() got an unexpected keyword argument 'num_obstacle'",
+        cli(*TRAIN, "--env-kwargs", "num_obstacle:3", "--timesteps", "10"),
+    ),
+    BadInput(
+        "environment",
         "`env.step(9)` (9 actions: 0..8)",
         "ValueError",
         "action=9 is not in the action space: use an integer in [0, 8]",
@@ -266,6 +283,24 @@ BAD_INPUTS: list[BadInput] = [
         "ScenarioError (a ValueError)",
         "reset(options={'scenario': ...}): missing field 'goal'",
         lambda tmp: make_env()(tmp).reset(options={"scenario": {"start": [0, 0]}}),
+    ),
+    BadInput(
+        "environment",
+        "`env.reset(options={'scenario': s})` with a core of circulation `1e300`",
+        "ScenarioError (a ValueError)",
+        "reset(options={'scenario': ...}): field 'cores[0]'.gamma must be at most 1e+06 in magnitude, got 1e+300",
+        lambda tmp: make_env()(tmp).reset(
+            options={
+                "scenario": {
+                    "start": [5, 5],
+                    "goal": [45, 45],
+                    "cores": [{"x": 20, "y": 20, "clockwise": True, "gamma": 1e300}],
+                    "obstacles": [],
+                    "initial_heading": 0.0,
+                    "initial_speed": 1.0,
+                }
+            }
+        ),
     ),
     # -- noise ---------------------------------------------------------------------------------------------------------
     BadInput(
@@ -362,7 +397,23 @@ BAD_INPUTS: list[BadInput] = [
         "qp_backend='gurobi' is not supported; choose one of ('cvxpy', 'clarabel', 'exact')",
         make_algorithm("DRIQN", qp_backend="gurobi"),
     ),
+    BadInput(
+        "algorithm",
+        "`DRIQN('MlpPolicy', env, buffer_size=1000, group_batch_size=5000)`",
+        "ValueError",
+        "group_batch_size=5000 is larger than the replay buffer (buffer_size=1000): every group's mini-batch would "
+        "repeat transitions; lower group_batch_size or raise buffer_size",
+        make_algorithm("DRIQN", buffer_size=1000, group_batch_size=5000),
+    ),
     # -- YAML hyperparameter files -------------------------------------------------------------------------------------
+    BadInput(
+        "YAML file",
+        "`--hyperparams-file bad.yml` with `a: [1, 2` (not YAML)",
+        "exit status 2",
+        "sb3-driqn train: error: hyperparameter file <tmp>/bad.yml is not valid YAML: expected ',' or ']', but got "
+        "'<stream end>' at line 2, column 1",
+        with_files({"bad.yml": "a: [1, 2\n"}, cli(*TRAIN, "--hyperparams-file", "{tmp}/bad.yml")),
+    ),
     BadInput(
         "YAML file",
         "`--hyperparams-file typo.yml` with `n_quantile: 8`",
@@ -445,6 +496,35 @@ BAD_INPUTS: list[BadInput] = [
         "exit status 2",
         "sb3-driqn evaluate: error: model file <tmp>/missing.zip does not exist",
         cli("evaluate", "--model", "{tmp}/missing.zip"),
+    ),
+    BadInput(
+        "CLI",
+        "`sb3-driqn train` (neither `--algo` nor `--resume`)",
+        "exit status 2",
+        "sb3-driqn train: error: --algo is required (or --resume DIR to continue a run)",
+        cli("train", "--output", "{tmp}/out"),
+    ),
+    BadInput(
+        "CLI",
+        "`sb3-driqn train --resume missing`",
+        "exit status 2",
+        "sb3-driqn train: error: run directory <tmp>/missing does not exist",
+        cli("train", "--resume", "{tmp}/missing"),
+    ),
+    BadInput(
+        "CLI",
+        "`sb3-driqn train --resume somewhere` (not a training run's folder)",
+        "exit status 2",
+        "sb3-driqn train: error: <tmp>/somewhere is not a run directory of `sb3-driqn train` (it has no run_config.json)",
+        lambda tmp: (tmp / "somewhere").mkdir() or cli("train", "--resume", "{tmp}/somewhere")(tmp),
+    ),
+    BadInput(
+        "CLI",
+        "`sb3-driqn train --resume run` (a run without a checkpoint yet)",
+        "exit status 2",
+        "sb3-driqn train: error: <tmp>/run has no checkpoint to resume from; checkpoints are written every 50000 "
+        "steps into <tmp>/run/checkpoints",
+        with_files({"run/run_config.json": json.dumps({"checkpoint_freq": 50000})}, cli("train", "--resume", "{tmp}/run")),
     ),
     # -- model files ---------------------------------------------------------------------------------------------------
     BadInput(
@@ -547,6 +627,11 @@ def _cell(text: str) -> str:
     return text.replace("|", "\\|")
 
 
+def _code(text: str) -> str:
+    """A code span (delimited by two backticks, padded, when the text holds one)."""
+    return f"`` {_cell(text)} ``" if "`" in text else f"`{_cell(text)}`"
+
+
 def render_doc(rows: list[BadInput]) -> str:
     """The text of ``docs/errors.md``."""
     lines = [
@@ -565,7 +650,7 @@ def render_doc(rows: list[BadInput]) -> str:
         "|---|---|---|---|---|",
     ]
     for number, row in enumerate(rows, start=1):
-        lines.append(f"| {number} | {row.area} | {_cell(row.given)} | {row.error} | `{_cell(row.message)}` |")
+        lines.append(f"| {number} | {row.area} | {_cell(row.given)} | {row.error} | {_code(row.message)} |")
     return "\n".join(lines) + "\n"
 
 
