@@ -22,6 +22,7 @@ nav:
   - DRIQN: driqn.md
   - Evaluation: evaluation.md
   - CLI reference: cli.md
+  - Checkpoints and resume: checkpointing.md
   - Errors: errors.md
   - Ray cluster: ray.md
   - API reference: api.md
