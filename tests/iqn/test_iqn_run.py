@@ -119,6 +119,9 @@ def test_cnn_policy_on_images():
     assert isinstance(model.policy, CnnPolicy)
     model.learn(total_timesteps=120)
     assert model._n_updates > 0
+    # The episodes of this env only end by truncation: the targets must bootstrap through every one of them
+    assert model.replay_buffer.timeouts[: model.replay_buffer.pos].sum() >= 5
+    assert model.replay_buffer.sample(64).dones.sum() == 0
     observation, _ = TinyImageEnv().reset(seed=1)
     action, _ = model.predict(observation, deterministic=True)
     assert model.action_space.contains(int(action))
