@@ -1,5 +1,6 @@
-"""Network pieces of the implicit quantile networks: the cosine embedding of quantile fractions and the encoder of
-the original navigation network (Lin et al. 2023), as a Stable-Baselines3 features extractor."""
+"""Network pieces of the implicit quantile networks: the cosine embedding of quantile fractions, the learned state
+embedding of the MLP policy, and the encoder of the original navigation network (Lin et al. 2023), the last two as
+Stable-Baselines3 features extractors."""
 
 from __future__ import annotations
 
