@@ -7,7 +7,12 @@ sb3-contrib's ``QRDQN``; the specification is ``METHOD.md`` section 3.
 
 from __future__ import annotations
 
+import json
+import math
+import os
 import warnings
+import zipfile
+from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -19,6 +24,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, Schedule
 from stable_baselines3.common.utils import LinearSchedule, get_parameters_by_name, polyak_update
 
+from sb3_driqn.common.guards import DEFAULT_MAX_CONSECUTIVE_NONFINITE, check_max_consecutive_nonfinite, guarded_gradient_check
 from sb3_driqn.common.risk import adaptive_cvar, check_cvar, check_strategy
 from sb3_driqn.iqn.policies import (
     CnnPolicy,
@@ -130,6 +136,9 @@ class IQN(OffPolicyAlgorithm):
     :param exploration_initial_eps: initial value of random action probability
     :param exploration_final_eps: final value of random action probability
     :param max_grad_norm: The maximum value for the gradient clipping (if None, no clipping)
+    :param max_consecutive_nonfinite: a gradient step whose loss or gradient is NaN or infinite is skipped and
+        counted (``n_skipped_steps``, logged as ``train/skipped_steps``); after this many in a row training stops
+        with :class:`~sb3_driqn.common.guards.NonFiniteTrainingError` after a final checkpoint (``None``: never stop)
     :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
         the reported success rate, mean episode length, and mean reward over
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
@@ -186,6 +195,7 @@ class IQN(OffPolicyAlgorithm):
         exploration_initial_eps: float = 1.0,
         exploration_final_eps: float = 0.05,
         max_grad_norm: float | None = 0.5,
+        max_consecutive_nonfinite: int | None = DEFAULT_MAX_CONSECUTIVE_NONFINITE,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -217,8 +227,26 @@ class IQN(OffPolicyAlgorithm):
             device=device,
             seed=seed,
             sde_support=False,
-            supported_action_spaces=(spaces.Discrete,),
+            supported_action_spaces=None,  # checked below, with a ValueError instead of SB3's assert
             support_multi_env=True,
+        )
+        if getattr(self, "action_space", None) is not None and not isinstance(self.action_space, spaces.Discrete):
+            raise ValueError(
+                f"{type(self).__name__} needs a Discrete action space (one quantile head per action); the environment "
+                f"has {self.action_space}"
+            )
+        _check_off_policy_arguments(
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            target_update_interval=target_update_interval,
+            exploration_fraction=exploration_fraction,
+            exploration_initial_eps=exploration_initial_eps,
+            exploration_final_eps=exploration_final_eps,
+            max_grad_norm=max_grad_norm,
         )
         for name, value in (
             ("n_quantiles", n_quantiles),
@@ -255,6 +283,10 @@ class IQN(OffPolicyAlgorithm):
         # For updating the target network with multiple envs:
         self._n_calls = 0
         self.max_grad_norm = max_grad_norm
+        # numerical guard (sb3_driqn.common.guards): skipped non-finite steps, the current streak, its limit
+        self.max_consecutive_nonfinite = check_max_consecutive_nonfinite(max_consecutive_nonfinite)
+        self.n_skipped_steps = 0
+        self._consecutive_nonfinite_steps = 0
         # "epsilon" for the epsilon-greedy exploration
         self.exploration_rate = 0.0
         # Detached current quantiles (batch, N) of the last loss computation, for logging
@@ -377,8 +409,11 @@ class IQN(OffPolicyAlgorithm):
 
             self.policy.optimizer.zero_grad()
             loss.backward()
-            if self.max_grad_norm is not None:
-                th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+            # Clip as before; a NaN or infinite loss or gradient skips the step (counted, see common.guards)
+            if not guarded_gradient_check(
+                self, self.policy.parameters(), self.max_grad_norm, loss=loss, optimizer=self.policy.optimizer
+            ):
+                continue
             self.policy.optimizer.step()
 
             losses.append(loss.detach())
@@ -388,6 +423,9 @@ class IQN(OffPolicyAlgorithm):
         self._n_updates += gradient_steps
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/skipped_steps", self.n_skipped_steps)
+        if not losses:  # every step of this call was skipped
+            return
         quantiles = th.stack(current_quantiles)  # (gradient_steps, batch, N)
         self.logger.record("train/loss", th.stack(losses).mean().item())
         self.logger.record("train/quantile_mean", quantiles.mean().item())
@@ -476,9 +514,97 @@ class IQN(OffPolicyAlgorithm):
             progress_bar=progress_bar,
         )
 
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfIQN],
+        path: str | os.PathLike | Any,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SelfIQN:
+        """Load a model saved by ``save`` (SB3's ``load``, after checking that the file holds a model of this class).
+
+        :raises FileNotFoundError: no such file
+        :raises ValueError: not a Stable-Baselines3 model file (truncated, damaged, another format), or a model of
+            another algorithm
+        """
+        if isinstance(path, str | os.PathLike):
+            path = _check_model_file(Path(path), cls)
+        return super().load(
+            path,
+            env=env,
+            device=device,
+            custom_objects=custom_objects,
+            print_system_info=print_system_info,
+            force_reset=force_reset,
+            **kwargs,
+        )
+
     def _excluded_save_params(self) -> list[str]:
         return super()._excluded_save_params() + ["quantile_net", "quantile_net_target", "_last_current_quantiles"]  # noqa: RUF005
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts = ["policy", "policy.optimizer"]
         return state_dicts, []
+
+
+def _check_off_policy_arguments(**arguments: Any) -> None:
+    """``ValueError`` for the SB3 arguments that SB3 takes without a check (or checks with an ``assert``)."""
+
+    def number(name: str) -> float:
+        value = arguments[name]
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, int | float | np.integer | np.floating)
+            or not math.isfinite(value)
+        ):
+            raise ValueError(f"{name}={value!r} must be a finite number")
+        return float(value)
+
+    learning_rate = arguments["learning_rate"]
+    if not callable(learning_rate) and (isinstance(learning_rate, str) or number("learning_rate") < 0):
+        raise ValueError(
+            f"learning_rate={learning_rate!r} must be a number >= 0 or a schedule (a function of the progress "
+            "remaining, 1 -> 0)"
+        )
+    for name, minimum in (("buffer_size", 1), ("learning_starts", 0), ("batch_size", 1), ("target_update_interval", 1)):
+        value = arguments[name]
+        if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < minimum:
+            raise ValueError(f"{name}={value!r} must be an integer >= {minimum}")
+    for name in ("tau", "gamma", "exploration_fraction", "exploration_initial_eps", "exploration_final_eps"):
+        if not 0.0 <= number(name) <= 1.0:
+            raise ValueError(f"{name}={arguments[name]!r} must be in [0, 1]")
+    max_grad_norm = arguments["max_grad_norm"]
+    if max_grad_norm is not None and not number("max_grad_norm") > 0:
+        raise ValueError(f"max_grad_norm={max_grad_norm!r} must be a number > 0 or None (no clipping)")
+
+
+def _check_model_file(path: Path, cls: type) -> Path:
+    """The path SB3 will read (it adds ``.zip``), after checking that it holds a model ``cls`` can load."""
+    if not path.is_file() and path.suffix != ".zip" and path.with_name(path.name + ".zip").is_file():
+        path = path.with_name(path.name + ".zip")
+    if not path.is_file():
+        raise FileNotFoundError(f"model file {path} does not exist")
+    try:
+        with zipfile.ZipFile(path) as archive:
+            data = json.loads(archive.read("data"))
+    except (zipfile.BadZipFile, KeyError, ValueError, OSError) as error:
+        raise ValueError(
+            f"{path} is not a Stable-Baselines3 model file (a zip archive with a 'data' entry; it may be truncated or "
+            f"damaged): {error}"
+        ) from None
+    saved_as_driqn = "qp_backend" in data or "substitution" in data
+    if "n_cosines" not in data:
+        policy = data.get("policy_class", {}).get("__module__", "unknown") if isinstance(data, dict) else "unknown"
+        raise ValueError(
+            f"{path} holds a model of another algorithm (policy from {policy}), not an IQN or DRIQN model; load it "
+            "with the class that saved it"
+        )
+    wants_driqn = any(base.__name__ == "DRIQN" for base in cls.__mro__)
+    if saved_as_driqn != wants_driqn:
+        saved, other = ("a DRIQN", "an IQN") if saved_as_driqn else ("an IQN", "a DRIQN")
+        raise ValueError(f"{path} holds {saved} model, not {other} one; load it with {saved.split()[1]}.load")
+    return path

@@ -106,3 +106,93 @@ def test_bad_limits_are_refused(value):
 def test_good_limits():
     assert check_max_consecutive_nonfinite(None) is None
     assert check_max_consecutive_nonfinite(np.int64(4)) == 4
+
+
+# ----------------------------------------------------------------------------------------------------------------------
+# In the training loops of IQN and DRIQN
+# ----------------------------------------------------------------------------------------------------------------------
+
+
+class PoisonedLoss:
+    """Makes the loss of chosen gradient steps (1-based calls of the loss) NaN."""
+
+    poisoned: frozenset[int] | range = frozenset()
+
+    def _compute_quantile_loss(self, replay_data, reduction="mean"):
+        loss = super()._compute_quantile_loss(replay_data, reduction)
+        self.loss_calls = getattr(self, "loss_calls", 0) + 1
+        return loss * float("nan") if self.loss_calls in self.poisoned else loss
+
+
+def poisoned_model(algo: str, poisoned, **kwargs):
+    import gymnasium as gym
+    import usv_nav  # noqa: F401
+
+    from sb3_driqn import DRIQN, IQN
+
+    base = DRIQN if algo == "DRIQN" else IQN
+    cls = type(f"Poisoned{algo}", (PoisonedLoss, base), {"poisoned": poisoned})
+    arguments = dict(
+        learning_starts=20,
+        train_freq=4,
+        batch_size=8,
+        buffer_size=500,
+        policy_kwargs=dict(net_arch=[8]),
+        n_quantiles=4,
+        n_target_quantiles=4,
+        n_policy_quantiles=4,
+        n_cosines=4,
+        seed=0,
+    )
+    arguments.update(kwargs)
+    return cls("MlpPolicy", gym.make("usv_nav/MarineNavNoisy-v0", max_episode_steps=30), **arguments)
+
+
+@pytest.mark.parametrize("algo", ["IQN", "DRIQN"])
+def test_training_skips_the_bad_steps_leaves_the_parameters_and_logs_the_count(algo):
+    from stable_baselines3.common.logger import Logger
+
+    model = poisoned_model(algo, frozenset({3, 5}))
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    stepped, unchanged_over_skips = [], []
+    train = model.train
+
+    def checked_train(gradient_steps, batch_size):
+        before = copy.deepcopy(model.policy.state_dict())
+        adam = copy.deepcopy(model.policy.optimizer.state_dict()["state"])
+        skipped = getattr(model, "n_skipped_steps", 0)
+        train(gradient_steps, batch_size)
+        if model.n_skipped_steps > skipped:
+            after = model.policy.state_dict()
+            same = all(th.equal(before[name], after[name]) for name in before)
+            same &= all(
+                th.equal(value, model.policy.optimizer.state_dict()["state"][key][name])
+                for key, state in adam.items()
+                for name, value in state.items()
+            )
+            unchanged_over_skips.append(same)
+        stepped.append(model.n_skipped_steps)
+        assert model.logger.name_to_value["train/skipped_steps"] == model.n_skipped_steps
+
+    model.train = checked_train
+    model.learn(60)
+    assert model._n_updates == 10 and model.n_skipped_steps == 2 and model._consecutive_nonfinite_steps == 0
+    assert unchanged_over_skips == [True, True]
+    assert stepped == [0, 0, 1, 1, 2, 2, 2, 2, 2, 2]
+    assert all(th.isfinite(value).all() for value in model.policy.state_dict().values())
+
+
+@pytest.mark.parametrize("algo", ["IQN", "DRIQN"])
+def test_a_streak_stops_training_after_a_final_checkpoint(algo, tmp_path):
+    from sb3_driqn.common.checkpoint import TrainingCheckpointCallback, find_checkpoint, list_checkpoints
+
+    model = poisoned_model(algo, range(4, 10_000), max_consecutive_nonfinite=3)
+    callback = TrainingCheckpointCallback(24, tmp_path)
+    with pytest.raises(NonFiniteTrainingError, match="3 consecutive gradient steps had a non-finite") as raised:
+        model.learn(200, callback=callback)
+    assert model.n_skipped_steps == 3 and model.num_timesteps == 44  # updates at 24, 28, 32 fine, 36, 40, 44 bad
+    names = [path.name for path in list_checkpoints(tmp_path)]
+    assert names == ["checkpoint_000000000024", "checkpoint_000000000044_nonfinite"]
+    assert raised.value.checkpoint_path == tmp_path / "checkpoint_000000000044_nonfinite"
+    assert find_checkpoint(tmp_path).name == "checkpoint_000000000024"  # latest: the last regular one
+    assert "the last regular checkpoint is" in str(raised.value)
