@@ -364,6 +364,35 @@ BAD_INPUTS: list[BadInput] = [
     ),
     BadInput(
         "algorithm",
+        "`IQN('MlpPolicy', 'Pendulum-v1')` (continuous actions)",
+        "ValueError",
+        "IQN needs a Discrete action space (one quantile head per action); the environment has Box(-2.0, 2.0, (1,), float32)",
+        lambda tmp: __import__("sb3_driqn").IQN("MlpPolicy", "Pendulum-v1"),
+    ),
+    BadInput(
+        "algorithm",
+        "`IQN('MlpPolicy', env, learning_rate='fast')`",
+        "ValueError",
+        "learning_rate='fast' must be a number >= 0 or a schedule (a function of the progress remaining, 1 -> 0)",
+        make_algorithm("IQN", learning_rate="fast"),
+    ),
+    BadInput(
+        "algorithm",
+        "`IQN('MlpPolicy', env, gamma=1.5)`",
+        "ValueError",
+        "gamma=1.5 must be in [0, 1]",
+        make_algorithm("IQN", gamma=1.5),
+    ),
+    BadInput(
+        "algorithm",
+        "`DRIQN('MlpPolicy', env, max_consecutive_nonfinite=0)`",
+        "ValueError",
+        "max_consecutive_nonfinite=0 must be a positive integer (consecutive skipped gradient steps before training "
+        "stops) or None (never stop)",
+        make_algorithm("DRIQN", max_consecutive_nonfinite=0),
+    ),
+    BadInput(
+        "algorithm",
         "`IQN('MlpPolicy', env, huber_kappa=-1)`",
         "ValueError",
         "huber_kappa=-1 must be >= 0 (0: plain quantile regression loss)",
@@ -541,6 +570,44 @@ BAD_INPUTS: list[BadInput] = [
         "exit status 2",
         "sb3-driqn evaluate: error: model file <tmp>/iqn.zip holds a IQN model, not DRIQN; use --algo iqn",
         with_model("iqn", cli("evaluate", "--model", "{tmp}/iqn.zip", "--algo", "driqn")),
+    ),
+    BadInput(
+        "model file",
+        "`IQN.load('truncated.zip')` (the first half of a model file)",
+        "ValueError",
+        "<tmp>/truncated.zip is not a Stable-Baselines3 model file (the zip archive has no 'data' entry); it may be "
+        "truncated or damaged",
+        load_model_with("IQN", truncated_model),
+    ),
+    BadInput(
+        "model file",
+        "`IQN.load('ppo.zip')` (a PPO model)",
+        "ValueError",
+        "<tmp>/ppo.zip holds a model of another algorithm (policy from stable_baselines3.common.policies), not an IQN "
+        "or DRIQN model; load it with the class that saved it",
+        load_model_with("IQN", lambda tmp: saved_model(tmp, "ppo")),
+    ),
+    BadInput(
+        "model file",
+        "`DRIQN.load('iqn.zip')` (an IQN model)",
+        "ValueError",
+        "<tmp>/iqn.zip holds an IQN model, not a DRIQN one; load it with IQN.load",
+        load_model_with("DRIQN", lambda tmp: saved_model(tmp, "iqn")),
+    ),
+    BadInput(
+        "model file",
+        "`IQN.load('missing.zip')`",
+        "FileNotFoundError",
+        "model file <tmp>/missing.zip does not exist",
+        load_model_with("IQN", lambda tmp: tmp / "missing.zip"),
+    ),
+    BadInput(
+        "model file",
+        "`sb3-driqn evaluate --model truncated.zip`",
+        "exit status 2",
+        "sb3-driqn evaluate: error: <tmp>/truncated.zip is not a Stable-Baselines3 model file (the zip archive has "
+        "no 'data' entry); it may be truncated or damaged",
+        with_truncated_model(cli("evaluate", "--model", "{tmp}/truncated.zip")),
     ),
     # -- scenario files ------------------------------------------------------------------------------------------------
     BadInput(

@@ -101,8 +101,16 @@ def detect_algorithm(path: str | os.PathLike) -> str:
     try:
         with zipfile.ZipFile(path) as archive:
             data = json.loads(archive.read("data"))
-    except (zipfile.BadZipFile, KeyError, ValueError, OSError) as error:
-        raise ValueError(f"{path} is not a Stable-Baselines3 model file (a zip with a 'data' entry): {error}") from error
+    except KeyError:
+        problem = "the zip archive has no 'data' entry"
+    except ValueError:
+        problem = "its 'data' entry is not JSON"
+    except (zipfile.BadZipFile, OSError) as error:
+        problem = f"not a readable zip archive: {error}"
+    else:
+        problem = ""
+    if problem:
+        raise ValueError(f"{path} is not a Stable-Baselines3 model file ({problem}); it may be truncated or damaged")
     policy_module = str(data.get("policy_class", {}).get("__module__", ""))
     if "qp_backend" in data or "substitution" in data:
         return "driqn"

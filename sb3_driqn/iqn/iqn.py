@@ -591,11 +591,16 @@ def _check_model_file(path: Path, cls: type) -> Path:
     try:
         with zipfile.ZipFile(path) as archive:
             data = json.loads(archive.read("data"))
-    except (zipfile.BadZipFile, KeyError, ValueError, OSError) as error:
-        raise ValueError(
-            f"{path} is not a Stable-Baselines3 model file (a zip archive with a 'data' entry; it may be truncated or "
-            f"damaged): {error}"
-        ) from None
+    except KeyError:
+        problem = "the zip archive has no 'data' entry"
+    except ValueError:
+        problem = "its 'data' entry is not JSON"
+    except (zipfile.BadZipFile, OSError) as error:
+        problem = f"not a readable zip archive: {error}"
+    else:
+        problem = ""
+    if problem:
+        raise ValueError(f"{path} is not a Stable-Baselines3 model file ({problem}); it may be truncated or damaged")
     saved_as_driqn = "qp_backend" in data or "substitution" in data
     if "n_cosines" not in data:
         policy = data.get("policy_class", {}).get("__module__", "unknown") if isinstance(data, dict) else "unknown"
