@@ -196,3 +196,25 @@ def test_a_streak_stops_training_after_a_final_checkpoint(algo, tmp_path):
     assert raised.value.checkpoint_path == tmp_path / "checkpoint_000000000044_nonfinite"
     assert find_checkpoint(tmp_path).name == "checkpoint_000000000024"  # latest: the last regular one
     assert "the last regular checkpoint is" in str(raised.value)
+
+
+def test_the_cli_reports_a_diverged_run_on_one_line_and_keeps_its_checkpoints(tmp_path, monkeypatch, capsys):
+    from sb3_driqn.cli import main
+    from sb3_driqn.common.checkpoint import list_checkpoints
+    from sb3_driqn.iqn import IQN
+
+    compute = IQN._compute_quantile_loss
+
+    def diverges_after_80_steps(self, replay_data, reduction="mean"):
+        loss = compute(self, replay_data, reduction)
+        return loss * float("nan") if self.num_timesteps > 80 else loss
+
+    monkeypatch.setattr(IQN, "_compute_quantile_loss", diverges_after_80_steps)
+    arguments = ["train", "--algo", "iqn", "--timesteps", "400", "--eval-freq", "0", "--checkpoint-freq", "40"]
+    arguments += ["--hyperparams", "learning_starts:20", "buffer_size:500", "max_consecutive_nonfinite:5"]
+    assert main([*arguments, "--output", str(tmp_path), "--no-progress"]) == 1
+    error = capsys.readouterr().err.strip()
+    assert error.startswith("sb3-driqn train: error: training stopped at 100 steps: 5 consecutive gradient steps")
+    assert len(error.splitlines()) == 1
+    names = [path.name for path in list_checkpoints(tmp_path / "checkpoints")]
+    assert names == ["checkpoint_000000000080", "checkpoint_000000000100_nonfinite"]
