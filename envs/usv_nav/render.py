@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from usv_nav._atomic import atomic_output_path
 from usv_nav.core import beam_angles, flow_field, sonar_scan
 from usv_nav.scenario import Scenario, as_scenario
 
@@ -243,27 +243,9 @@ def _draw_sonar(
 def save_figure(figure: Figure, path: str | os.PathLike[str], dpi: int = 150) -> Path:
     """Save a figure as PNG atomically (temporary file in the same folder, then ``os.replace``)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".png", dir=path.parent)
-    os.close(handle)
-    try:
-        os.chmod(temporary, _default_file_mode())
+    with atomic_output_path(path, prefix=f".{path.stem}.", suffix=".png") as temporary:
         figure.savefig(temporary, dpi=dpi, bbox_inches="tight", format="png")
-        os.replace(temporary, path)
-    except BaseException:
-        try:
-            os.unlink(temporary)
-        except FileNotFoundError:
-            pass
-        raise
     return path
-
-
-def _default_file_mode() -> int:
-    """The mode ``open()`` would give a new file (``mkstemp`` makes it private): 0o666 minus the umask."""
-    umask = os.umask(0o022)
-    os.umask(umask)
-    return 0o666 & ~umask
 
 
 def render_rgb_array(env: MarineNavEnv, size_pixels: int = 600) -> np.ndarray:

@@ -16,7 +16,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from usv_nav._atomic import atomic_output_path
 from usv_nav.core import TWO_PI, core_placement_ok, obstacle_placement_ok
 
 FORMAT_NAME = "usv_nav.scenarios"
@@ -475,22 +475,10 @@ def save_scenarios(
 def atomic_write_json(data: Any, path: str | os.PathLike[str], indent: int | None = 1) -> Path:
     """Write ``data`` as JSON to ``path`` atomically (temporary file in the same folder, then ``os.replace``)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        umask = os.umask(0o022)  # mkstemp makes the file private; give it the mode open() would
-        os.umask(umask)
-        os.chmod(temporary, 0o666 & ~umask)
-        with os.fdopen(handle, "w", encoding="utf-8") as file:
+    with atomic_output_path(path, prefix=f".{path.name}.", suffix=".tmp") as temporary:
+        with open(temporary, "w", encoding="utf-8") as file:
             json.dump(data, file, indent=indent, allow_nan=False)
             file.write("\n")
-        os.replace(temporary, path)
-    except BaseException:
-        try:
-            os.unlink(temporary)
-        except FileNotFoundError:
-            pass
-        raise
     return path
 
 
