@@ -55,24 +55,23 @@ def parse_assignments(items: Sequence[str] | None, what: str) -> dict[str, Any]:
     return result
 
 
-def _positive_int(text: str) -> int:
+def _integer_at_least(text: str, minimum: int, description: str) -> int:
+    """``text`` as an integer >= ``minimum`` (``"1e3"`` and ``"5.0"`` are accepted, ``"2.5"`` is not), for argparse."""
     try:
         value = int(float(text))
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if value < 1 or value != float(text):
-        raise argparse.ArgumentTypeError(f"{text!r} must be a positive integer")
+    if value < minimum or value != float(text):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a {description}")
     return value
+
+
+def _positive_int(text: str) -> int:
+    return _integer_at_least(text, 1, "positive integer")
 
 
 def _non_negative_int(text: str) -> int:
-    try:
-        value = int(float(text))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if value < 0 or value != float(text):
-        raise argparse.ArgumentTypeError(f"{text!r} must be a non-negative integer")
-    return value
+    return _integer_at_least(text, 0, "non-negative integer")
 
 
 def _add_env_arguments(parser: argparse.ArgumentParser) -> None:
