@@ -450,6 +450,26 @@ def distance(x0: float, y0: float, x1: float, y1: float) -> float:
 # ----------------------------------------------------------------------------------------------------
 
 
+def _circle_fits_map_and_clears_start_goal(
+    x: float,
+    y: float,
+    radius: float,
+    start: tuple[float, float],
+    goal: tuple[float, float],
+    width: float,
+    height: float,
+    clearance_radius: float,
+) -> bool:
+    """The rule cores and obstacles share: the circle lies inside the map and its centre is at least
+    ``radius + clearance_radius`` from the start and from the goal."""
+    if x - radius < 0.0 or x + radius > width:
+        return False
+    if y - radius < 0.0 or y + radius > height:
+        return False
+    keep_out = radius + clearance_radius
+    return not (distance(x, y, start[0], start[1]) < keep_out or distance(x, y, goal[0], goal[1]) < keep_out)
+
+
 def core_placement_ok(
     candidate: CoreTuple,
     placed: Sequence[CoreTuple],
@@ -475,12 +495,7 @@ def core_placement_ok(
     is the original's. At distance exactly 2 r the speed is unbounded and the core is rejected.
     """
     core_x, core_y, clockwise, gamma = candidate
-    if core_x - core_radius < 0.0 or core_x + core_radius > width:
-        return False
-    if core_y - core_radius < 0.0 or core_y + core_radius > height:
-        return False
-    keep_out = core_radius + clearance_radius
-    if distance(core_x, core_y, start[0], start[1]) < keep_out or distance(core_x, core_y, goal[0], goal[1]) < keep_out:
+    if not _circle_fits_map_and_clears_start_goal(core_x, core_y, core_radius, start, goal, width, height, clearance_radius):
         return False
     for other_x, other_y, other_clockwise, other_gamma in placed:
         separation = distance(other_x, other_y, core_x, core_y)
@@ -517,14 +532,9 @@ def obstacle_placement_ok(
     """Whether a new obstacle may be placed: inside the map, at least ``radius + clearance_radius`` from
     start and goal, not overlapping a core (distance > core radius + radius) nor another obstacle."""
     obstacle_x, obstacle_y, radius = candidate
-    if obstacle_x - radius < 0.0 or obstacle_x + radius > width:
-        return False
-    if obstacle_y - radius < 0.0 or obstacle_y + radius > height:
-        return False
-    keep_out = radius + clearance_radius
-    if distance(obstacle_x, obstacle_y, start[0], start[1]) < keep_out:
-        return False
-    if distance(obstacle_x, obstacle_y, goal[0], goal[1]) < keep_out:
+    if not _circle_fits_map_and_clears_start_goal(
+        obstacle_x, obstacle_y, radius, start, goal, width, height, clearance_radius
+    ):
         return False
     for core_x, core_y, _, _ in cores:
         if distance(core_x, core_y, obstacle_x, obstacle_y) <= core_radius + radius:
