@@ -92,25 +92,12 @@ def detect_algorithm(path: str | os.PathLike) -> str:
     :raises FileNotFoundError: no such file
     :raises ValueError: not a Stable-Baselines3 model file, or a model of another algorithm
     """
-    import json
-    import zipfile
+    from sb3_driqn.iqn.iqn import read_model_data
 
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"model file {path} does not exist")
-    try:
-        with zipfile.ZipFile(path) as archive:
-            data = json.loads(archive.read("data"))
-    except KeyError:
-        problem = "the zip archive has no 'data' entry"
-    except ValueError:
-        problem = "its 'data' entry is not JSON"
-    except (zipfile.BadZipFile, OSError) as error:
-        problem = f"not a readable zip archive: {error}"
-    else:
-        problem = ""
-    if problem:
-        raise ValueError(f"{path} is not a Stable-Baselines3 model file ({problem}); it may be truncated or damaged")
+    data = read_model_data(path)
     policy_module = str(data.get("policy_class", {}).get("__module__", ""))
     if "qp_backend" in data or "substitution" in data:
         return "driqn"

@@ -582,12 +582,12 @@ def _check_off_policy_arguments(**arguments: Any) -> None:
         raise ValueError(f"max_grad_norm={max_grad_norm!r} must be a number > 0 or None (no clipping)")
 
 
-def _check_model_file(path: Path, cls: type) -> Path:
-    """The path SB3 will read (it adds ``.zip``), after checking that it holds a model ``cls`` can load."""
-    if not path.is_file() and path.suffix != ".zip" and path.with_name(path.name + ".zip").is_file():
-        path = path.with_name(path.name + ".zip")
-    if not path.is_file():
-        raise FileNotFoundError(f"model file {path} does not exist")
+def read_model_data(path: Path) -> Any:
+    """The ``data`` entry (JSON: class parameters and constructor arguments) of the SB3 model file ``path``.
+
+    :raises ValueError: ``path`` is not a readable zip archive, has no ``data`` entry, or that entry is not JSON (the
+        message says which, and that the file may be truncated or damaged)
+    """
     try:
         with zipfile.ZipFile(path) as archive:
             data = json.loads(archive.read("data"))
@@ -601,6 +601,16 @@ def _check_model_file(path: Path, cls: type) -> Path:
         problem = ""
     if problem:
         raise ValueError(f"{path} is not a Stable-Baselines3 model file ({problem}); it may be truncated or damaged")
+    return data
+
+
+def _check_model_file(path: Path, cls: type) -> Path:
+    """The path SB3 will read (it adds ``.zip``), after checking that it holds a model ``cls`` can load."""
+    if not path.is_file() and path.suffix != ".zip" and path.with_name(path.name + ".zip").is_file():
+        path = path.with_name(path.name + ".zip")
+    if not path.is_file():
+        raise FileNotFoundError(f"model file {path} does not exist")
+    data = read_model_data(path)
     saved_as_driqn = "qp_backend" in data or "substitution" in data
     if "n_cosines" not in data:
         policy = data.get("policy_class", {}).get("__module__", "unknown") if isinstance(data, dict) else "unknown"
