@@ -12,14 +12,6 @@ from sb3_driqn import IQN
 from sb3_driqn.iqn import quantile_huber_loss
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
-
-
 def loop_loss(current, target, fractions, kappa):
     """rho_ij = |tau_i - 1{delta_ij < 0}| * Huber_kappa(delta_ij) / kappa, summed over i, mean over j, per sample."""
     batch, n = current.shape

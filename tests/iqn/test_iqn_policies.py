@@ -14,14 +14,6 @@ from sb3_driqn.iqn import NavigationPolicy, load_original_iqn_weights
 from sb3_driqn.iqn.policies import ORIGINAL_IQN_KEY_MAP
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
-
-
 class NavigationLikeEnv:
     """Just the spaces of the navigation environment (26 observations, 9 actions), for building policies."""
 

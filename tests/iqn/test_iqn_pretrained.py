@@ -7,21 +7,12 @@ import json
 
 import numpy as np
 import pytest
-import torch as th
 
 from sb3_driqn import IQN
 from sb3_driqn.iqn import load_original_iqn_weights
 
 usv_nav = pytest.importorskip("usv_nav")
 gym = pytest.importorskip("gymnasium")
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
 
 
 def test_pretrained_weights_navigate_the_recorded_scenarios(lin2023):

@@ -12,15 +12,6 @@ from stable_baselines3.common.logger import configure
 from sb3_driqn import IQN
 from sb3_driqn.iqn import CnnPolicy, IQNPolicy, MultiInputPolicy
 
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
-
-
 FAST = dict(learning_starts=50, buffer_size=500, batch_size=16, train_freq=4, target_update_interval=50)
 
 

@@ -8,15 +8,6 @@ from stable_baselines3.common.env_util import make_vec_env
 from sb3_driqn import IQN
 from sb3_driqn.iqn import IQNPolicy
 
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
-
-
 FAST = dict(learning_starts=50, buffer_size=500, batch_size=16, target_update_interval=40)
 
 
