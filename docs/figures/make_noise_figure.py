@@ -10,8 +10,6 @@ poisson noise. Everything is seeded, so a rerun draws the same pictures (byte fo
 from __future__ import annotations
 
 import argparse
-import os
-import tempfile
 from pathlib import Path
 
 import matplotlib
@@ -21,6 +19,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from usv_nav.env import MarineNavEnv  # noqa: E402
 from usv_nav.noise import make_noise_condition  # noqa: E402
+
+from sb3_driqn.common.io import atomic_output_path  # noqa: E402
 
 LEVEL = 0.6
 NOISE_SEED = 2024
@@ -51,16 +51,9 @@ def find_scan(env: MarineNavEnv, min_hits: int = 4, max_hits: int = 8) -> tuple[
 
 
 def save_figure(figure: plt.Figure, path: Path) -> None:
-    """Write atomically: a temporary file in the same folder, then os.replace."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(dir=path.parent, suffix=".png")
-    os.close(handle)
-    try:
+    """Write atomically (sb3_driqn.common.io: a temporary file in the same folder, then os.replace)."""
+    with atomic_output_path(path) as temporary:
         figure.savefig(temporary, dpi=110, metadata={"Software": None})
-        os.replace(temporary, path)
-    finally:
-        if os.path.exists(temporary):
-            os.remove(temporary)
 
 
 def draw_scans(output_dir: Path) -> Path:
