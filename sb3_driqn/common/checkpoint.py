@@ -725,6 +725,7 @@ def resume_training(
     progress_bar: bool = False,
     keep_checkpointing: bool = True,
     verify: bool = True,
+    logger: Any = None,
 ) -> Any:
     """Load the latest checkpoint of a run and continue training until ``total_timesteps`` steps in all.
 
@@ -745,6 +746,7 @@ def resume_training(
     :param progress_bar: passed to ``learn``
     :param keep_checkpointing: add a checkpoint callback when ``callback`` has none
     :param verify: check the checkpoint files against their SHA-256
+    :param logger: an SB3 ``Logger`` for the continued training (default: the one SB3 configures)
     :return: the trained model
     """
     from sb3_driqn.common.callbacks import NavigationEvalCallback
@@ -778,6 +780,8 @@ def resume_training(
                 **{key: value for key, value in settings.items() if key in known},
             )
         )
+    if logger is not None:
+        model.set_logger(logger)
     remaining = int(total_timesteps) - int(model.num_timesteps)
     if remaining <= 0:
         return model

@@ -10,7 +10,8 @@ reproduction sweeps; :func:`collect_table` turns the finished runs into the rows
 
 Files of a run directory (besides the sweep's ``unit.json``, ``status.json``, ``result.json``, ``done``):
 ``model.zip`` (trained methods), ``evaluations.*`` (the evaluation history written by the callback),
-``final_evaluation.json`` (per strategy: the summary and every episode with its trajectory).
+``final_evaluation.json`` (per strategy: the summary and every episode with its trajectory), ``progress.csv``
+(SB3's training log: losses; for DRIQN the QP weights lambda and the per-group losses).
 """
 
 from __future__ import annotations
@@ -63,6 +64,8 @@ FINAL_EVALUATION_FILE = "final_evaluation.json"
 #: Where a training run keeps its checkpoints, and the file that records how it was started (for ``--resume``).
 CHECKPOINT_DIR = "checkpoints"
 RUN_CONFIG_FILE = "run_config.json"
+#: The training log (SB3's logger in CSV): losses, exploration rate, for DRIQN lambda and the group losses.
+PROGRESS_FILE = "progress.csv"
 DEFAULT_CHECKPOINT_FREQ = 50_000
 HELDOUT_EVALUATION_FILE = "heldout_evaluation.json"
 #: Where table cells come from: the final evaluation on the suite, or the one on the held-out suite.
@@ -452,11 +455,16 @@ def train_and_evaluate(
             device="cpu",
             progress_bar=progress_bar,
             keep_checkpointing=False,
+            logger=_training_logger(output_dir, verbose, tensorboard_log, resumed_from),
         )
     else:
         resumed_from = None
+        logger = _training_logger(output_dir, verbose, tensorboard_log, None)
+        if logger is not None:
+            model.set_logger(logger)
         model.learn(total_timesteps, callback=callbacks or None, progress_bar=progress_bar)
     train_time = time.time() - started
+    model._dump_logs()  # SB3 dumps every log_interval episodes: write the steps since the last dump too
     with atomic_output_path(output_dir / MODEL_FILE) as temporary:
         model.save(temporary)
     steps_done = max(total_timesteps - (resumed_from or 0), 0)
@@ -533,6 +541,21 @@ def resume_run(
     if total_timesteps is not None:
         config["total_timesteps"] = int(total_timesteps)
     return train_and_evaluate(output_dir=output_dir, progress_bar=progress_bar, resume=True, **config)
+
+
+def _training_logger(output_dir: Path, verbose: int, tensorboard_log: str | None, resumed_from: int | None) -> Any:
+    """SB3's logger writing the training log (``train/*``, ``rollout/*``: for DRIQN the lambda and the per-group
+    losses) to ``output_dir/progress.csv``, and to stdout if ``verbose``; ``None`` with ``tensorboard_log``, where
+    SB3 configures its own. A resumed run keeps the rows written before the checkpoint in
+    ``progress-until-<steps>.csv`` (SB3's CSV writer starts its file anew)."""
+    from stable_baselines3.common.logger import configure
+
+    if tensorboard_log is not None:
+        return None
+    progress = output_dir / PROGRESS_FILE
+    if resumed_from is not None and progress.is_file():
+        os.replace(progress, output_dir / f"progress-until-{resumed_from}.csv")
+    return configure(str(output_dir), ["csv", "stdout"] if verbose else ["csv"])
 
 
 def _navigation_callback(

@@ -55,6 +55,30 @@ def test_training_run_writes_model_history_and_final_evaluation(tmp_path):
         load_model(tmp_path / "model.zip", algo="dqn")
 
 
+def test_a_driqn_run_logs_lambda_and_group_losses_to_progress_csv(tmp_path):
+    import csv
+
+    train_and_evaluate(
+        "driqn",
+        tmp_path,
+        env_kwargs={"noise": ["gaussian", "poisson"], "level": 0.6},
+        seed=0,
+        total_timesteps=300,
+        overrides=TINY,
+        eval_freq=0,
+        n_eval_scenarios=2,
+        strategies=["greedy"],
+    )
+    rows = list(csv.DictReader((tmp_path / "progress.csv").open()))
+    assert rows, "progress.csv has no rows"
+    last = rows[-1]
+    weights = [float(last["train/lambda_0"]), float(last["train/lambda_1"])]
+    # each is the mean over the gradient steps whose batch had that group (early on the buffer may hold one)
+    assert all(0.0 <= weight <= 1.0 for weight in weights)
+    assert np.isfinite(float(last["train/group_loss_0"])) and np.isfinite(float(last["train/group_loss_1"]))
+    assert int(last["time/total_timesteps"]) == 300
+
+
 def test_model_files_that_are_not_ours_are_refused(tmp_path):
     from stable_baselines3 import PPO
 
