@@ -6,9 +6,11 @@
     sb3-driqn train --resume runs/d     # after a crash: continue from the last checkpoint
     sb3-driqn evaluate --model runs/train/driqn/model.zip --strategy both
     sb3-driqn evaluate --planner apf --noise gaussian,poisson --level 0.6
+    sb3-driqn evaluate --pretrained driqn       # a shipped model, under the noise it was trained with
     sb3-driqn reproduce --table 1 --preset quick --workers 2 --output results/quick
     sb3-driqn table results/quick --table 1 --format latex
     sb3-driqn plot results/quick
+    sb3-driqn report results/quick --output docs/results.md   # the results page: tables, CIs, figures
 
 Every long command shows a progress bar (``--no-progress`` turns them off). Mistakes in the arguments (an
 unknown preset, a missing model file, an output directory that cannot be written...) end with a one-line
@@ -145,6 +147,11 @@ def build_parser() -> argparse.ArgumentParser:
     source = evaluate.add_mutually_exclusive_group(required=True)
     source.add_argument("--model", type=Path, help="a model.zip saved by DQN, IQN or DRIQN")
     source.add_argument("--planner", choices=("apf", "bug"), help="a planner instead of a model")
+    source.add_argument(
+        "--pretrained",
+        choices=("dqn", "iqn", "driqn"),
+        help="a model shipped with the package (default environment: the noise it was trained under)",
+    )
     evaluate.add_argument("--algo", choices=("dqn", "iqn", "driqn"), help="expected algorithm (default: read from the file)")
     _add_env_arguments(evaluate)
     _add_suite_arguments(evaluate)
@@ -188,6 +195,15 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("results", type=Path, help="a directory written by `sb3-driqn reproduce` (or its runs/)")
     plot.add_argument("--output", type=Path, help="figure directory (default <results>/figures)")
     plot.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    report = commands.add_parser("report", help="the results page (markdown) of a reproduce output directory")
+    report.add_argument("results", type=Path, help="output directory of `sb3-driqn reproduce`")
+    report.add_argument("--output", type=Path, help="the page (default <results>/results.md)")
+    report.add_argument("--figures", type=Path, help="figure directory (default: figures/ beside the page)")
+    report.add_argument("--paper", type=Path, help="paper_results.json (default: the copy in the package)")
+    report.add_argument("--notes", type=Path, help="a markdown file with the discussion, placed after the tables")
+    report.add_argument("--command", dest="sweep_command", help="the command that ran the sweep, shown on the page")
+    report.add_argument("--title", default="Results", help="the page title")
 
     table = commands.add_parser("table", help="the paper-style tables from a results directory")
     table.add_argument("results", type=Path, help="a directory written by `sb3-driqn reproduce` (or its runs/)")
@@ -346,11 +362,22 @@ def _evaluate(args: argparse.Namespace) -> int:
 
     if args.output is not None:
         _writable_directory(args.output.parent if str(args.output.parent) else Path("."))
-    env_factory = make_env_factory(args.env, _env_kwargs(args))
+    env_id, env_kwargs = args.env, _env_kwargs(args)
     if args.planner is not None:
         from usv_nav.planners import make_planner
 
         policy, name = make_planner(args.planner), {"apf": "APF", "bug": "BA"}[args.planner]
+    elif args.pretrained is not None:
+        from sb3_driqn.pretrained import available_models, load_pretrained
+
+        try:
+            entry = available_models()[args.pretrained]
+            policy = load_pretrained(args.pretrained)
+        except (FileNotFoundError, KeyError, ValueError) as error:
+            raise CommandError(str(error)) from error
+        name = type(policy).__name__
+        if args.env == DEFAULT_ENV_ID and env_kwargs is None:  # no environment given: the one it was trained in
+            env_id, env_kwargs = entry["env_id"], entry["env_kwargs"]
     else:
         try:
             policy = load_model(args.model, args.algo)
@@ -364,6 +391,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         strategies = [args.strategy]
     if not supports_cvar and (strategies != ["greedy"] or args.cvar is not None):
         raise CommandError(f"{name} has no risk-aware action selection: use --strategy greedy and no --cvar")
+    env_factory = make_env_factory(env_id, env_kwargs)
     suite_seed = args.suite_seed if args.suite_seed is not None else get_preset("paper").eval_suite_seed
     if args.scenario_file is not None:
         if not args.scenario_file.is_file():
@@ -378,7 +406,8 @@ def _evaluate(args: argparse.Namespace) -> int:
             policy, scenarios, strategy=strategy, cvar=args.cvar, seed=suite_seed, n_envs=5, env_factory=env_factory
         )
     summaries = {("none" if args.planner else strategy): evaluation.summary for strategy, evaluation in evaluations.items()}
-    _print(f"{name} on {args.env}: {len(scenarios)} scenarios (suite seed {suite_seed})")
+    noise = "" if not env_kwargs else " " + ", ".join(f"{key}={value}" for key, value in env_kwargs.items())
+    _print(f"{name} on {env_id}{noise}: {len(scenarios)} scenarios (suite seed {suite_seed})")
     _print(_metrics_table(summaries, name))
     if args.output is not None:
         from sb3_driqn.common.io import atomic_write_json
@@ -460,7 +489,33 @@ def _table(args: argparse.Namespace) -> int:
     return 0
 
 
-_COMMANDS = {"train": _train, "evaluate": _evaluate, "reproduce": _reproduce, "plot": _plot, "table": _table}
+def _report(args: argparse.Namespace) -> int:
+    from sb3_driqn.experiments.report import write_report
+
+    _results_runs_dir(args.results)
+    for path, option in ((args.paper, "--paper"), (args.notes, "--notes")):
+        if path is not None and not path.is_file():
+            raise CommandError(f"{option} {path} does not exist")
+    page = args.output or (args.results / "results.md")
+    figures = args.figures or (page.parent / "figures")
+    _writable_directory(page.parent if str(page.parent) else Path("."))
+    _writable_directory(figures)
+    written = write_report(
+        args.results, page, figures, paper_results=args.paper, notes=args.notes, command=args.sweep_command, title=args.title
+    )
+    _print(f"page: {written}")
+    _print(f"figures: {figures}")
+    return 0
+
+
+_COMMANDS = {
+    "train": _train,
+    "evaluate": _evaluate,
+    "reproduce": _reproduce,
+    "plot": _plot,
+    "table": _table,
+    "report": _report,
+}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

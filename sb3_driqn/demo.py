@@ -1,76 +1,135 @@
-"""``python -m sb3_driqn.demo`` (what ``make demo`` runs): a quick reproduction of the paper's Table 1 at one noise level.
+"""``python -m sb3_driqn.demo`` (what ``make demo`` runs): the shipped models and the planners, under noise.
 
-Trains DQN, IQN and DRIQN (``quick`` preset: 30,000 steps, 2 seeds, an evaluation every 10,000 steps on the
-paper's 15-scenario suite), evaluates the APF and Bug planners on the same suite under the same noise
-(gaussian + poisson at 0.6), then prints the table (mean +- std over seeds, in the paper's layout) and writes
-it with the learning-curve and trajectory figures under ``runs/demo``. It is the same code path as
-``sb3-driqn reproduce --table 1 --preset quick --levels 0.6``; with 30,000 steps instead of 1.5e6 the learned
-policies are far from the paper's, and the table says what this budget gives, nothing more. Re-running the
-command reuses the runs already finished (delete the output directory to start over).
+Evaluates the DQN, IQN and DRIQN models shipped in the package (:mod:`sb3_driqn.pretrained`: the best
+checkpoints of the reduced reproduction of the paper's Table 1 in ``docs/results.md``) and the APF and Bug
+planners on the paper's 15-scenario suite, under the noise the models were trained with (gaussian + poisson at
+level 0.6), and prints the table in the paper's layout, the paper's own row values beside it. It trains
+nothing and takes about a minute. The shipped models were chosen on this very suite (the best checkpoint of
+each run, the best of 5 seeds), so their numbers here are optimistic; ``docs/results.md`` has their held-out
+scores. The training demo is ``sb3-driqn reproduce --table 1 --preset quick --levels 0.6``.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
-__all__ = ["main"]
+__all__ = ["main", "run_demo"]
+
+#: Rows of the demo table in the paper's order: (row name, shipped model or planner, strategy).
+DEMO_ROWS = (
+    ("APF", "apf", "greedy"),
+    ("BA", "bug", "greedy"),
+    ("DQN-greedy", "dqn", "greedy"),
+    ("IQN-greedy", "iqn", "greedy"),
+    ("IQN-adaptive", "iqn", "adaptive"),
+    ("DRIQN-greedy", "driqn", "greedy"),
+    ("DRIQN-adaptive", "driqn", "adaptive"),
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m sb3_driqn.demo", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--output", type=Path, default=Path("runs/demo"), help="output directory (default runs/demo)")
-    parser.add_argument("--level", type=float, default=0.6, help="noise level of gaussian + poisson (default 0.6)")
-    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="parallel runs (default 2)")
-    parser.add_argument("--timesteps", type=int, help="training steps per run (default: the quick preset's 30,000)")
-    parser.add_argument("--eval-freq", type=int, help="evaluation interval in steps (default: the quick preset's 10,000)")
-    parser.add_argument("--seeds", type=int, help="seeds per method (default: the quick preset's 2)")
-    parser.add_argument("--eval-scenarios", type=int, help="scenarios in the evaluation suite (default 15)")
+    parser.add_argument("--level", type=float, help="noise level of the evaluation (default: the models' training level)")
+    parser.add_argument("--eval-scenarios", type=int, default=15, help="scenarios in the suite (default 15)")
+    parser.add_argument("--output", type=Path, help="also write the summaries to this JSON file")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Run the demo; returns 0 when every run finished."""
-    os.environ.setdefault("MPLBACKEND", "Agg")
-    args = build_parser().parse_args(argv)
-    from sb3_driqn.experiments.presets import get_preset
-    from sb3_driqn.experiments.runner import reproduce
-    from sb3_driqn.experiments.sweep import ensure_writable_directory
+def run_demo(level: float | None = None, n_scenarios: int = 15, progress: bool = True) -> dict[str, Any]:
+    """Evaluate the demo rows; returns ``{"rows": {row: summary}, "env_id", "env_kwargs", "suite_seed", "models"}``."""
+    import usv_nav
+    from tqdm.auto import tqdm
+    from usv_nav.planners import make_planner
 
-    preset = get_preset("quick").with_overrides(
-        n_seeds=args.seeds, total_timesteps=args.timesteps, eval_freq=args.eval_freq, n_eval_scenarios=args.eval_scenarios
-    )
+    from sb3_driqn.common.evaluation import evaluate_navigation
+    from sb3_driqn.experiments.presets import get_preset
+    from sb3_driqn.experiments.runner import make_env_factory
+    from sb3_driqn.pretrained import available_models, load_pretrained
+
+    if isinstance(n_scenarios, bool) or not isinstance(n_scenarios, int) or n_scenarios < 1:
+        raise ValueError(f"n_scenarios={n_scenarios!r} must be a positive integer")
+    models = available_models()
+    first = models[DEMO_ROWS[2][1]]
+    env_id, env_kwargs = first["env_id"], dict(first["env_kwargs"])
+    if level is not None:
+        env_kwargs["level"] = float(level)
+    env_factory = make_env_factory(env_id, env_kwargs)
+    env_factory().close()  # a bad level fails here, before any evaluation
+    suite_seed = get_preset("paper").eval_suite_seed
+    scenarios = usv_nav.make_eval_suite(n_scenarios, seed=suite_seed)
+    policies: dict[str, Any] = {}
+    summaries: dict[str, Any] = {}
+    for row, source, strategy in tqdm(DEMO_ROWS, desc="demo", unit="row", disable=not progress, file=sys.stderr):
+        if source not in policies:
+            policies[source] = make_planner(source) if source in ("apf", "bug") else load_pretrained(source)
+        evaluation = evaluate_navigation(
+            policies[source], scenarios, strategy=strategy, seed=suite_seed, n_envs=5, env_factory=env_factory
+        )
+        summaries[row] = evaluation.summary
+    return {"rows": summaries, "env_id": env_id, "env_kwargs": env_kwargs, "suite_seed": suite_seed, "models": models}
+
+
+def _paper_rows(level: float) -> dict[str, dict[str, Any]] | None:
+    """The paper's Table 1 values at ``level`` (``None`` when the paper has no such column)."""
+    import json
+    from importlib import resources
+
+    data = json.loads(resources.files("sb3_driqn").joinpath("data/paper_results.json").read_text())
+    table = data["table1_overall_by_noise_level"]
+    if f"{level:g}" not in table["levels"]:
+        return None
+    index = table["levels"].index(f"{level:g}")
+    return {row: {column: values[index] for column, values in cells.items()} for row, cells in table["rows"].items()}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the demo; returns 0 on success, 2 for a bad argument."""
+    args = build_parser().parse_args(argv)
+    from sb3_driqn.experiments.tables import results_table
+
+    started = time.time()
     try:
-        ensure_writable_directory(args.output)
-    except ValueError as error:
+        result = run_demo(args.level, args.eval_scenarios, progress=not args.no_progress)
+    except (ValueError, FileNotFoundError) as error:
         print(f"demo: error: {error}", file=sys.stderr)
         return 2
+    kwargs = result["env_kwargs"]
+    models = result["models"]
     print(
-        f"sb3-driqn demo: Table 1 at noise level {args.level:g} (gaussian + poisson): APF, BA, DQN, IQN, DRIQN; "
-        f"{preset.total_timesteps} training steps x {preset.n_seeds} seeds, {preset.n_eval_scenarios} evaluation "
-        f"scenarios, {args.workers} worker(s). Output: {args.output}",
-        flush=True,
+        f"sb3-driqn demo: the shipped models and the planners on the {args.eval_scenarios}-scenario suite "
+        f"(seed {result['suite_seed']}), noise {' + '.join(kwargs.get('noise', []))} at level {kwargs.get('level')}"
     )
-    started = time.time()
-    result = reproduce([1], preset, args.output, levels=[args.level], workers=args.workers, progress=not args.no_progress)
+    for name in ("dqn", "iqn", "driqn"):
+        entry = models[name]
+        print(
+            f"  {entry['method']}: {entry['file']} (seed {entry['seed']}, checkpoint at {entry['checkpoint_timesteps']:,} "
+            f"of {entry['total_timesteps']:,} steps)"
+        )
+    columns = ("SR", "CR", "TR", "FCR", "AT", "AE")
+    rows = {row: {column: summary.get(column) for column in columns} for row, summary in result["rows"].items()}
     print()
-    if 1 in result.tables:
-        print(result.tables[1]["markdown"])
-    print(result.sweep.format())
-    for figure in result.figures:
-        if figure.suffix == ".png":
-            print(f"figure: {figure}")
-    print(f"tables: {args.output / 'tables'}   wall time: {time.time() - started:.0f} s")
+    print(results_table(rows, show_std=False))
+    paper = _paper_rows(float(kwargs.get("level", 0.6)))
+    if paper is not None:
+        print(f"\nThe paper's Table 1 at level {kwargs.get('level')} (1.5e6 steps, mean of 9 seeds):\n")
+        print(results_table({row: paper[row] for row, _, _ in DEMO_ROWS if row in paper}, show_std=False))
     print(
-        "This is a short training budget (the paper trains 1.5e6 steps with 9 seeds): "
-        "`sb3-driqn reproduce --preset paper` runs the full protocol."
+        "\nThese models were selected on this suite, so the numbers above are optimistic; docs/results.md has the "
+        "5-seed table and the held-out scores."
     )
-    return 0 if result.sweep.complete else 1
+    if args.output is not None:
+        from sb3_driqn.common.io import atomic_write_json
+
+        atomic_write_json(args.output, {key: value for key, value in result.items() if key != "models"})
+        print(f"written: {args.output}")
+    print(f"wall time: {time.time() - started:.0f} s")
+    return 0
 
 
 if __name__ == "__main__":

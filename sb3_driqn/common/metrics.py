@@ -28,6 +28,7 @@ __all__ = [
     "OUTCOMES",
     "EpisodeRecord",
     "aggregate_summaries",
+    "bootstrap_ci",
     "discounted_return",
     "exponential_moving_average",
     "format_metric",
@@ -226,6 +227,38 @@ def aggregate_summaries(
         else:
             aggregated[metric] = {"mean": None, "std": None, "n": 0}
     return aggregated
+
+
+def bootstrap_ci(
+    values: Sequence[float] | np.ndarray, confidence: float = 0.95, n_resamples: int = 10_000, seed: int = 0
+) -> tuple[float, float]:
+    """Percentile bootstrap confidence interval of the mean of ``values`` (e.g. one SR per seed).
+
+    Uses :func:`scipy.stats.bootstrap` (percentile method: BCa is undefined when every resample mean is equal,
+    as for 5 seeds that all reached SR 1). One value gives ``(value, value)``.
+
+    :param values: the sample (finite numbers)
+    :param confidence: the confidence level in (0, 1)
+    :param n_resamples: bootstrap resamples
+    :param seed: seed of the resampling (the interval is reproducible)
+    :return: ``(low, high)``
+    """
+    from scipy.stats import bootstrap
+
+    sample = np.asarray(values, dtype=np.float64)
+    if sample.ndim != 1 or sample.size == 0:
+        raise ValueError(f"values must be a non-empty 1-D sequence (got shape {sample.shape})")
+    if not np.all(np.isfinite(sample)):
+        raise ValueError(f"values must be finite (got {sample.tolist()})")
+    if not 0.0 < confidence < 1.0:
+        raise ValueError(f"confidence={confidence!r} must be in (0, 1)")
+    if sample.size == 1 or np.all(sample == sample[0]):
+        return float(sample[0]), float(sample[0])
+    result = bootstrap(
+        (sample,), np.mean, confidence_level=confidence, n_resamples=int(n_resamples), method="percentile",
+        random_state=np.random.default_rng(seed),
+    )
+    return float(result.confidence_interval.low), float(result.confidence_interval.high)
 
 
 def exponential_moving_average(values: Sequence[float] | np.ndarray, span: float = 25.0) -> np.ndarray:

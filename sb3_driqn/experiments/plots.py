@@ -34,6 +34,7 @@ __all__ = [
     "OUTCOME_MARKERS",
     "compare_trajectories",
     "learning_curve",
+    "plot_group_weights",
     "plot_learning_curves",
     "plot_trajectories",
     "save_figure",
@@ -172,6 +173,76 @@ def plot_learning_curves(
         axis.grid(alpha=0.3)
         axis.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
     axes[0][0].legend(loc="best", fontsize="small")
+    if title:
+        figure.suptitle(title)
+    figure.tight_layout()
+    if path is not None:
+        save_figure(figure, path)
+    return figure
+
+
+def read_progress(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """The columns of an SB3 ``progress.csv`` as float arrays (empty cells are NaN)."""
+    import csv
+
+    with Path(path).open(newline="") as stream:
+        rows = list(csv.DictReader(stream))
+    if not rows:
+        raise ValueError(f"{path} has no rows")
+    columns = {}
+    for key in rows[0]:
+        try:
+            columns[key] = np.array([float(row[key]) if row[key] not in ("", None) else np.nan for row in rows])
+        except ValueError:
+            continue  # a text column (qp_status)
+    return columns
+
+
+def plot_group_weights(
+    runs: Sequence[str | os.PathLike],
+    group_names: Sequence[str],
+    span: float = 25.0,
+    path: str | os.PathLike | None = None,
+    title: str | None = None,
+) -> Figure:
+    """DRIQN's training log: the QP weight lambda_j and the loss f_j of each noise group against steps, one thin
+    line per seed (EMA-smoothed over log rows) and the mean over seeds.
+
+    :param runs: one ``progress.csv`` (or its folder) per seed
+    :param group_names: the groups' names, in group order (e.g. the noise conditions)
+    :param span: EMA span in log rows
+    :param path: if given, save PNG and PDF there
+    :param title: figure title
+    """
+    if not runs:
+        raise ValueError("runs is empty: give one progress.csv per seed")
+    logs = [read_progress(Path(run) / "progress.csv" if Path(run).is_dir() else run) for run in runs]
+    figure, axes = plt.subplots(1, 2, figsize=(10, 3.6), squeeze=False)
+    cycle = plt.rcParams["axes.prop_cycle"].by_key().get("color", ["C0"])
+    for panel, (axis, key, label) in enumerate(
+        zip(axes[0], ("train/lambda_", "train/group_loss_"), ("QP weight $\\lambda_j$", "Group loss $f_j$"))
+    ):
+        for group, name in enumerate(group_names):
+            color = cycle[group % len(cycle)]
+            curves = []
+            for log in logs:
+                if f"{key}{group}" not in log:
+                    raise ValueError(f"a progress.csv has no column {key}{group}: is it a DRIQN run with {len(group_names)} groups?")
+                steps, values = log["time/total_timesteps"], log[f"{key}{group}"]
+                keep = np.isfinite(values) & np.isfinite(steps)
+                smoothed = exponential_moving_average(values[keep], span=span)
+                axis.plot(steps[keep], smoothed, color=color, alpha=0.3, linewidth=0.8)
+                curves.append((steps[keep], smoothed))
+            grid = curves[0][0]
+            mean = np.mean([np.interp(grid, xs, ys) for xs, ys in curves], axis=0)
+            axis.plot(grid, mean, color=color, linewidth=2.0, label=name)
+        axis.set_xlabel("Timesteps")
+        axis.set_ylabel(label)
+        if panel == 0:
+            axis.set_ylim(-0.02, 1.02)
+        axis.grid(alpha=0.3)
+        axis.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
+        axis.legend(loc="best", fontsize="small")
     if title:
         figure.suptitle(title)
     figure.tight_layout()

@@ -464,7 +464,7 @@ def train_and_evaluate(
             model.set_logger(logger)
         model.learn(total_timesteps, callback=callbacks or None, progress_bar=progress_bar)
     train_time = time.time() - started
-    model._dump_logs()  # SB3 dumps every log_interval episodes: write the steps since the last dump too
+    model.dump_logs()  # SB3 dumps every log_interval episodes: write the steps since the last dump too
     with atomic_output_path(output_dir / MODEL_FILE) as temporary:
         model.save(temporary)
     steps_done = max(total_timesteps - (resumed_from or 0), 0)

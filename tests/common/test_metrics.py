@@ -121,3 +121,32 @@ def test_exponential_moving_average():
     assert math.isnan(with_nan[0]) and with_nan[1] == 2.0 and with_nan[2] == 2.0
     with pytest.raises(ValueError, match="span"):
         exponential_moving_average(step, span=0.5)
+
+
+def test_bootstrap_ci_is_the_percentile_interval_of_resampled_means():
+    from sb3_driqn.common.metrics import bootstrap_ci
+
+    values = [0.47, 0.87, 0.87, 0.73, 0.67]
+    low, high = bootstrap_ci(values, n_resamples=20_000, seed=3)
+    # the same interval by hand: percentiles of the means of 200,000 resamples with replacement
+    rng = np.random.default_rng(0)
+    means = np.asarray(values)[rng.integers(0, 5, size=(200_000, 5))].mean(axis=1)
+    assert low == pytest.approx(np.percentile(means, 2.5), abs=0.01)
+    assert high == pytest.approx(np.percentile(means, 97.5), abs=0.01)
+    assert min(values) <= low < np.mean(values) < high <= max(values)
+    assert bootstrap_ci(values, n_resamples=20_000, seed=3) == (low, high), "the same seed gives the same interval"
+    narrower = bootstrap_ci(values, confidence=0.5, seed=3)
+    assert low < narrower[0] < narrower[1] < high
+
+
+def test_bootstrap_ci_of_equal_values_is_that_value_and_bad_input_is_refused():
+    from sb3_driqn.common.metrics import bootstrap_ci
+
+    assert bootstrap_ci([1.0, 1.0, 1.0]) == (1.0, 1.0)
+    assert bootstrap_ci([0.3]) == (0.3, 0.3)
+    with pytest.raises(ValueError, match="non-empty 1-D"):
+        bootstrap_ci([])
+    with pytest.raises(ValueError, match="must be finite"):
+        bootstrap_ci([0.5, float("nan")])
+    with pytest.raises(ValueError, match=r"confidence=1\.5 must be in \(0, 1\)"):
+        bootstrap_ci([0.1, 0.2], confidence=1.5)

@@ -1,0 +1,273 @@
+"""The results page of a reproduction sweep (``sb3-driqn report``): tables, confidence intervals, the paper's
+numbers beside ours, figures, and how the runs were made.
+
+:func:`write_report` reads the output directory of ``sb3-driqn reproduce`` (one noise setting of Table 1) and
+writes one markdown page:
+
+- the table in the paper's layout (mean +- std over seeds) of the final models on the evaluation suite, and on
+  the held-out suite; the paper's Table 1 column at the same level in the same layout;
+- SR per row with a 95% percentile bootstrap interval over seeds (:func:`~sb3_driqn.common.metrics.bootstrap_ci`),
+  for both suites, beside the paper's SR;
+- the figures: learning curves and trajectories (:func:`~sb3_driqn.experiments.runner.write_figures`), and for
+  DRIQN the QP weights and group losses from the runs' ``progress.csv``
+  (:func:`~sb3_driqn.experiments.plots.plot_group_weights`);
+- the runs: seeds, steps, wall time per method, the command, the library versions and the machine.
+
+A hand-written discussion (``notes``) is placed after the tables; the page says which parts are generated.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import sys
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sb3_driqn.common.io import atomic_write_text
+from sb3_driqn.common.metrics import bootstrap_ci
+from sb3_driqn.experiments.presets import METHODS, NoiseSetting, get_table
+from sb3_driqn.experiments.sweep import load_results
+
+__all__ = ["write_report", "sr_intervals", "environment_description"]
+
+_PACKAGES = ("sb3-driqn", "stable-baselines3", "sb3-contrib", "torch", "gymnasium", "numpy", "cvxpy", "clarabel", "scipy")
+
+
+def _rows_for(results: dict[str, Any], source: str) -> dict[str, list[dict[str, Any]]]:
+    """``{row label: [summary per seed]}`` of Table 1's rows from the run records (one noise setting)."""
+    spec = get_table(1)
+    rows: dict[str, list[dict[str, Any]]] = {}
+    for method, strategy in spec.rows:
+        found = [
+            record[source][strategy or "none"]
+            for _, record in sorted(results.items())
+            if record.get("method") == method and (strategy or "none") in (record.get(source) or {})
+        ]
+        if found:
+            rows[spec.row_label(method, strategy)] = found
+    return rows
+
+
+def sr_intervals(results: dict[str, Any], source: str, confidence: float = 0.95) -> dict[str, dict[str, Any]]:
+    """Per table row: the SR per seed, its mean and the percentile bootstrap interval of the mean."""
+    intervals = {}
+    for label, summaries in _rows_for(results, source).items():
+        values = [float(summary["SR"]) for summary in summaries]
+        low, high = bootstrap_ci(values, confidence=confidence)
+        intervals[label] = {"values": values, "mean": float(np.mean(values)), "low": low, "high": high}
+    return intervals
+
+
+def environment_description() -> dict[str, Any]:
+    """Python, the library versions and the machine (CPU model and count)."""
+    versions = {}
+    for package in _PACKAGES:
+        try:
+            versions[package] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            versions[package] = "not installed"
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+        "cpu": cpu,
+        "cpu_count": os.cpu_count(),
+        "versions": versions,
+    }
+
+
+def _run_times(runs_dir: Path) -> dict[str, list[float]]:
+    """Wall time (s) of each finished run, by method (from the sweep's ``status.json``)."""
+    times: dict[str, list[float]] = {}
+    for marker in sorted(runs_dir.rglob("done")):
+        try:
+            status = json.loads((marker.parent / "status.json").read_text())
+            result = json.loads((marker.parent / "result.json").read_text())
+        except (OSError, ValueError):
+            continue
+        if "elapsed_s" in status and "method" in result:
+            times.setdefault(result["method"], []).append(float(status["elapsed_s"]))
+    return times
+
+
+def _figure_link(path: Path, page: Path) -> str:
+    return os.path.relpath(path, page.parent).replace(os.sep, "/")
+
+
+def write_report(
+    results: str | os.PathLike,
+    page: str | os.PathLike,
+    figures_dir: str | os.PathLike,
+    *,
+    paper_results: str | os.PathLike | None = None,
+    notes: str | os.PathLike | None = None,
+    command: str | None = None,
+    title: str = "Results",
+) -> Path:
+    """Write the results page of the sweep in ``results`` (an output directory of ``sb3-driqn reproduce``).
+
+    :param results: the sweep's output directory (with ``runs/``)
+    :param page: the markdown file to write
+    :param figures_dir: where the figures go (linked from the page by relative paths)
+    :param paper_results: the paper's ``paper_results.json`` (default: the copy shipped in the package)
+    :param notes: a markdown file with the discussion, inserted after the tables
+    :param command: the command that ran the sweep (shown on the page)
+    :param title: the page's title
+    :return: the page's path
+    """
+    from importlib import resources
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from sb3_driqn.experiments import plots
+    from sb3_driqn.experiments.runner import _finished_runs, render_tables, write_figures
+    from sb3_driqn.experiments.tables import results_table
+
+    results, page, figures_dir = Path(results), Path(page), Path(figures_dir)
+    runs_dir = results / "runs" if (results / "runs").is_dir() else results
+    records = load_results(runs_dir)
+    if not records:
+        raise ValueError(f"no finished runs under {runs_dir}; run `sb3-driqn reproduce` first")
+    settings = {json.dumps(record["setting"], sort_keys=True) for record in records.values()}
+    if len(settings) != 1:
+        raise ValueError(f"{runs_dir} holds runs of {len(settings)} noise settings; the page covers one")
+    setting = NoiseSetting.from_json(next(iter(records.values()))["setting"])
+    level = f"{setting.level:g}"
+    suite_tables = render_tables([1], runs_dir, source="final")[1]["markdown"]
+    has_heldout = any(record.get("heldout") for record in records.values())
+    heldout_tables = render_tables([1], runs_dir, source="heldout")[1]["markdown"] if has_heldout else None
+
+    if paper_results is None:
+        paper_data = json.loads(resources.files("sb3_driqn").joinpath("data/paper_results.json").read_text())
+    else:
+        paper_data = json.loads(Path(paper_results).read_text())
+    table = paper_data["table1_overall_by_noise_level"]
+    paper_rows = None
+    if level in table["levels"]:
+        index = table["levels"].index(level)
+        paper_rows = {row: {column: values[index] for column, values in cells.items()} for row, cells in table["rows"].items()}
+
+    figures = write_figures(runs_dir, figures_dir)
+    driqn_logs = sorted(
+        run_dir / "progress.csv"
+        for run_dir, _, result in _finished_runs(runs_dir)
+        if result["method"] in ("DRIQN", "DRIQN-W") and (run_dir / "progress.csv").is_file()
+    )
+    if driqn_logs:
+        figure = plots.plot_group_weights(
+            driqn_logs, list(setting.conditions), title=f"DRIQN: QP weights and group losses, {setting.label}"
+        )
+        figures += plots.save_figure(figure, figures_dir / f"driqn_group_weights_{setting.name}")
+        plt.close(figure)
+
+    lines = [f"# {title}", ""]
+    lines += [
+        "<!-- generated by `sb3-driqn report`; the discussion comes from the notes file -->",
+        "",
+        f"Noise: {setting.label}. Runs: "
+        + ", ".join(f"{method} {count}" for method, count in _count_by_method(records).items())
+        + ". Tables are mean ± std over seeds (population std).",
+        "",
+        "## Final models on the evaluation suite",
+        "",
+        suite_tables,
+        "",
+    ]
+    if heldout_tables is not None:
+        lines += ["## Final models on the held-out suite", "", heldout_tables, ""]
+    if paper_rows is not None:
+        lines += [
+            f"## The paper's Table 1 at level {level}",
+            "",
+            "1.5e6 training steps, mean of 9 seeds (from `paper_results.json`; the paper gives no std).",
+            "",
+            results_table(paper_rows, show_std=False),
+            "",
+        ]
+    lines += ["## Success rate with 95% bootstrap intervals", ""]
+    lines += [
+        "Percentile bootstrap of the mean over seeds (10,000 resamples). With 5 seeds the interval is coarse; "
+        "it says how much the seed alone moves the mean, not the spread of a single run.",
+        "",
+    ]
+    suite_sr = sr_intervals(records, "final")
+    heldout_sr = sr_intervals(records, "heldout") if has_heldout else {}
+    header = "| Row | SR per seed (suite) | SR suite, mean [95% CI] |"
+    rule = "|---|---|---|"
+    if has_heldout:
+        header += " SR held-out, mean [95% CI] |"
+        rule += "---|"
+    if paper_rows is not None:
+        header += " SR paper |"
+        rule += "---|"
+    lines += [header, rule]
+    for label, interval in suite_sr.items():
+        cells = [
+            label,
+            " ".join(f"{value:.2f}" for value in interval["values"]),
+            f"{interval['mean']:.2f} [{interval['low']:.2f}, {interval['high']:.2f}]",
+        ]
+        if has_heldout:
+            held = heldout_sr.get(label)
+            cells.append("n/a" if held is None else f"{held['mean']:.2f} [{held['low']:.2f}, {held['high']:.2f}]")
+        if paper_rows is not None:
+            value = (paper_rows.get(label) or {}).get("SR")
+            cells.append("n/a" if value is None else f"{value:.2f}")
+        lines.append("| " + " | ".join(cells) + " |")
+    lines.append("")
+
+    if notes is not None:
+        lines += [Path(notes).read_text().rstrip(), ""]
+
+    lines += ["## Figures", ""]
+    for figure_path in figures:
+        if figure_path.suffix == ".png":
+            lines += [f"![{figure_path.stem}]({_figure_link(figure_path, page)})", ""]
+
+    environment = environment_description()
+    times = _run_times(runs_dir)
+    lines += ["## How the runs were made", ""]
+    if command:
+        lines += ["```", command, "```", ""]
+    lines += ["| Method | runs | wall time per run (s), mean [min, max] |", "|---|---|---|"]
+    for method in (name for name in METHODS if name in times):
+        values = times[method]
+        lines.append(f"| {method} | {len(values)} | {np.mean(values):.0f} [{min(values):.0f}, {max(values):.0f}] |")
+    total = sum(sum(values) for values in times.values())
+    lines += [
+        "",
+        f"Sum of the run wall times: {total / 3600:.2f} h (each run includes its periodic and final evaluations).",
+        "",
+        f"Machine: {environment['cpu']}, {environment['cpu_count']} CPUs, {environment['platform']}, "
+        f"Python {environment['python']}.",
+        "",
+        "Versions: " + ", ".join(f"{package} {version}" for package, version in environment["versions"].items()) + ".",
+        "",
+    ]
+    atomic_write_text(page, "\n".join(lines))
+    return page
+
+
+def _count_by_method(records: dict[str, Any]) -> dict[str, int]:
+    counts: dict[str, int] = {}
+    for method in METHODS:
+        found = sum(1 for record in records.values() if record.get("method") == method)
+        if found:
+            counts[method] = found
+    return counts
+

@@ -1,0 +1,102 @@
+"""The results page of a sweep (``sb3-driqn report``) and the export of its best checkpoints as shipped models."""
+
+import dataclasses
+import json
+import re
+
+import numpy as np
+import pytest
+
+from sb3_driqn.cli import main as cli_main
+from sb3_driqn.experiments.presets import build_units, get_preset
+from sb3_driqn.experiments.report import sr_intervals, write_report
+from sb3_driqn.experiments.runner import execute_run
+from sb3_driqn.experiments.sweep import load_results, run_sweep
+from sb3_driqn.pretrained import available_models, export_best_models, load_pretrained, pretrained_path
+
+TINY = {"learning_starts": 100, "buffer_size": 2_000, "target_update_interval": 200}
+
+
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory):
+    """APF, DQN (2 seeds) and DRIQN (1 seed) at level 0.6, 400 steps, a 2-scenario suite and held-out suite."""
+    root = tmp_path_factory.mktemp("sweep")
+    preset = get_preset("quick").with_overrides(n_seeds=2, total_timesteps=400, eval_freq=200, n_eval_scenarios=2)
+    preset = dataclasses.replace(
+        preset, n_heldout_scenarios=2, hyperparam_overrides={algo: dict(TINY) for algo in ("dqn", "iqn", "driqn")}
+    )
+    units = build_units([1], preset, methods=["APF", "DQN", "DRIQN"], levels=[0.6])
+    units = [unit for unit in units if not unit.run_id.startswith("DRIQN") or unit.run_id.endswith("seed_0")]
+    summary = run_sweep(units, execute_run, root / "runs", progress=False)
+    assert summary.complete, summary.format()
+    return root
+
+
+def test_the_page_has_both_suites_the_paper_the_intervals_and_the_figures(sweep, tmp_path):
+    notes = tmp_path / "notes.md"
+    notes.write_text("## Discussion\n\nHand-written text.\n")
+    page = write_report(sweep, tmp_path / "docs/results.md", tmp_path / "docs/figures", notes=notes, command="sb3-driqn x")
+    text = page.read_text()
+    for heading in (
+        "## Final models on the evaluation suite",
+        "## Final models on the held-out suite",
+        "## The paper's Table 1 at level 0.6",
+        "## Success rate with 95% bootstrap intervals",
+        "## Discussion",
+        "## How the runs were made",
+    ):
+        assert heading in text, heading
+    assert text.index("## Discussion") < text.index("## Figures")
+    assert "Runs: APF 1, DQN 2, DRIQN 1." in text and "sb3-driqn x" in text and "torch " in text
+    results = load_results(sweep / "runs")
+    srs = [results[f"DQN/gaussian+poisson-0.6/seed_{seed}"]["final"]["greedy"]["SR"] for seed in (0, 1)]
+    row = next(line for line in text.splitlines() if line.startswith("| DQN-greedy |"))
+    assert f"| {' '.join(f'{value:.2f}' for value in srs)} | {np.mean(srs):.2f} [" in row
+    assert row.rstrip().endswith("| 0.04 |"), "the paper's DQN SR at 0.6"
+    links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", text)
+    assert len(links) == 3 and all((page.parent / link).is_file() for link in links)
+    assert any("driqn_group_weights" in link for link in links)
+
+
+def test_sr_intervals_contain_the_mean_and_are_degenerate_for_one_run(sweep):
+    intervals = sr_intervals(load_results(sweep / "runs"), "heldout")
+    assert set(intervals) == {"APF", "DQN-greedy", "DRIQN-greedy", "DRIQN-adaptive"}
+    for interval in intervals.values():
+        assert interval["low"] <= interval["mean"] <= interval["high"]
+    assert intervals["APF"]["low"] == intervals["APF"]["high"] == intervals["APF"]["values"][0]
+
+
+def test_export_keeps_the_seed_with_the_best_suite_score_and_its_held_out_score(sweep, tmp_path):
+    runs = sweep / "runs"
+    scores = {}
+    for seed in (0, 1):
+        best = json.loads((runs / f"DQN/gaussian+poisson-0.6/seed_{seed}/best_model.json").read_text())
+        scores[seed] = (best["summary"]["SR"], -best["summary"]["CR"], best["summary"]["FCR"], -seed)
+    expected = max(scores, key=scores.get)
+    entries = export_best_models(runs, tmp_path / "models", methods=("DQN", "DRIQN"), command="sb3-driqn reproduce ...")
+    assert set(entries) == {"dqn", "driqn"} and entries["dqn"]["seed"] == expected
+    assert entries["dqn"]["command"] == "sb3-driqn reproduce ..." and entries["dqn"]["env_kwargs"]["level"] == 0.6
+    assert set(entries["driqn"]["heldout"]["summaries"]) == {"greedy", "adaptive"}
+    assert entries["dqn"]["heldout"]["n_scenarios"] == 2
+    assert available_models(tmp_path / "models") == json.loads(json.dumps(entries))
+    model = load_pretrained("driqn", models_dir=tmp_path / "models")
+    assert type(model).__name__ == "DRIQN" and model.num_timesteps == entries["driqn"]["checkpoint_timesteps"]
+
+    with pytest.raises(ValueError, match="no shipped model named 'ppo'"):
+        pretrained_path("ppo", tmp_path / "models")
+    path = pretrained_path("dqn", tmp_path / "models")
+    path.write_bytes(path.read_bytes() + b"x")
+    with pytest.raises(ValueError, match="does not match its SHA-256"):
+        pretrained_path("dqn", tmp_path / "models")
+    with pytest.raises(ValueError, match="no finished IQN run"):
+        export_best_models(runs, tmp_path / "other", methods=("IQN",))
+
+
+def test_report_command_writes_the_page_and_refuses_missing_inputs(sweep, tmp_path, capsys):
+    assert cli_main(["report", str(sweep), "--output", str(tmp_path / "page.md")]) == 0
+    assert "page: " in capsys.readouterr().out and (tmp_path / "page.md").is_file()
+    assert (tmp_path / "figures").is_dir()
+    assert cli_main(["report", str(sweep), "--notes", str(tmp_path / "missing.md")]) == 2
+    assert "--notes" in capsys.readouterr().err
+    assert cli_main(["report", str(tmp_path / "nothing")]) == 2
+    assert "does not exist" in capsys.readouterr().err
