@@ -21,6 +21,7 @@ nav:
   - IQN: iqn.md
   - DRIQN: driqn.md
   - Evaluation: evaluation.md
+  - Results: results.md
   - CLI reference: cli.md
   - Checkpoints and resume: checkpointing.md
   - Errors: errors.md

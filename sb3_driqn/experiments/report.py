@@ -33,9 +33,69 @@ from sb3_driqn.common.metrics import bootstrap_ci
 from sb3_driqn.experiments.presets import METHODS, NoiseSetting, get_table
 from sb3_driqn.experiments.sweep import load_results
 
-__all__ = ["write_report", "sr_intervals", "environment_description"]
+__all__ = [
+    "BEST_HELDOUT_FILE",
+    "environment_description",
+    "evaluate_best_checkpoints",
+    "sr_intervals",
+    "write_report",
+]
 
+#: Per trained run: its best checkpoint (``best_model.zip``, chosen on the evaluation suite) on the held-out suite.
+BEST_HELDOUT_FILE = "best_heldout_evaluation.json"
 _PACKAGES = ("sb3-driqn", "stable-baselines3", "sb3-contrib", "torch", "gymnasium", "numpy", "cvxpy", "clarabel", "scipy")
+
+
+def evaluate_best_checkpoints(runs_dir: str | os.PathLike, n_envs: int = 5, progress: bool = False) -> list[Path]:
+    """Evaluate every finished run's best checkpoint on its held-out suite (each strategy), once.
+
+    The best checkpoint is the one :class:`~sb3_driqn.common.callbacks.NavigationEvalCallback` kept for the highest
+    score on the evaluation suite, so it is selected without the held-out suite; its held-out score is what a
+    user of that checkpoint can expect. Writes ``best_heldout_evaluation.json`` (summaries and episodes without
+    trajectories) beside ``best_model.zip``; runs that already have one are skipped.
+
+    :return: the files written now
+    """
+    from tqdm.auto import tqdm
+
+    from sb3_driqn.experiments.runner import _final_evaluation, _finished_runs, _write_evaluations, load_model
+    from sb3_driqn.experiments.runner import make_env_factory
+
+    todo = [
+        (run_dir, config, result)
+        for run_dir, config, result in _finished_runs(Path(runs_dir))
+        if (run_dir / "best_model.zip").is_file() and not (run_dir / BEST_HELDOUT_FILE).is_file()
+        and int(config.get("n_heldout_scenarios", 0)) > 0
+    ]
+    written = []
+    for run_dir, config, result in tqdm(todo, desc="best checkpoints", disable=not progress, file=sys.stderr):
+        model = load_model(run_dir / "best_model.zip", algo=result["algo"])
+        strategies = list(config.get("strategies") or ["greedy"])
+        env_factory = make_env_factory(result["env_id"], result["env_kwargs"])
+        evaluations = _final_evaluation(
+            model, strategies, env_factory, int(config["n_heldout_scenarios"]), int(config["heldout_suite_seed"]), n_envs
+        )
+        _write_evaluations(run_dir / BEST_HELDOUT_FILE, evaluations, trajectories=False)
+        written.append(run_dir / BEST_HELDOUT_FILE)
+    return written
+
+
+def _best_heldout_records(runs_dir: Path) -> dict[str, Any]:
+    """Run records whose ``"best"`` entry holds the summaries of ``best_heldout_evaluation.json`` (planners, which
+    have no checkpoints: their held-out summaries); empty when no trained run has the file."""
+    from sb3_driqn.experiments.runner import _finished_runs
+
+    records = {}
+    for run_dir, _, result in _finished_runs(runs_dir):
+        if (run_dir / BEST_HELDOUT_FILE).is_file():
+            evaluations = json.loads((run_dir / BEST_HELDOUT_FILE).read_text())
+            best = {strategy: evaluation["summary"] for strategy, evaluation in evaluations.items()}
+            records[str(run_dir.relative_to(runs_dir))] = {**result, "best": best}
+    if records:
+        for run_dir, _, result in _finished_runs(runs_dir):
+            if not (run_dir / "best_model.zip").is_file() and result.get("heldout"):
+                records[str(run_dir.relative_to(runs_dir))] = {**result, "best": result["heldout"]}
+    return records
 
 
 def _rows_for(results: dict[str, Any], source: str) -> dict[str, list[dict[str, Any]]]:
@@ -190,6 +250,20 @@ def write_report(
     ]
     if heldout_tables is not None:
         lines += ["## Final models on the held-out suite", "", heldout_tables, ""]
+    best_records = _best_heldout_records(runs_dir)
+    if best_records:
+        from sb3_driqn.experiments.tables import rows_from_summaries
+
+        best_rows, _ = rows_from_summaries({label: {None: found} for label, found in _rows_for(best_records, "best").items()})
+        lines += [
+            "## Best checkpoints on the held-out suite",
+            "",
+            "Each run's best checkpoint (the highest greedy SR on the evaluation suite during training), evaluated "
+            "on the held-out suite (mean ± std over seeds).",
+            "",
+            results_table(best_rows),
+            "",
+        ]
     if paper_rows is not None:
         lines += [
             f"## The paper's Table 1 at level {level}",
@@ -207,10 +281,14 @@ def write_report(
     ]
     suite_sr = sr_intervals(records, "final")
     heldout_sr = sr_intervals(records, "heldout") if has_heldout else {}
+    best_sr = sr_intervals(best_records, "best") if best_records else {}
     header = "| Row | SR per seed (suite) | SR suite, mean [95% CI] |"
     rule = "|---|---|---|"
     if has_heldout:
         header += " SR held-out, mean [95% CI] |"
+        rule += "---|"
+    if best_sr:
+        header += " SR held-out, best checkpoints [95% CI] |"
         rule += "---|"
     if paper_rows is not None:
         header += " SR paper |"
@@ -225,6 +303,9 @@ def write_report(
         if has_heldout:
             held = heldout_sr.get(label)
             cells.append("n/a" if held is None else f"{held['mean']:.2f} [{held['low']:.2f}, {held['high']:.2f}]")
+        if best_sr:
+            best = best_sr.get(label)
+            cells.append("n/a" if best is None else f"{best['mean']:.2f} [{best['low']:.2f}, {best['high']:.2f}]")
         if paper_rows is not None:
             value = (paper_rows.get(label) or {}).get("SR")
             cells.append("n/a" if value is None else f"{value:.2f}")

@@ -1,23 +1,29 @@
-"""`python -m sb3_driqn.demo` (what `make demo` runs), on a tiny budget: the table is printed, figures written."""
+"""`python -m sb3_driqn.demo` (what `make demo` runs): the shipped models and the planners, printed as Table 1."""
 
+import json
 import subprocess
 import sys
 
-import pytest
 
-
-@pytest.mark.slow
-def test_demo_runs_table_1_end_to_end(tmp_path):
-    command = [sys.executable, "-m", "sb3_driqn.demo", "--output", str(tmp_path), "--timesteps", "150", "--eval-freq", "100"]
-    command += ["--seeds", "1", "--eval-scenarios", "1", "--workers", "1", "--no-progress"]
+def test_demo_evaluates_the_shipped_models_and_the_planners(tmp_path):
+    command = [sys.executable, "-m", "sb3_driqn.demo", "--eval-scenarios", "2", "--no-progress"]
+    command += ["--output", str(tmp_path / "demo.json")]
     result = subprocess.run(command, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     out = result.stdout
-    assert "Table 1: Overall performance by noise level" in out
+    assert "noise gaussian + poisson at level 0.6" in out
     for row in ("| APF |", "| BA |", "| DQN | Greedy |", "| IQN | Greedy |", "| IQN | Adaptive |", "| DRIQN | Adaptive |"):
-        assert row in out, row
-    assert "Improvement (%)" in out
-    assert "5 runs, 5 finished now" in out
-    assert (tmp_path / "figures" / "learning_curves_gaussian+poisson-0.6.png").is_file()
-    assert (tmp_path / "figures" / "trajectories_gaussian+poisson-0.6.png").is_file()
-    assert (tmp_path / "tables" / "table1.tex").is_file()
+        assert out.count(row) == 2, f"{row} in our table and in the paper's"
+    assert "The paper's Table 1 at level 0.6" in out and "Improvement (%)" in out
+    written = json.loads((tmp_path / "demo.json").read_text())
+    assert written["env_kwargs"] == {"noise": ["gaussian", "poisson"], "level": 0.6}
+    assert {row: summary["n_episodes"] for row, summary in written["rows"].items()} == {
+        row: 2 for row in ("APF", "BA", "DQN-greedy", "IQN-greedy", "IQN-adaptive", "DRIQN-greedy", "DRIQN-adaptive")
+    }
+
+
+def test_demo_refuses_a_negative_level():
+    result = subprocess.run(
+        [sys.executable, "-m", "sb3_driqn.demo", "--level", "-1", "--no-progress"], capture_output=True, text=True, timeout=300
+    )
+    assert result.returncode == 2 and "demo: error:" in result.stderr and "level" in result.stderr

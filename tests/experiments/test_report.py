@@ -9,7 +9,7 @@ import pytest
 
 from sb3_driqn.cli import main as cli_main
 from sb3_driqn.experiments.presets import build_units, get_preset
-from sb3_driqn.experiments.report import sr_intervals, write_report
+from sb3_driqn.experiments.report import BEST_HELDOUT_FILE, evaluate_best_checkpoints, sr_intervals, write_report
 from sb3_driqn.experiments.runner import execute_run
 from sb3_driqn.experiments.sweep import load_results, run_sweep
 from sb3_driqn.pretrained import available_models, export_best_models, load_pretrained, pretrained_path
@@ -33,6 +33,11 @@ def sweep(tmp_path_factory):
 
 
 def test_the_page_has_both_suites_the_paper_the_intervals_and_the_figures(sweep, tmp_path):
+    written = evaluate_best_checkpoints(sweep / "runs")
+    assert sorted(path.parent.name for path in written) == ["seed_0", "seed_0", "seed_1"]  # DQN 0, 1 and DRIQN 0
+    assert evaluate_best_checkpoints(sweep / "runs") == [], "done once"
+    best = json.loads((sweep / "runs/DRIQN/gaussian+poisson-0.6/seed_0" / BEST_HELDOUT_FILE).read_text())
+    assert set(best) == {"greedy", "adaptive"} and best["greedy"]["summary"]["n_episodes"] == 2
     notes = tmp_path / "notes.md"
     notes.write_text("## Discussion\n\nHand-written text.\n")
     page = write_report(sweep, tmp_path / "docs/results.md", tmp_path / "docs/figures", notes=notes, command="sb3-driqn x")
@@ -40,6 +45,7 @@ def test_the_page_has_both_suites_the_paper_the_intervals_and_the_figures(sweep,
     for heading in (
         "## Final models on the evaluation suite",
         "## Final models on the held-out suite",
+        "## Best checkpoints on the held-out suite",
         "## The paper's Table 1 at level 0.6",
         "## Success rate with 95% bootstrap intervals",
         "## Discussion",
@@ -53,6 +59,9 @@ def test_the_page_has_both_suites_the_paper_the_intervals_and_the_figures(sweep,
     row = next(line for line in text.splitlines() if line.startswith("| DQN-greedy |"))
     assert f"| {' '.join(f'{value:.2f}' for value in srs)} | {np.mean(srs):.2f} [" in row
     assert row.rstrip().endswith("| 0.04 |"), "the paper's DQN SR at 0.6"
+    assert row.count("[") == 3, "suite, held-out and best-checkpoint intervals"
+    best_table = text[text.index("## Best checkpoints") : text.index("## The paper's")]
+    assert "| APF |" in best_table and "| DRIQN | Adaptive |" in best_table
     links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", text)
     assert len(links) == 3 and all((page.parent / link).is_file() for link in links)
     assert any("driqn_group_weights" in link for link in links)
