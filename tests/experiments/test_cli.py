@@ -47,7 +47,7 @@ def test_evaluate_a_model_and_a_planner(trained_dqn, tmp_path, capsys):
     common = ["--env", "usv_nav/MarineNavNoisy-v0", "--level", "0.2", "--eval-scenarios", "2", "--no-progress"]
     assert main(["evaluate", "--model", str(trained_dqn / "model.zip"), *common, "--output", str(output)]) == 0
     printed = capsys.readouterr().out
-    assert "DQN on usv_nav/MarineNavNoisy-v0: 2 scenarios" in printed and "| DQN | Greedy |" in printed
+    assert "DQN on usv_nav/MarineNavNoisy-v0 level=0.2: 2 scenarios" in printed and "| DQN | Greedy |" in printed
     assert len(json.loads(output.read_text())["greedy"]["episodes"]) == 2
     assert main(["evaluate", "--planner", "bug", *common]) == 0
     assert "| BA | – |" in capsys.readouterr().out
