@@ -173,6 +173,11 @@ def plot_learning_curves(
         axis.grid(alpha=0.3)
         axis.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
     axes[0][0].legend(loc="best", fontsize="small")
+    return _finish_figure(figure, title, path)
+
+
+def _finish_figure(figure: Figure, title: str | None, path: str | os.PathLike | None) -> Figure:
+    """Title, tight layout, and the PNG and PDF files when ``path`` is given."""
     if title:
         figure.suptitle(title)
     figure.tight_layout()
@@ -243,12 +248,7 @@ def plot_group_weights(
         axis.grid(alpha=0.3)
         axis.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
         axis.legend(loc="best", fontsize="small")
-    if title:
-        figure.suptitle(title)
-    figure.tight_layout()
-    if path is not None:
-        save_figure(figure, path)
-    return figure
+    return _finish_figure(figure, title, path)
 
 
 def _draw_scenario(axis: Axes, scenario: Any, goal_radius: float, width: float, height: float, flow: bool) -> None:
