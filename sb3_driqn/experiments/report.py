@@ -37,6 +37,7 @@ __all__ = [
     "BEST_HELDOUT_FILE",
     "environment_description",
     "evaluate_best_checkpoints",
+    "sr_by_condition",
     "sr_intervals",
     "write_report",
 ]
@@ -96,6 +97,28 @@ def _best_heldout_records(runs_dir: Path) -> dict[str, Any]:
             if not (run_dir / "best_model.zip").is_file() and result.get("heldout"):
                 records[str(run_dir.relative_to(runs_dir))] = {**result, "best": result["heldout"]}
     return records
+
+
+def sr_by_condition(runs_dir: str | os.PathLike) -> dict[str, dict[str, list[float]]]:
+    """Per Table 1 row: the SR of each noise condition on the held-out suite, one value per seed (from the
+    episodes of ``heldout_evaluation.json``). Equal SRs mean the groups are equally hard, and leave the DRO
+    step little to trade between them."""
+    from sb3_driqn.common.metrics import summarize_by_noise_group
+    from sb3_driqn.experiments.runner import HELDOUT_EVALUATION_FILE, _finished_runs
+
+    spec = get_table(1)
+    found: dict[str, dict[str, list[float]]] = {}
+    for run_dir, _, result in sorted(_finished_runs(Path(runs_dir)), key=lambda run: str(run[0])):
+        path = run_dir / HELDOUT_EVALUATION_FILE
+        if not path.is_file():
+            continue
+        for strategy, evaluation in json.loads(path.read_text()).items():
+            label = spec.row_label(result["method"], None if result["method"] in ("APF", "BA") else strategy)
+            names = {episode["noise_group"]: episode["noise_condition"] for episode in evaluation["episodes"]}
+            for group, summary in summarize_by_noise_group(evaluation["episodes"]).items():
+                found.setdefault(label, {}).setdefault(str(names.get(group, group)), []).append(float(summary["SR"]))
+    order = [spec.row_label(method, strategy) for method, strategy in spec.rows]
+    return {label: found[label] for label in order if label in found}
 
 
 def _rows_for(results: dict[str, Any], source: str) -> dict[str, list[dict[str, Any]]]:
@@ -311,6 +334,25 @@ def write_report(
             cells.append("n/a" if value is None else f"{value:.2f}")
         lines.append("| " + " | ".join(cells) + " |")
     lines.append("")
+
+    by_condition = sr_by_condition(runs_dir) if has_heldout else {}
+    if by_condition:
+        conditions = list(setting.conditions)
+        lines += [
+            "## Success rate by noise condition (held-out suite)",
+            "",
+            "Each episode's condition is drawn at reset; SR per condition, mean ± std over seeds.",
+            "",
+            "| Row | " + " | ".join(conditions) + " |",
+            "|---|" + "---|" * len(conditions),
+        ]
+        for label, per_condition in by_condition.items():
+            cells = []
+            for condition in conditions:
+                values = per_condition.get(condition, [])
+                cells.append(f"{np.mean(values):.2f} ± {np.std(values):.2f}" if values else "n/a")
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
+        lines.append("")
 
     if notes is not None:
         lines += [Path(notes).read_text().rstrip(), ""]

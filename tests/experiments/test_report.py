@@ -48,6 +48,7 @@ def test_the_page_has_both_suites_the_paper_the_intervals_and_the_figures(sweep,
         "## Best checkpoints on the held-out suite",
         "## The paper's Table 1 at level 0.6",
         "## Success rate with 95% bootstrap intervals",
+        "## Success rate by noise condition (held-out suite)",
         "## Discussion",
         "## How the runs were made",
     ):
@@ -65,6 +66,20 @@ def test_the_page_has_both_suites_the_paper_the_intervals_and_the_figures(sweep,
     links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", text)
     assert len(links) == 3 and all((page.parent / link).is_file() for link in links)
     assert any("driqn_group_weights" in link for link in links)
+
+
+def test_sr_by_condition_splits_the_held_out_episodes_by_their_noise(sweep):
+    from sb3_driqn.common.metrics import summarize_episodes
+    from sb3_driqn.experiments.report import sr_by_condition
+
+    found = sr_by_condition(sweep / "runs")
+    assert list(found) == ["APF", "DQN-greedy", "DRIQN-greedy", "DRIQN-adaptive"]
+    episodes = json.loads((sweep / "runs/DRIQN/gaussian+poisson-0.6/seed_0/heldout_evaluation.json").read_text())["greedy"]["episodes"]
+    assert {episode["noise_condition"] for episode in episodes} == {"gaussian", "poisson"}  # 2 episodes, round robin
+    for condition, values in found["DRIQN-greedy"].items():
+        chosen = [episode for episode in episodes if episode["noise_condition"] == condition]
+        assert values == [summarize_episodes(chosen)["SR"]]
+    assert len(found["DQN-greedy"]["gaussian"]) == 2, "one value per seed"
 
 
 def test_sr_intervals_contain_the_mean_and_are_degenerate_for_one_run(sweep):
