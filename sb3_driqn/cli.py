@@ -202,6 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("--figures", type=Path, help="figure directory (default: figures/ beside the page)")
     report.add_argument("--paper", type=Path, help="paper_results.json (default: the copy in the package)")
     report.add_argument("--notes", type=Path, help="a markdown file with the discussion, placed after the tables")
+    report.add_argument("--summary", type=Path, help="a markdown file placed under the title (the findings in short)")
     report.add_argument("--command", dest="sweep_command", help="the command that ran the sweep, shown on the page")
     report.add_argument("--title", default="Results", help="the page title")
 
@@ -493,7 +494,7 @@ def _report(args: argparse.Namespace) -> int:
     from sb3_driqn.experiments.report import write_report
 
     _results_runs_dir(args.results)
-    for path, option in ((args.paper, "--paper"), (args.notes, "--notes")):
+    for path, option in ((args.paper, "--paper"), (args.notes, "--notes"), (args.summary, "--summary")):
         if path is not None and not path.is_file():
             raise CommandError(f"{option} {path} does not exist")
     page = args.output or (args.results / "results.md")
@@ -501,7 +502,14 @@ def _report(args: argparse.Namespace) -> int:
     _writable_directory(page.parent if str(page.parent) else Path("."))
     _writable_directory(figures)
     written = write_report(
-        args.results, page, figures, paper_results=args.paper, notes=args.notes, command=args.sweep_command, title=args.title
+        args.results,
+        page,
+        figures,
+        paper_results=args.paper,
+        notes=args.notes,
+        summary=args.summary,
+        command=args.sweep_command,
+        title=args.title,
     )
     _print(f"page: {written}")
     _print(f"figures: {figures}")

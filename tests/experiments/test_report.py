@@ -40,8 +40,13 @@ def test_the_page_has_both_suites_the_paper_the_intervals_and_the_figures(sweep,
     assert set(best) == {"greedy", "adaptive"} and best["greedy"]["summary"]["n_episodes"] == 2
     notes = tmp_path / "notes.md"
     notes.write_text("## Discussion\n\nHand-written text.\n")
-    page = write_report(sweep, tmp_path / "docs/results.md", tmp_path / "docs/figures", notes=notes, command="sb3-driqn x")
+    summary = tmp_path / "summary.md"
+    summary.write_text("In short: a tiny sweep.\n")
+    page = write_report(
+        sweep, tmp_path / "docs/results.md", tmp_path / "docs/figures", notes=notes, summary=summary, command="sb3-driqn x"
+    )
     text = page.read_text()
+    assert text.startswith("# Results\n\nIn short: a tiny sweep.\n")
     for heading in (
         "## Final models on the evaluation suite",
         "## Final models on the held-out suite",
