@@ -115,7 +115,8 @@ def export_best_models(
     Among the finished runs of ``method`` under ``runs_dir`` (one noise setting: the first method's), the run whose
     ``best_model.json`` scores highest on the evaluation suite is chosen (:func:`_selection_key`); its
     ``best_model.zip`` is copied as ``<algo>_<setting>.zip`` and evaluated on the run's held-out suite (each
-    strategy), so the manifest has a score the selection never saw.
+    strategy), so the manifest has a score the selection never saw; that evaluation is read from the run's
+    ``best_heldout_evaluation.json`` when :func:`~sb3_driqn.experiments.report.evaluate_best_checkpoints` made one.
 
     :param runs_dir: ``<reproduce output>/runs``
     :param output_dir: the models folder (default: the package's)
@@ -127,6 +128,7 @@ def export_best_models(
     """
     from sb3_driqn.common.io import atomic_output_path, atomic_write_json
     from sb3_driqn.experiments.presets import get_method
+    from sb3_driqn.experiments.report import BEST_HELDOUT_FILE
     from sb3_driqn.experiments.runner import _final_evaluation, _finished_runs, load_model, make_env_factory
 
     runs_dir, output_dir = Path(runs_dir), Path(output_dir)
@@ -175,16 +177,17 @@ def export_best_models(
         }
         n_heldout = int(config.get("n_heldout_scenarios", 0)) if n_heldout_scenarios is None else int(n_heldout_scenarios)
         if n_heldout > 0:
-            model = load_model(output_dir / f"{name}.zip", algo=algo)
-            strategies = ("greedy", "adaptive") if getattr(model, "supports_cvar", False) else ("greedy",)
-            env_factory = make_env_factory(result["env_id"], result["env_kwargs"])
             seed = int(config["heldout_suite_seed"])
-            evaluations = _final_evaluation(model, strategies, env_factory, n_heldout, seed, n_envs)
-            entry["heldout"] = {
-                "seed": seed,
-                "n_scenarios": n_heldout,
-                "summaries": {strategy: evaluation.summary for strategy, evaluation in evaluations.items()},
-            }
+            done = run_dir / BEST_HELDOUT_FILE  # the same checkpoint on the same suite, from evaluate_best_checkpoints
+            if done.is_file() and n_heldout == int(config.get("n_heldout_scenarios", 0)):
+                summaries = {strategy: value["summary"] for strategy, value in json.loads(done.read_text()).items()}
+            else:
+                model = load_model(output_dir / f"{name}.zip", algo=algo)
+                strategies = ("greedy", "adaptive") if getattr(model, "supports_cvar", False) else ("greedy",)
+                env_factory = make_env_factory(result["env_id"], result["env_kwargs"])
+                evaluations = _final_evaluation(model, strategies, env_factory, n_heldout, seed, n_envs)
+                summaries = {strategy: evaluation.summary for strategy, evaluation in evaluations.items()}
+            entry["heldout"] = {"seed": seed, "n_scenarios": n_heldout, "summaries": summaries}
         entries[algo] = entry
     atomic_write_json(
         output_dir / MANIFEST_FILE,

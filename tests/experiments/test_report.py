@@ -102,11 +102,14 @@ def test_export_keeps_the_seed_with_the_best_suite_score_and_its_held_out_score(
         best = json.loads((runs / f"DQN/gaussian+poisson-0.6/seed_{seed}/best_model.json").read_text())
         scores[seed] = (best["summary"]["SR"], -best["summary"]["CR"], best["summary"]["FCR"], -seed)
     expected = max(scores, key=scores.get)
+    evaluate_best_checkpoints(runs)  # the export takes the held-out scores from these files
     entries = export_best_models(runs, tmp_path / "models", methods=("DQN", "DRIQN"), command="sb3-driqn reproduce ...")
     assert set(entries) == {"dqn", "driqn"} and entries["dqn"]["seed"] == expected
     assert entries["dqn"]["command"] == "sb3-driqn reproduce ..." and entries["dqn"]["env_kwargs"]["level"] == 0.6
     assert set(entries["driqn"]["heldout"]["summaries"]) == {"greedy", "adaptive"}
     assert entries["dqn"]["heldout"]["n_scenarios"] == 2
+    reused = json.loads((runs / entries["driqn"]["source_run"] / BEST_HELDOUT_FILE).read_text())
+    assert entries["driqn"]["heldout"]["summaries"] == {key: value["summary"] for key, value in reused.items()}
     assert available_models(tmp_path / "models") == json.loads(json.dumps(entries))
     model = load_pretrained("driqn", models_dir=tmp_path / "models")
     assert type(model).__name__ == "DRIQN" and model.num_timesteps == entries["driqn"]["checkpoint_timesteps"]
