@@ -4,7 +4,7 @@ Evaluates the DQN, IQN and DRIQN models shipped in the package (:mod:`sb3_driqn.
 checkpoints of the reduced reproduction of the paper's Table 1 in ``docs/results.md``) and the APF and Bug
 planners on the paper's 15-scenario suite, under the noise the models were trained with (gaussian + poisson at
 level 0.6), and prints the table in the paper's layout, the paper's own row values beside it. It trains
-nothing and takes about a minute. The shipped models were chosen on this very suite (the best checkpoint of
+nothing and takes well under a minute. The shipped models were chosen on this very suite (the best checkpoint of
 each run, the best of 5 seeds), so their numbers here are optimistic; ``docs/results.md`` has their held-out
 scores. The training demo is ``sb3-driqn reproduce --table 1 --preset quick --levels 0.6``.
 """

@@ -169,8 +169,12 @@ def export_best_models(
                 f"highest {best['metric']} ({best['strategy']}) among the best checkpoints of {len(candidates)} seed(s) "
                 f"on the {config['n_eval_scenarios']}-scenario evaluation suite (seed {config['eval_suite_seed']})"
             ),
-            "suite": {"seed": int(config["eval_suite_seed"]), "n_scenarios": int(config["n_eval_scenarios"]),
-                      "strategy": best["strategy"], "summary": best["summary"]},
+            "suite": {
+                "seed": int(config["eval_suite_seed"]),
+                "n_scenarios": int(config["n_eval_scenarios"]),
+                "strategy": best["strategy"],
+                "summary": best["summary"],
+            },
             "hyperparams": run_config.get("hyperparams", {}),
             "command": command,
             "source_run": str(run_dir.relative_to(runs_dir)),

@@ -255,7 +255,11 @@ def bootstrap_ci(
     if sample.size == 1 or np.all(sample == sample[0]):
         return float(sample[0]), float(sample[0])
     result = bootstrap(
-        (sample,), np.mean, confidence_level=confidence, n_resamples=int(n_resamples), method="percentile",
+        (sample,),
+        np.mean,
+        confidence_level=confidence,
+        n_resamples=int(n_resamples),
+        method="percentile",
         random_state=np.random.default_rng(seed),
     )
     return float(result.confidence_interval.low), float(result.confidence_interval.high)

@@ -232,7 +232,9 @@ def plot_group_weights(
             curves = []
             for log in logs:
                 if f"{key}{group}" not in log:
-                    raise ValueError(f"a progress.csv has no column {key}{group}: is it a DRIQN run with {len(group_names)} groups?")
+                    raise ValueError(
+                        f"a progress.csv has no column {key}{group}: is it a DRIQN run with {len(group_names)} groups?"
+                    )
                 steps, values = log["time/total_timesteps"], log[f"{key}{group}"]
                 keep = np.isfinite(values) & np.isfinite(steps)
                 smoothed = exponential_moving_average(values[keep], span=span)

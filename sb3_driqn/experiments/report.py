@@ -59,13 +59,19 @@ def evaluate_best_checkpoints(runs_dir: str | os.PathLike, n_envs: int = 5, prog
     """
     from tqdm.auto import tqdm
 
-    from sb3_driqn.experiments.runner import _final_evaluation, _finished_runs, _write_evaluations, load_model
-    from sb3_driqn.experiments.runner import make_env_factory
+    from sb3_driqn.experiments.runner import (
+        _final_evaluation,
+        _finished_runs,
+        _write_evaluations,
+        load_model,
+        make_env_factory,
+    )
 
     todo = [
         (run_dir, config, result)
         for run_dir, config, result in _finished_runs(Path(runs_dir))
-        if (run_dir / "best_model.zip").is_file() and not (run_dir / BEST_HELDOUT_FILE).is_file()
+        if (run_dir / "best_model.zip").is_file()
+        and not (run_dir / BEST_HELDOUT_FILE).is_file()
         and int(config.get("n_heldout_scenarios", 0)) > 0
     ]
     written = []
@@ -397,4 +403,3 @@ def _count_by_method(records: dict[str, Any]) -> dict[str, int]:
         if found:
             counts[method] = found
     return counts
-

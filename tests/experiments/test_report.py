@@ -79,7 +79,8 @@ def test_sr_by_condition_splits_the_held_out_episodes_by_their_noise(sweep):
 
     found = sr_by_condition(sweep / "runs")
     assert list(found) == ["APF", "DQN-greedy", "DRIQN-greedy", "DRIQN-adaptive"]
-    episodes = json.loads((sweep / "runs/DRIQN/gaussian+poisson-0.6/seed_0/heldout_evaluation.json").read_text())["greedy"]["episodes"]
+    heldout = json.loads((sweep / "runs/DRIQN/gaussian+poisson-0.6/seed_0/heldout_evaluation.json").read_text())
+    episodes = heldout["greedy"]["episodes"]
     assert {episode["noise_condition"] for episode in episodes} == {"gaussian", "poisson"}  # 2 episodes, round robin
     for condition, values in found["DRIQN-greedy"].items():
         chosen = [episode for episode in episodes if episode["noise_condition"] == condition]
