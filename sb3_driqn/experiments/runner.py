@@ -464,7 +464,9 @@ def train_and_evaluate(
             model.set_logger(logger)
         model.learn(total_timesteps, callback=callbacks or None, progress_bar=progress_bar)
     train_time = time.time() - started
-    model.dump_logs()  # SB3 dumps every log_interval episodes: write the steps since the last dump too
+    # SB3 dumps every log_interval episodes: write the steps since the last dump too (dump_logs in recent SB3,
+    # _dump_logs in older releases)
+    (getattr(model, "dump_logs", None) or model._dump_logs)()
     with atomic_output_path(output_dir / MODEL_FILE) as temporary:
         model.save(temporary)
     steps_done = max(total_timesteps - (resumed_from or 0), 0)
@@ -546,8 +548,9 @@ def resume_run(
 def _training_logger(output_dir: Path, verbose: int, tensorboard_log: str | None, resumed_from: int | None) -> Any:
     """SB3's logger writing the training log (``train/*``, ``rollout/*``: for DRIQN the lambda and the per-group
     losses) to ``output_dir/progress.csv``, and to stdout if ``verbose``; ``None`` with ``tensorboard_log``, where
-    SB3 configures its own. A resumed run keeps the rows written before the checkpoint in
-    ``progress-until-<steps>.csv`` (SB3's CSV writer starts its file anew)."""
+    SB3 configures its own. A resumed run moves the interrupted process's file (its rows up to the interruption,
+    some of them past the checkpoint it resumes from) to ``progress-until-<steps>.csv``, ``<steps>`` being the
+    checkpoint's step count, since SB3's CSV writer starts its file anew."""
     from stable_baselines3.common.logger import configure
 
     if tensorboard_log is not None:
