@@ -22,6 +22,7 @@ def double_or_fail(unit, run_dir):
     if config.get("fail") or (gate is not None and not Path(gate).exists()):
         raise RuntimeError(f"boom in {unit.run_id}")
     if config.get("die"):
+        time.sleep(config.get("sleep", 0.0))
         os._exit(3)  # the worker process disappears without reporting anything
     if config.get("interrupt"):
         raise KeyboardInterrupt
@@ -115,7 +116,10 @@ def test_bad_arguments_are_refused_with_clear_messages(tmp_path):
 
 
 def test_process_pool_runs_in_parallel_and_survives_a_dying_worker(tmp_path):
-    units = make_units(4, {0: {"die": True}, 2: {"fail": True}})
+    # The dying run waits 1 s, so the other three (instant) have reported by then: a process pool fails every run
+    # still in flight when one of its workers dies, and a run that happened to be running would be recorded as
+    # lost rather than with its own error (which made this test flaky).
+    units = make_units(4, {0: {"die": True, "sleep": 1.0}, 2: {"fail": True}})
     summary = run_sweep(units, double_or_fail, tmp_path, workers=2, progress=False)
     statuses = {o.run_id: o.status for o in summary.outcomes}
     assert statuses == {
