@@ -75,23 +75,10 @@ def run_demo(level: float | None = None, n_scenarios: int = 15, progress: bool =
     return {"rows": summaries, "env_id": env_id, "env_kwargs": env_kwargs, "suite_seed": suite_seed, "models": models}
 
 
-def _paper_rows(level: float) -> dict[str, dict[str, Any]] | None:
-    """The paper's Table 1 values at ``level`` (``None`` when the paper has no such column)."""
-    import json
-    from importlib import resources
-
-    data = json.loads(resources.files("sb3_driqn").joinpath("data/paper_results.json").read_text())
-    table = data["table1_overall_by_noise_level"]
-    if f"{level:g}" not in table["levels"]:
-        return None
-    index = table["levels"].index(f"{level:g}")
-    return {row: {column: values[index] for column, values in cells.items()} for row, cells in table["rows"].items()}
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the demo; returns 0 on success, 2 for a bad argument."""
     args = build_parser().parse_args(argv)
-    from sb3_driqn.experiments.tables import results_table
+    from sb3_driqn.experiments.tables import paper_table1_column, results_table
 
     started = time.time()
     try:
@@ -115,7 +102,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     rows = {row: {column: summary.get(column) for column in columns} for row, summary in result["rows"].items()}
     print()
     print(results_table(rows, show_std=False))
-    paper = _paper_rows(float(kwargs.get("level", 0.6)))
+    paper = paper_table1_column(kwargs.get("level", 0.6))
     if paper is not None:
         print(f"\nThe paper's Table 1 at level {kwargs.get('level')} (1.5e6 steps, mean of 9 seeds):\n")
         print(results_table({row: paper[row] for row, _, _ in DEMO_ROWS if row in paper}, show_std=False))

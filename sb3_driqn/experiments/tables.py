@@ -31,6 +31,7 @@ __all__ = [
     "cell_mean",
     "improvement_row",
     "load_paper_table",
+    "paper_table1_column",
     "results_table",
     "rows_from_summaries",
     "save_results_table",
@@ -214,6 +215,27 @@ def load_paper_table(path: str | os.PathLike, table: str = "table1_overall_by_no
         raise ValueError(f"table={table!r} not in {path}; available: {tables}")
     entry = data[table]
     return entry["rows"], entry.get("levels")
+
+
+def paper_table1_column(level: float | str, path: str | os.PathLike | None = None) -> dict[str, dict[str, Any]] | None:
+    """The paper's Table 1 values at one noise level, ``{row: {metric: value}}`` for :func:`results_table`
+    (``show_std=False``); ``None`` when the paper has no such level.
+
+    :param level: the noise level (``0.6`` or ``"0.6"``)
+    :param path: a ``paper_results.json`` (default: the copy shipped in the package)
+    """
+    if path is None:
+        from importlib import resources
+
+        data = json.loads(resources.files("sb3_driqn").joinpath("data/paper_results.json").read_text())
+    else:
+        data = json.loads(Path(path).read_text())
+    table = data["table1_overall_by_noise_level"]
+    key = f"{float(level):g}"
+    if key not in table["levels"]:
+        return None
+    index = table["levels"].index(key)
+    return {row: {column: values[index] for column, values in cells.items()} for row, cells in table["rows"].items()}
 
 
 def _format_value(value: float | None, digits: int, missing: str) -> str:
