@@ -107,7 +107,7 @@ def export_best_models(
     *,
     methods: Sequence[str] = ("DQN", "IQN", "DRIQN"),
     command: str = "",
-    n_heldout_scenarios: int | None = None,
+    heldout: bool = True,
     n_envs: int = 5,
 ) -> dict[str, dict[str, Any]]:
     """Copy, per method, the best checkpoint of a sweep into ``output_dir`` and write its manifest.
@@ -115,21 +115,22 @@ def export_best_models(
     Among the finished runs of ``method`` under ``runs_dir`` (one noise setting: the first method's), the run whose
     ``best_model.json`` scores highest on the evaluation suite is chosen (:func:`_selection_key`); its
     ``best_model.zip`` is copied as ``<algo>_<setting>.zip`` and evaluated on the run's held-out suite (each
-    strategy), so the manifest has a score the selection never saw; that evaluation is read from the run's
-    ``best_heldout_evaluation.json`` when :func:`~sb3_driqn.experiments.report.evaluate_best_checkpoints` made one.
+    strategy), so the manifest has a score the selection never saw
+    (:func:`~sb3_driqn.experiments.report.best_checkpoint_heldout`: the run's ``best_heldout_evaluation.json``,
+    made when missing).
 
     :param runs_dir: ``<reproduce output>/runs``
     :param output_dir: the models folder (default: the package's)
     :param methods: the methods to export
     :param command: the sweep command, stored in the manifest
-    :param n_heldout_scenarios: size of the held-out suite (default: the runs'; 0: no held-out evaluation)
+    :param heldout: add the checkpoint's scores on the run's held-out suite (when the run has one)
     :param n_envs: environments stepped side by side in the evaluation
     :return: the manifest entries written
     """
     from sb3_driqn.common.io import atomic_output_path, atomic_write_json
     from sb3_driqn.experiments.presets import get_method
-    from sb3_driqn.experiments.report import BEST_HELDOUT_FILE
-    from sb3_driqn.experiments.runner import _final_evaluation, _finished_runs, load_model, make_env_factory
+    from sb3_driqn.experiments.report import best_checkpoint_heldout
+    from sb3_driqn.experiments.runner import _finished_runs
 
     runs_dir, output_dir = Path(runs_dir), Path(output_dir)
     finished = _finished_runs(runs_dir)
@@ -179,19 +180,12 @@ def export_best_models(
             "command": command,
             "source_run": str(run_dir.relative_to(runs_dir)),
         }
-        n_heldout = int(config.get("n_heldout_scenarios", 0)) if n_heldout_scenarios is None else int(n_heldout_scenarios)
-        if n_heldout > 0:
-            seed = int(config["heldout_suite_seed"])
-            done = run_dir / BEST_HELDOUT_FILE  # the same checkpoint on the same suite, from evaluate_best_checkpoints
-            if done.is_file() and n_heldout == int(config.get("n_heldout_scenarios", 0)):
-                summaries = {strategy: value["summary"] for strategy, value in json.loads(done.read_text()).items()}
-            else:
-                model = load_model(output_dir / f"{name}.zip", algo=algo)
-                strategies = ("greedy", "adaptive") if getattr(model, "supports_cvar", False) else ("greedy",)
-                env_factory = make_env_factory(result["env_id"], result["env_kwargs"])
-                evaluations = _final_evaluation(model, strategies, env_factory, n_heldout, seed, n_envs)
-                summaries = {strategy: evaluation.summary for strategy, evaluation in evaluations.items()}
-            entry["heldout"] = {"seed": seed, "n_scenarios": n_heldout, "summaries": summaries}
+        if heldout and int(config.get("n_heldout_scenarios", 0)) > 0:
+            entry["heldout"] = {
+                "seed": int(config["heldout_suite_seed"]),
+                "n_scenarios": int(config["n_heldout_scenarios"]),
+                "summaries": best_checkpoint_heldout(run_dir, config, result, n_envs),
+            }
         entries[algo] = entry
     atomic_write_json(
         output_dir / MANIFEST_FILE,

@@ -35,6 +35,7 @@ from sb3_driqn.experiments.sweep import load_results
 
 __all__ = [
     "BEST_HELDOUT_FILE",
+    "best_checkpoint_heldout",
     "environment_description",
     "evaluate_best_checkpoints",
     "sr_by_condition",
@@ -59,13 +60,7 @@ def evaluate_best_checkpoints(runs_dir: str | os.PathLike, n_envs: int = 5, prog
     """
     from tqdm.auto import tqdm
 
-    from sb3_driqn.experiments.runner import (
-        _final_evaluation,
-        _finished_runs,
-        _write_evaluations,
-        load_model,
-        make_env_factory,
-    )
+    from sb3_driqn.experiments.runner import _finished_runs
 
     todo = [
         (run_dir, config, result)
@@ -74,17 +69,34 @@ def evaluate_best_checkpoints(runs_dir: str | os.PathLike, n_envs: int = 5, prog
         and not (run_dir / BEST_HELDOUT_FILE).is_file()
         and int(config.get("n_heldout_scenarios", 0)) > 0
     ]
-    written = []
     for run_dir, config, result in tqdm(todo, desc="best checkpoints", disable=not progress, file=sys.stderr):
+        best_checkpoint_heldout(run_dir, config, result, n_envs)
+    return [run_dir / BEST_HELDOUT_FILE for run_dir, _, _ in todo]
+
+
+def best_checkpoint_heldout(
+    run_dir: Path, config: dict[str, Any], result: dict[str, Any], n_envs: int = 5
+) -> dict[str, dict[str, Any]]:
+    """The summaries per strategy of one run's best checkpoint on its held-out suite: read from
+    ``best_heldout_evaluation.json``, or evaluated and written there when it is missing.
+
+    :param run_dir: the run's directory (with ``best_model.zip``)
+    :param config: the run's unit configuration (``n_heldout_scenarios``, ``heldout_suite_seed``, ``strategies``)
+    :param result: the run's ``result.json`` record (``algo``, ``env_id``, ``env_kwargs``)
+    :param n_envs: environments stepped side by side
+    """
+    from sb3_driqn.experiments.runner import _final_evaluation, _write_evaluations, load_model, make_env_factory
+
+    path = run_dir / BEST_HELDOUT_FILE
+    if not path.is_file():
         model = load_model(run_dir / "best_model.zip", algo=result["algo"])
         strategies = list(config.get("strategies") or ["greedy"])
         env_factory = make_env_factory(result["env_id"], result["env_kwargs"])
         evaluations = _final_evaluation(
             model, strategies, env_factory, int(config["n_heldout_scenarios"]), int(config["heldout_suite_seed"]), n_envs
         )
-        _write_evaluations(run_dir / BEST_HELDOUT_FILE, evaluations, trajectories=False)
-        written.append(run_dir / BEST_HELDOUT_FILE)
-    return written
+        _write_evaluations(path, evaluations, trajectories=False)
+    return {strategy: evaluation["summary"] for strategy, evaluation in json.loads(path.read_text()).items()}
 
 
 def _best_heldout_records(runs_dir: Path) -> dict[str, Any]:
@@ -218,8 +230,6 @@ def write_report(
     :param title: the page's title
     :return: the page's path
     """
-    from importlib import resources
-
     import matplotlib
 
     matplotlib.use("Agg")
@@ -227,7 +237,7 @@ def write_report(
 
     from sb3_driqn.experiments import plots
     from sb3_driqn.experiments.runner import _finished_runs, render_tables, write_figures
-    from sb3_driqn.experiments.tables import results_table
+    from sb3_driqn.experiments.tables import paper_table1_column, results_table
 
     results, page, figures_dir = Path(results), Path(page), Path(figures_dir)
     runs_dir = results / "runs" if (results / "runs").is_dir() else results
@@ -243,15 +253,7 @@ def write_report(
     has_heldout = any(record.get("heldout") for record in records.values())
     heldout_tables = render_tables([1], runs_dir, source="heldout")[1]["markdown"] if has_heldout else None
 
-    if paper_results is None:
-        paper_data = json.loads(resources.files("sb3_driqn").joinpath("data/paper_results.json").read_text())
-    else:
-        paper_data = json.loads(Path(paper_results).read_text())
-    table = paper_data["table1_overall_by_noise_level"]
-    paper_rows = None
-    if level in table["levels"]:
-        index = table["levels"].index(level)
-        paper_rows = {row: {column: values[index] for column, values in cells.items()} for row, cells in table["rows"].items()}
+    paper_rows = paper_table1_column(setting.level, paper_results)
 
     figures = write_figures(runs_dir, figures_dir)
     driqn_logs = sorted(
