@@ -140,18 +140,10 @@ def sr_by_condition(runs_dir: str | os.PathLike) -> dict[str, dict[str, list[flo
 
 
 def _rows_for(results: dict[str, Any], source: str) -> dict[str, list[dict[str, Any]]]:
-    """``{row label: [summary per seed]}`` of Table 1's rows from the run records (one noise setting)."""
-    spec = get_table(1)
-    rows: dict[str, list[dict[str, Any]]] = {}
-    for method, strategy in spec.rows:
-        found = [
-            record[source][strategy or "none"]
-            for _, record in sorted(results.items())
-            if record.get("method") == method and (strategy or "none") in (record.get(source) or {})
-        ]
-        if found:
-            rows[spec.row_label(method, strategy)] = found
-    return rows
+    """``{row label: [summary per seed]}`` of Table 1's rows from the run records (one noise setting), by run id."""
+    from sb3_driqn.experiments.runner import row_summaries
+
+    return row_summaries(get_table(1), dict(sorted(results.items())), source)
 
 
 def sr_intervals(results: dict[str, Any], source: str, confidence: float = 0.95) -> dict[str, dict[str, Any]]:

@@ -50,6 +50,7 @@ __all__ = [
     "make_env_factory",
     "render_tables",
     "reproduce",
+    "row_summaries",
     "resume_run",
     "train_and_evaluate",
 ]
@@ -626,6 +627,30 @@ def execute_run(unit: SweepUnit, run_dir: Path) -> dict[str, Any]:
     return {"method": method.name, "setting": setting.to_json(), "seed": int(config["seed"]), **record}
 
 
+def row_summaries(
+    spec: TableSpec, results: Mapping[str, Mapping[str, Any]], source: str, setting: NoiseSetting | None = None
+) -> dict[str, list[dict[str, Any]]]:
+    """``{row label: [summary per run]}`` of the table's rows that have runs, in the order of ``results``.
+
+    :param spec: the table
+    :param results: the run records (``run_id -> result.json`` contents)
+    :param source: which evaluation of a record (``"final"``, ``"heldout"``, or another key holding summaries)
+    :param setting: only the runs of this noise setting (``None``: every run)
+    """
+    rows: dict[str, list[dict[str, Any]]] = {}
+    for method, strategy in spec.rows:
+        found = [
+            record[source][strategy or "none"]
+            for record in results.values()
+            if record.get("method") == method
+            and (setting is None or NoiseSetting.from_json(record["setting"]) == setting)
+            and (strategy or "none") in (record.get(source) or {})
+        ]
+        if found:
+            rows[spec.row_label(method, strategy)] = found
+    return rows
+
+
 def collect_table(
     spec: TableSpec, results: Mapping[str, Mapping[str, Any]], source: str = "final"
 ) -> tuple[dict, list[str] | None, dict]:
@@ -644,19 +669,14 @@ def collect_table(
     with_levels = len(spec.settings) > 1
     summaries: dict[str, dict[str | None, list]] = {}
     counts: dict[str, dict[str | None, int]] = {}
-    for method, strategy in spec.rows:
-        label = spec.row_label(method, strategy)
+    for label in (spec.row_label(method, strategy) for method, strategy in spec.rows):
         summaries[label] = {}
         counts[label] = {}
-        for setting in spec.settings:
-            level_key = f"{setting.level:g}" if with_levels else None
-            found = [
-                record[source][strategy or "none"]
-                for record in results.values()
-                if record.get("method") == method
-                and NoiseSetting.from_json(record["setting"]) == setting
-                and (strategy or "none") in (record.get(source) or {})
-            ]
+    for setting in spec.settings:
+        level_key = f"{setting.level:g}" if with_levels else None
+        found_by_row = row_summaries(spec, results, source, setting)
+        for label in summaries:
+            found = found_by_row.get(label, [])
             summaries[label][level_key] = found
             counts[label][level_key] = len(found)
     rows_with_data = {label: per_level for label, per_level in summaries.items() if any(per_level.values())}
