@@ -30,7 +30,7 @@ import numpy as np
 
 from sb3_driqn.common.io import atomic_write_text
 from sb3_driqn.common.metrics import bootstrap_ci
-from sb3_driqn.experiments.presets import METHODS, NoiseSetting, get_table
+from sb3_driqn.experiments.presets import METHODS, NoiseSetting, get_method, get_table
 from sb3_driqn.experiments.sweep import load_results
 
 __all__ = [
@@ -122,7 +122,7 @@ def sr_by_condition(runs_dir: str | os.PathLike) -> dict[str, dict[str, list[flo
     episodes of ``heldout_evaluation.json``). Equal SRs mean the groups are equally hard, and leave the DRO
     step little to trade between them."""
     from sb3_driqn.common.metrics import summarize_by_noise_group
-    from sb3_driqn.experiments.runner import HELDOUT_EVALUATION_FILE, _finished_runs
+    from sb3_driqn.experiments.runner import HELDOUT_EVALUATION_FILE, PLANNERS, _finished_runs
 
     spec = get_table(1)
     found: dict[str, dict[str, list[float]]] = {}
@@ -131,7 +131,8 @@ def sr_by_condition(runs_dir: str | os.PathLike) -> dict[str, dict[str, list[flo
         if not path.is_file():
             continue
         for strategy, evaluation in json.loads(path.read_text()).items():
-            label = spec.row_label(result["method"], None if result["method"] in ("APF", "BA") else strategy)
+            method = get_method(result["method"])
+            label = spec.row_label(method.name, strategy if method.algo not in PLANNERS else None)
             names = {episode["noise_group"]: episode["noise_condition"] for episode in evaluation["episodes"]}
             for group, summary in summarize_by_noise_group(evaluation["episodes"]).items():
                 found.setdefault(label, {}).setdefault(str(names.get(group, group)), []).append(float(summary["SR"]))
