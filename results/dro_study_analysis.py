@@ -34,6 +34,11 @@ ARMS = ("DRIQN", "DRIQN-auto", "DRIQN-QP-only")
 BASELINE = "IQN"
 #: Exploratory pairs (what one change does): the step scale eta, and the two differences of DRIQN from the control.
 EXPLORATORY = (("DRIQN-auto", "DRIQN"), ("DRIQN", "DRIQN-QP-only"))
+#: Amendment 1 of setting 2 (before its first run): the control arm IQN-balanced (IQN with group-balanced
+#: batches) and two pre-registered pairs on the primary metric, outside the Bonferroni family of the three
+#: comparisons with IQN: what balanced sampling alone does, and what the QP adds to it.
+CONTROL = "IQN-balanced"
+AMENDMENT_PAIRS = ((CONTROL, "IQN"), ("DRIQN-QP-only", CONTROL))
 PRIMARY = "SR_worst"
 CONFIDENCE = 0.95
 #: The QP diagnostics read from progress.csv (``train/<key>``), when the run logged them.
@@ -132,7 +137,8 @@ def analyze(results_dir: Path, study: str, n_seeds: int = 5, allow_incomplete: b
         for run_id, record in load_results(runs_dir).items()
         if record and NoiseSetting.from_json(record["setting"]) == setting
     }
-    methods = (BASELINE, *ARMS)
+    has_control = CONTROL in spec.methods
+    methods = (BASELINE, *ARMS, *((CONTROL,) if has_control else ()))
     seeds = {method: sorted(per_seed(records, method, "heldout", "greedy", PRIMARY)) for method in methods}
     missing = {method: n_seeds - len(found) for method, found in seeds.items() if len(found) < n_seeds}
     if missing and not allow_incomplete:
@@ -150,6 +156,7 @@ def analyze(results_dir: Path, study: str, n_seeds: int = 5, allow_incomplete: b
         "complete": not missing,
         "primary": {},
         "exploratory": {},
+        "amendment": {},
         "secondary": {},
         "sonar": {},
         "qp": {},
@@ -180,6 +187,8 @@ def analyze(results_dir: Path, study: str, n_seeds: int = 5, allow_incomplete: b
             analysis["sonar"]["iqn_uses_its_sonar"] = _mean_interval(values[BASELINE]["SR_drop"])
             for first, second in EXPLORATORY:
                 analysis["exploratory"][f"{first} - {second}"] = compare(values[first][PRIMARY], values[second][PRIMARY])
+            for first, second in AMENDMENT_PAIRS if has_control else ():
+                analysis["amendment"][f"{first} - {second}"] = compare(values[first][PRIMARY], values[second][PRIMARY])
     for run_id, record in sorted(records.items()):
         progress = runs_dir / run_id / "progress.csv"
         if record["method"] in ARMS and progress.is_file():
@@ -199,6 +208,10 @@ def sentences(analysis: dict[str, Any]) -> list[str]:
         text = format_paired_difference(f"{arm} greedy worst-condition SR", BASELINE, primary["comparison"])
         bonferroni = primary["bonferroni"]
         lines.append(f"{text}; Bonferroni interval [{bonferroni['low']:+.2f}, {bonferroni['high']:+.2f}]")
+    for pair, comparison in analysis.get("amendment", {}).items():
+        if comparison is not None:
+            first, second = pair.split(" - ")
+            lines.append(format_paired_difference(f"{first} greedy worst-condition SR", second, comparison))
     check = analysis["sonar"].get("iqn_uses_its_sonar")
     if check and check["values"]:
         lines.append(

@@ -1,6 +1,6 @@
 """DRIQN: distributionally robust IQN (gradient substitution from the dual QP over noise groups)."""
 
-from sb3_driqn.driqn.driqn import BODY_LOSSES, DRIQN, SUBSTITUTIONS, default_body_learning_rate
+from sb3_driqn.driqn.driqn import BODY_LOSSES, DRIQN, NO_SUBSTITUTION, SUBSTITUTIONS, default_body_learning_rate
 from sb3_driqn.driqn.substitution import (
     assign_flat_gradient,
     capture_layer_io,
@@ -11,6 +11,7 @@ from sb3_driqn.driqn.substitution import (
 __all__ = [
     "BODY_LOSSES",
     "DRIQN",
+    "NO_SUBSTITUTION",
     "SUBSTITUTIONS",
     "assign_flat_gradient",
     "capture_layer_io",

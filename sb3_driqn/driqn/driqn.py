@@ -45,6 +45,7 @@ __all__ = [
     "BODY_LOSSES",
     "DRIQN",
     "GROUP_BATCH_SPLIT",
+    "NO_SUBSTITUTION",
     "QP_ONLY_CONTROL",
     "SUBSTITUTIONS",
     "default_body_learning_rate",
@@ -52,7 +53,9 @@ __all__ = [
 
 SelfDRIQN = TypeVar("SelfDRIQN", bound="DRIQN")
 
-SUBSTITUTIONS = ("output_layer", "whole_network")
+#: ``substitution`` value with no QP and no substitution: the plain gradient of the mean loss over the per-group batch.
+NO_SUBSTITUTION = "none"
+SUBSTITUTIONS = ("output_layer", "whole_network", NO_SUBSTITUTION)
 BODY_LOSSES = ("weighted", "mean")
 #: ``qp_eta`` value that ties eta to the optimizer's real step.
 AUTO_ETA = "auto"
@@ -172,8 +175,11 @@ class DRIQN(IQN):
         ``sum_j G_ji^2``), so that the QP's linearisation ``f_j + <g_j, delta>`` is taken at a step ``delta`` of
         the size the optimizer really takes; the gradient written is then ``G^T lambda`` (the optimizer applies
         the step itself). Supported with Adam, AdamW, SGD and RMSprop
-    :param substitution: ``"output_layer"`` (DRIQN: G over the output layer) or ``"whole_network"`` (DRIQN-W: G
-        over every parameter of the online network)
+    :param substitution: ``"output_layer"`` (DRIQN: G over the output layer), ``"whole_network"`` (DRIQN-W: G
+        over every parameter of the online network) or ``"none"``: no QP and no substitution, every parameter
+        takes the gradient of the plain mean loss over the per-group mini-batch (lambda is each group's share of
+        the batch). With ``group_batch_size="split"`` this is IQN with group-balanced batches, the control that
+        separates balanced sampling from the QP
     :param body_loss: gradient of the layers below the output layer: ``"weighted"`` (of ``sum_j lambda_j f_j``)
         or ``"mean"`` (of the plain mean loss over all sampled transitions); unused with ``"whole_network"``
     :param body_grad_scale: shrink factor (>= 0) applied to the body's gradient; unused with ``"whole_network"``
@@ -479,7 +485,9 @@ class DRIQN(IQN):
         group_losses_value = group_losses.detach().cpu().numpy().astype(np.float64)
 
         self.policy.optimizer.zero_grad()
-        if self.substitution == "output_layer":
+        if self.substitution == NO_SUBSTITUTION:
+            result = self._mean_loss_backward(group_losses, group_losses_value, sizes)
+        elif self.substitution == "output_layer":
             result = self._output_layer_substitution(group_losses, group_losses_value, sizes, record)
         else:
             parameters = list(self.quantile_net.parameters())
@@ -498,6 +506,23 @@ class DRIQN(IQN):
         valid = np.isfinite(group_losses_value)
         loss = float(np.average(group_losses_value[valid], weights=np.asarray(sizes)[valid]))
         return group_ids, group_losses_value, loss, result, True
+
+    def _mean_loss_backward(
+        self, group_losses: th.Tensor, group_losses_value: np.ndarray, sizes: list[int]
+    ) -> SimplexQPResult:
+        """``substitution="none"``: backward of the mean loss over the transitions of the groups with a finite
+        loss, ``sum_j (b_j / sum b) f_j``; no QP. The returned weights are those shares (for the diagnostics)."""
+        valid = np.isfinite(group_losses_value)
+        self._last_group_gradients, self._last_qp_eta = None, float("nan")
+        if not valid.any():
+            return SimplexQPResult(np.zeros(len(sizes)), None, "no_valid_groups", "none", False, float("nan"), 0.0, valid)
+        shares = np.where(valid, np.asarray(sizes, dtype=np.float64), 0.0)
+        shares /= shares.sum()
+        weights = th.as_tensor(shares, dtype=group_losses.dtype, device=group_losses.device)
+        finite = th.where(th.as_tensor(valid, device=group_losses.device), group_losses, th.zeros_like(group_losses))
+        (finite * weights).sum().backward()
+        objective = -float(shares @ np.nan_to_num(group_losses_value))
+        return SimplexQPResult(shares, None, "mean_loss", "none", False, objective, 0.0, valid)
 
     def _solve(self, parameters: list[nn.Parameter], gradients: th.Tensor, group_losses_value: np.ndarray) -> SimplexQPResult:
         """The QP at this step's eta; keeps G and eta for the diagnostics."""

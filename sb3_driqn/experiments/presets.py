@@ -32,6 +32,7 @@ __all__ = [
     "RARE_HARD",
     "RARE_HARD_ENV_ID",
     "DRO_STUDY_METHODS",
+    "RARE_HARD_STUDY_METHODS",
     "NoiseSetting",
     "MethodSpec",
     "TableSpec",
@@ -289,6 +290,13 @@ METHODS: dict[str, MethodSpec] = {
             description="control: DRIQN whose only difference from IQN is the QP (IQN's learning rate and batch)",
         ),
         MethodSpec(
+            "IQN-balanced",
+            "driqn",
+            STRATEGIES,
+            algo_kwargs={"body_learning_rate": "learning_rate", "group_batch_size": "split", "substitution": "none"},
+            description="control: IQN with group-balanced batches (the QP-only control without the QP)",
+        ),
+        MethodSpec(
             "DRIQN-QP-only-auto",
             "driqn",
             STRATEGIES,
@@ -405,10 +413,13 @@ RARE_HARD = NoiseSetting(
 )
 #: The arms of the DRO study: IQN, DRIQN at its defaults, DRIQN with qp_eta='auto', and the QP-only control.
 DRO_STUDY_METHODS = ("IQN", "DRIQN", "DRIQN-auto", "DRIQN-QP-only")
+#: Setting 2's arms: the four above and IQN with group-balanced batches, which separates the QP from the balanced
+#: sampling every DRIQN-family arm does (amendment 1 of its pre-registration, made before its first run).
+RARE_HARD_STUDY_METHODS = (*DRO_STUDY_METHODS, "IQN-balanced")
 
 
-def _study(key: str, title: str, setting: NoiseSetting) -> TableSpec:
-    rows = tuple((method, strategy) for method in DRO_STUDY_METHODS for strategy in STRATEGIES)
+def _study(key: str, title: str, setting: NoiseSetting, methods: tuple[str, ...] = DRO_STUDY_METHODS) -> TableSpec:
+    rows = tuple((method, strategy) for method in methods for strategy in STRATEGIES)
     return TableSpec(0, title, (setting,), rows, TABLES[1].columns, "", key=key)
 
 
@@ -423,7 +434,12 @@ STUDIES: dict[str, TableSpec] = {
             "DRO study, setting 1: gaussian + poisson at 0.6 (equally frequent, equally hard)",
             NoiseSetting(MAIN_CONDITIONS, 0.6),
         ),
-        _study("dro-rare-hard", f"DRO study, setting 2: one rare, hard condition ({RARE_HARD.label})", RARE_HARD),
+        _study(
+            "dro-rare-hard",
+            f"DRO study, setting 2: one rare, hard condition ({RARE_HARD.label})",
+            RARE_HARD,
+            RARE_HARD_STUDY_METHODS,
+        ),
     )
 }
 
@@ -592,31 +608,35 @@ def build_units(
     units: dict[str, SweepUnit] = {}
     for spec in specs:
         for setting in spec.settings:
-            for method_name in spec.methods:
-                if wanted is not None and method_name not in wanted:
-                    continue
-                method = get_method(method_name)
-                seeds = preset.seeds if method.trained else (0,)
-                for seed in seeds:
-                    identifier = run_id(method.name, setting, seed)
-                    units[identifier] = SweepUnit(
-                        identifier,
-                        {
-                            "method": method.name,
-                            "algo": method.algo,
-                            "algo_kwargs": dict(method.algo_kwargs),
-                            "setting": setting.to_json(),
-                            "seed": seed,
-                            "trained": method.trained,
-                            "total_timesteps": preset.total_timesteps if method.trained else 0,
-                            "eval_freq": preset.eval_freq,
-                            "n_eval_scenarios": preset.n_eval_scenarios,
-                            "eval_suite_seed": preset.eval_suite_seed,
-                            "n_heldout_scenarios": preset.n_heldout_scenarios,
-                            "heldout_suite_seed": preset.heldout_suite_seed,
-                            # every strategy the method has, so that any table can reuse the run
-                            "strategies": list(method.strategies),
-                            "hyperparam_overrides": dict(preset.hyperparam_overrides.get(method.algo, {})),
-                        },
-                    )
+            methods_here = [get_method(name) for name in spec.methods if wanted is None or name in wanted]
+            # seed-major (every method's seed 0, then every method's seed 1, ...): a sweep cut short leaves
+            # complete pairs of seeds to compare rather than whole methods missing
+            pairs = [
+                (method, seed if method.trained else 0)
+                for seed in preset.seeds
+                for method in methods_here
+                if method.trained or seed == preset.seeds[0]
+            ]
+            for method, seed in pairs:
+                identifier = run_id(method.name, setting, seed)
+                units[identifier] = SweepUnit(
+                    identifier,
+                    {
+                        "method": method.name,
+                        "algo": method.algo,
+                        "algo_kwargs": dict(method.algo_kwargs),
+                        "setting": setting.to_json(),
+                        "seed": seed,
+                        "trained": method.trained,
+                        "total_timesteps": preset.total_timesteps if method.trained else 0,
+                        "eval_freq": preset.eval_freq,
+                        "n_eval_scenarios": preset.n_eval_scenarios,
+                        "eval_suite_seed": preset.eval_suite_seed,
+                        "n_heldout_scenarios": preset.n_heldout_scenarios,
+                        "heldout_suite_seed": preset.heldout_suite_seed,
+                        # every strategy the method has, so that any table can reuse the run
+                        "strategies": list(method.strategies),
+                        "hyperparam_overrides": dict(preset.hyperparam_overrides.get(method.algo, {})),
+                    },
+                )
     return list(units.values())

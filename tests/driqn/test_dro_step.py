@@ -210,3 +210,26 @@ def test_the_control_is_the_same_everywhere():
         control, driqn = load_hyperparams("driqn-qp-only", env_id), load_hyperparams("driqn", env_id)
         assert {key: control[key] for key in QP_ONLY_CONTROL} == QP_ONLY_CONTROL
         assert {key: value for key, value in control.items() if key not in QP_ONLY_CONTROL} == driqn
+
+
+def test_no_substitution_takes_the_mean_loss_gradient_of_the_balanced_batch():
+    """``substitution="none"`` (the IQN-balanced control): no QP; the gradient is that of IQN's loss over the
+    split batch, and lambda is each group's share of it."""
+    model = _driqn(substitution="none", group_batch_size="split", body_learning_rate="learning_rate", max_grad_norm=1e6)
+    model.set_logger(configure(None, []))
+    model.learn(400)
+    assert model.logger.name_to_value["train/lambda_0"] == pytest.approx(0.5)
+    numpy_state, torch_state = np.random.get_state(), th.get_rng_state()
+    captured: dict[str, list[th.Tensor]] = {}
+    parameters = [parameter for parameter in model.quantile_net.parameters()]
+    model.policy.optimizer.step = lambda *args, **kwargs: captured.setdefault("grads", [p.grad.clone() for p in parameters])
+    group_ids, _, _, result, stepped = model._gradient_step(model.batch_size)
+    assert stepped and group_ids == [0, 1] and result.backend == "none" and result.weights.tolist() == [0.5, 0.5]
+    np.random.set_state(numpy_state)
+    th.set_rng_state(torch_state)
+    _, sizes, replay_data = model.replay_buffer.sample_groups_split(model.batch_size)
+    assert sizes == [8, 8]
+    model.policy.optimizer.zero_grad()
+    model._compute_quantile_loss(replay_data).backward()
+    for written, expected in zip(captured["grads"], (parameter.grad for parameter in parameters), strict=True):
+        assert th.allclose(written, expected, atol=1e-6, rtol=1e-5)

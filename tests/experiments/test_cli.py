@@ -180,9 +180,10 @@ def test_reproduce_dry_run_lists_the_study_units_and_their_state(tmp_path, capsy
     assert main([*arguments, "--output", str(output), "--dry-run"]) == 0
     lines = capsys.readouterr().out.splitlines()
     listed = [line.split()[1] for line in lines[:-1]]
-    assert listed == [f"{m}/rare-hard/seed_{s}" for m in ("IQN", "DRIQN", "DRIQN-auto", "DRIQN-QP-only") for s in (0, 1)]
+    arms = ("IQN", "DRIQN", "DRIQN-auto", "DRIQN-QP-only", "IQN-balanced")
+    assert listed == [f"{m}/rare-hard/seed_{s}" for s in (0, 1) for m in arms]  # seed-major
     assert all(line.split()[0] == "new" for line in lines[:-1]) and '"weights": [0.85, 0.15]' in lines[0]
-    assert lines[-1].endswith("8 runs under " + str(output / "runs") + ": 8 new (dry run: nothing was run)")
+    assert lines[-1].endswith("10 runs under " + str(output / "runs") + ": 10 new (dry run: nothing was run)")
     assert not output.exists(), "a dry run writes nothing"
     # a run directory made for another configuration is reported as the conflict the sweep would refuse
     (output / "runs/IQN/rare-hard/seed_0").mkdir(parents=True)

@@ -51,6 +51,7 @@ def test_the_primary_comparison_is_the_paired_worst_condition_sr_against_iqn(tmp
         write_run(runs, "IQN", seed, {"gaussian": 0.9, "poisson": worst}, drop=0.2 + 0.01 * seed)
         for offset, arm in enumerate(("DRIQN", "DRIQN-auto", "DRIQN-QP-only")):
             write_run(runs, arm, seed, {"gaussian": 0.8, "poisson": worst + 0.05 * offset + 0.01 * seed}, 0.1, [0.6, 0.8])
+        write_run(runs, "IQN-balanced", seed, {"gaussian": 0.85, "poisson": worst + 0.02}, 0.1)
     analysis = study_analysis.analyze(tmp_path, "dro-rare-hard")
     assert analysis["complete"] and analysis["seeds"]["IQN"] == [0, 1, 2, 3, 4]
     primary = analysis["primary"]["DRIQN-auto"]["comparison"]
@@ -69,8 +70,13 @@ def test_the_primary_comparison_is_the_paired_worst_condition_sr_against_iqn(tmp
     qp = analysis["qp"]["DRIQN/rare-hard/seed_0"]
     assert qp["lambda_0"]["mean"] == pytest.approx(0.7) and qp["lambda_0"]["mean_second_half"] == pytest.approx(0.8)
     assert qp["lambda_1"]["dumps"] == 2 and "IQN/rare-hard/seed_0" not in analysis["qp"]
+    # amendment 1: balanced sampling alone, and the QP given balanced sampling (outside the Bonferroni family)
+    assert analysis["amendment"]["IQN-balanced - IQN"]["mean"] == pytest.approx(0.02)
+    assert analysis["amendment"]["DRIQN-QP-only - IQN-balanced"]["mean"] == pytest.approx(0.10 + 0.02 - 0.02)
+    assert set(analysis["primary"]) == {"DRIQN", "DRIQN-auto", "DRIQN-QP-only"}
     lines = study_analysis.sentences(analysis)
     assert any(line.startswith("DRIQN-auto greedy worst-condition SR − IQN: 0.07 [") for line in lines)
+    assert any(line.startswith("IQN-balanced greedy worst-condition SR − IQN: 0.02 [") for line in lines)
 
 
 def test_an_incomplete_study_is_refused_unless_asked(tmp_path, study_analysis):
@@ -88,14 +94,15 @@ def test_the_preregistration_names_what_exists(study, directory):
     assert commands and all(f"--study {study} " in command for command in commands)
     assert all(f"--output results/{directory}" in command for command in commands)
     assert f"python results/dro_study_analysis.py results/{directory} --study {study}" in text
-    assert all(f"`{method}`" in text for method in DRO_STUDY_METHODS) and STUDIES[study].methods == DRO_STUDY_METHODS
+    assert all(f"`{method}`" in text for method in STUDIES[study].methods)
+    assert STUDIES[study].methods[: len(DRO_STUDY_METHODS)] == DRO_STUDY_METHODS
     assert "no difference" in text.lower()
 
 
 def test_the_exploratory_pairs_compare_one_change_each(tmp_path, study_analysis):
     runs = tmp_path / "runs"
     for seed in range(5):
-        for offset, method in enumerate(("IQN", "DRIQN", "DRIQN-auto", "DRIQN-QP-only")):
+        for offset, method in enumerate(("IQN", "DRIQN", "DRIQN-auto", "DRIQN-QP-only", "IQN-balanced")):
             write_run(runs, method, seed, {"gaussian": 0.9, "poisson": 0.2 + 0.1 * offset + 0.01 * seed**2}, drop=0.2)
     exploratory = study_analysis.analyze(tmp_path, "dro-rare-hard")["exploratory"]
     assert exploratory["DRIQN-auto - DRIQN"]["mean"] == pytest.approx(0.1)

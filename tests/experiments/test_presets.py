@@ -10,6 +10,7 @@ from sb3_driqn.experiments.presets import (
     METHODS,
     RARE_HARD,
     RARE_HARD_ENV_ID,
+    RARE_HARD_STUDY_METHODS,
     STUDIES,
     NoiseSetting,
     build_units,
@@ -110,7 +111,18 @@ def test_wrong_names_are_refused_with_the_allowed_values():
         get_preset("quick").with_overrides(n_heldout_scenarios=-1)
     with pytest.raises(ValueError, match="is not of the form"):
         NoiseSetting.parse("gaussian")
-    assert set(METHODS) == {"APF", "BA", "DQN", "IQN", "DRIQN", "DRIQN-W", "DRIQN-auto", "DRIQN-QP-only", "DRIQN-QP-only-auto"}
+    assert set(METHODS) == {
+        "APF",
+        "BA",
+        "DQN",
+        "IQN",
+        "DRIQN",
+        "DRIQN-W",
+        "DRIQN-auto",
+        "DRIQN-QP-only",
+        "DRIQN-QP-only-auto",
+        "IQN-balanced",
+    }
 
 
 def test_settings_of_the_paper_form_keep_their_json_and_name():
@@ -159,13 +171,17 @@ def test_bad_noise_settings_are_refused(kwargs, message):
 
 def test_studies_run_their_arms_on_their_setting():
     preset = get_preset("paper").with_overrides(n_seeds=5, total_timesteps=500_000, n_heldout_scenarios=100)
-    for name, setting in (("dro-gp0.6", NoiseSetting(("gaussian", "poisson"), 0.6)), ("dro-rare-hard", RARE_HARD)):
+    for name, setting, methods in (
+        ("dro-gp0.6", NoiseSetting(("gaussian", "poisson"), 0.6), DRO_STUDY_METHODS),
+        ("dro-rare-hard", RARE_HARD, RARE_HARD_STUDY_METHODS),
+    ):
         spec = get_table(name)
-        assert spec is STUDIES[name] and spec.settings == (setting,) and spec.methods == DRO_STUDY_METHODS
+        assert spec is STUDIES[name] and spec.settings == (setting,) and spec.methods == methods
         assert (spec.stem, spec.caption_name) == (name, f"Study {name}")
         units = build_units([name], preset)
+        # seed-major: a sweep cut short leaves whole seeds of every arm
         assert [unit.run_id for unit in units] == [
-            f"{method}/{setting.name}/seed_{seed}" for method in DRO_STUDY_METHODS for seed in range(5)
+            f"{method}/{setting.name}/seed_{seed}" for seed in range(5) for method in methods
         ]
         assert {unit.config["total_timesteps"] for unit in units} == {500_000}
         auto = next(unit for unit in units if unit.config["method"] == "DRIQN-auto")
