@@ -17,7 +17,8 @@ interrupted benchmark resumes where it stopped (``--force`` reruns them). ``--pl
 (``iqn_vs_qrdqn.png``: mean evaluation return against steps, with the band between the worst and the best seed).
 
 Usage: ``python benchmarks/bench_iqn_vs_qrdqn.py [--envs CartPole-v1 Acrobot-v1] [--algorithms IQN QRDQN]
-[--seeds 0 1 2 3 4] [--threads 1] [--force] [--plot-only]``
+[--seeds 0 1 2 3 4] [--threads 1] [--force] [--plot-only] [--output FILE] [--merge FILE ...]``. Two processes can
+share the machine's two cores, each with its own ``--output``; ``--merge`` then joins their entries into one file.
 """
 
 from __future__ import annotations
@@ -100,12 +101,16 @@ def settings(algorithm: str, env_id: str) -> dict[str, Any]:
         for name, parameter in inspect.signature(cls.__init__).parameters.items()
         if parameter.default is not inspect.Parameter.empty and name not in zoo_set and not name.startswith("_")
     }
+    model = make_model(algorithm, env_id, seed=0)
+    optimizer = model.policy.optimizer
     return dict(
         algorithm=algorithm,
         env_id=env_id,
         hyperparameters=ZOO_QRDQN[env_id],
         defaults=defaults,
-        network=str(make_model(algorithm, env_id, seed=0).policy.quantile_net),
+        # set by the algorithm rather than by a signature default (QR-DQN's and IQN's Adam eps = 0.01 / batch size)
+        optimizer=dict(name=type(optimizer).__name__, eps=optimizer.defaults.get("eps")),
+        network=str(model.policy.quantile_net),
         eval_freq=EVAL_FREQ[env_id],
         eval_episodes=EVAL_EPISODES,
         sb3_driqn=sb3_driqn.__version__,
@@ -272,10 +277,19 @@ def main() -> None:
     parser.add_argument("--output", type=Path, default=RESULTS)
     parser.add_argument("--force", action="store_true", help="rerun entries already in --output")
     parser.add_argument("--plot-only", action="store_true", help="only redraw the figure from --output")
+    parser.add_argument(
+        "--merge",
+        type=Path,
+        nargs="+",
+        default=[],
+        help="results files of runs made in parallel (each with its own --output): their entries join --output's",
+    )
     args = parser.parse_args()
     th.set_num_threads(args.threads)
 
     runs: dict[str, dict[str, Any]] = json.loads(args.output.read_text())["runs"] if args.output.exists() else {}
+    for other in args.merge:
+        runs.update(json.loads(other.read_text())["runs"])
     figure_path = args.output.with_suffix(".png")
     if not args.plot_only:
         for env_id in args.envs:

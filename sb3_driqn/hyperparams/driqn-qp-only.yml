@@ -37,7 +37,7 @@ usv_nav/MarineNavNoisy-v0: &navigation
   body_learning_rate: 'learning_rate'
   group_batch_size: 'split'
   replay_buffer_class: 'GroupedReplayBuffer'
-  policy_kwargs: "dict(net_arch=[64, 64])"
+  policy_kwargs: "dict(net_arch=[64, 64], optimizer_kwargs=dict(eps=1e-8))"
   env_kwargs:
     noise: ['gaussian', 'poisson']
     level: 0.6

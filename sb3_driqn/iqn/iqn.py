@@ -35,9 +35,15 @@ from sb3_driqn.iqn.policies import (
     NavigationPolicy,
 )
 
-__all__ = ["IQN", "quantile_huber_loss"]
+__all__ = ["IQN", "default_adam_eps", "quantile_huber_loss"]
 
 SelfIQN = TypeVar("SelfIQN", bound="IQN")
+
+
+def default_adam_eps(batch_size: int) -> float:
+    """Adam's eps when ``policy_kwargs`` set none: ``0.01 / batch_size``, as sb3-contrib's QR-DQN (and Dopamine's IQN,
+    0.01 / 32). torch's 1e-8 lets parameters with tiny, noisy gradients take full-size steps."""
+    return 0.01 / batch_size
 
 
 def quantile_huber_loss(
@@ -323,6 +329,12 @@ class IQN(OffPolicyAlgorithm):
         # stays the dict the user passed.
         user_policy_kwargs = self.policy_kwargs
         self.policy_kwargs = {**user_policy_kwargs, "n_cosines": self.n_cosines, "n_policy_quantiles": self.n_policy_quantiles}
+        if self.policy_kwargs.get("optimizer_class", th.optim.Adam) is th.optim.Adam:
+            # Adam's eps of sb3-contrib's QR-DQN and of Dopamine's IQN, 0.01 / batch size (the QR-DQN paper's
+            # 0.01 / 32), unless the caller set one. A loaded model's optimizer state restores the eps it was saved with.
+            optimizer_kwargs = dict(self.policy_kwargs.get("optimizer_kwargs") or {})
+            optimizer_kwargs.setdefault("eps", default_adam_eps(self.batch_size))
+            self.policy_kwargs["optimizer_kwargs"] = optimizer_kwargs
         try:
             super()._setup_model()
         finally:
