@@ -70,6 +70,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         exploration_final_eps=0.05,
         max_grad_norm=0.5,
         substitution="output_layer",  # "whole_network" is DRIQN-W
+        policy_kwargs=dict(optimizer_kwargs=dict(eps=1e-8)),  # the original Adam eps (IQN: 0.01 / batch)
         seed=args.seed,
         verbose=0,
     )

@@ -11,6 +11,7 @@ from stable_baselines3.common.logger import configure
 
 from sb3_driqn import IQN
 from sb3_driqn.iqn import CnnPolicy, IQNPolicy, MultiInputPolicy
+from sb3_driqn.iqn.iqn import default_adam_eps
 
 FAST = dict(learning_starts=50, buffer_size=500, batch_size=16, train_freq=4, target_update_interval=50)
 
@@ -147,10 +148,16 @@ def test_optimizer_kwargs_and_policy_kwargs_are_left_alone():
     policy_kwargs = dict(net_arch=[8])
     model = IQN("MlpPolicy", "CartPole-v1", buffer_size=10, policy_kwargs=policy_kwargs, seed=0)
     assert policy_kwargs == dict(net_arch=[8])  # the caller's dict is not modified
-    assert model.policy.optimizer_kwargs == {}  # unlike QRDQN, no eps is slipped in
-    assert model.policy.optimizer.defaults["eps"] == th.optim.Adam([th.zeros(1)]).defaults["eps"]
+    assert model.policy_kwargs == dict(net_arch=[8])  # what is saved and compared by load: the caller's arguments
+    # Adam's eps is QR-DQN's 0.01 / batch_size unless the caller sets one ...
+    assert model.policy.optimizer.defaults["eps"] == pytest.approx(0.01 / 32) == pytest.approx(default_adam_eps(32))
+    wide = IQN("MlpPolicy", "CartPole-v1", buffer_size=10, batch_size=64, seed=0)
+    assert wide.policy.optimizer.defaults["eps"] == pytest.approx(0.01 / 64)
     custom = IQN("MlpPolicy", "CartPole-v1", buffer_size=10, policy_kwargs=dict(optimizer_kwargs=dict(eps=1e-3)), seed=0)
     assert custom.policy.optimizer.defaults["eps"] == 1e-3
+    # ... and another optimizer gets no eps it did not ask for (unlike QRDQN, whose optimizer_kwargs are replaced)
+    sgd = IQN("MlpPolicy", "CartPole-v1", buffer_size=10, policy_kwargs=dict(optimizer_class=th.optim.SGD), seed=0)
+    assert "eps" not in sgd.policy.optimizer.defaults and sgd.policy.optimizer_kwargs == {}
 
 
 @pytest.mark.parametrize(
