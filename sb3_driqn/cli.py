@@ -238,6 +238,11 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("--summary", type=Path, help="a markdown file placed under the title (the findings in short)")
     report.add_argument("--command", dest="sweep_command", help="the command that ran the sweep, shown on the page")
     report.add_argument("--title", default="Results", help="the page title")
+    report.add_argument(
+        "--table",
+        default="1",
+        help="the table the runs make: 1, 2, 3, or a study's name (dro-gp0.6, dro-rare-hard); default 1",
+    )
 
     table = commands.add_parser("table", help="the paper-style tables from a results directory")
     table.add_argument("results", type=Path, help="a directory written by `sb3-driqn reproduce` (or its runs/)")
@@ -689,6 +694,13 @@ def _report(args: argparse.Namespace) -> int:
     figures = args.figures or (page.parent / "figures")
     _writable_directory(page.parent if str(page.parent) else Path("."))
     _writable_directory(figures)
+    from sb3_driqn.experiments.presets import get_table
+
+    table: int | str = int(args.table) if args.table.isdigit() else args.table
+    try:
+        get_table(table)
+    except ValueError as error:
+        raise CommandError(f"--table {args.table}: {error}") from None
     written = write_report(
         args.results,
         page,
@@ -698,6 +710,7 @@ def _report(args: argparse.Namespace) -> int:
         summary=args.summary,
         command=args.sweep_command,
         title=args.title,
+        table=table,
     )
     _print(f"page: {written}")
     _print(f"figures: {figures}")

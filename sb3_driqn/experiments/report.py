@@ -27,6 +27,7 @@ import json
 import os
 import platform
 import sys
+import warnings
 from collections.abc import Mapping, Sequence
 from importlib import metadata
 from pathlib import Path
@@ -50,6 +51,7 @@ __all__ = [
     "BEST_HELDOUT_FILE",
     "BEST_HELDOUT_SONAR_FILE",
     "DEFAULT_COMPARISONS",
+    "default_comparisons",
     "INTERVALS",
     "best_checkpoint_heldout",
     "comparison_sentence",
@@ -274,14 +276,14 @@ def _best_heldout_records(runs_dir: Path) -> dict[str, Any]:
     return records
 
 
-def sr_by_condition(runs_dir: str | os.PathLike) -> dict[str, dict[str, list[float]]]:
+def sr_by_condition(runs_dir: str | os.PathLike, table: int | str = 1) -> dict[str, dict[str, list[float]]]:
     """Per Table 1 row: the SR of each noise condition on the held-out suite, one value per seed (from the
     episodes of ``heldout_evaluation.json``). Equal SRs mean the groups are equally hard, and leave the DRO
     step little to trade between them."""
     from sb3_driqn.common.metrics import summarize_by_noise_group
     from sb3_driqn.experiments.runner import HELDOUT_EVALUATION_FILE, PLANNERS, _finished_runs
 
-    spec = get_table(1)
+    spec = get_table(table)
     found: dict[str, dict[str, list[float]]] = {}
     for run_dir, _, result in sorted(_finished_runs(Path(runs_dir)), key=lambda run: str(run[0])):
         path = run_dir / HELDOUT_EVALUATION_FILE
@@ -297,27 +299,32 @@ def sr_by_condition(runs_dir: str | os.PathLike) -> dict[str, dict[str, list[flo
     return {label: found[label] for label in order if label in found}
 
 
-def _rows_for(results: dict[str, Any], source: str) -> dict[str, list[dict[str, Any]]]:
-    """``{row label: [summary per seed]}`` of Table 1's rows from the run records (one noise setting), by run id."""
+def _rows_for(results: dict[str, Any], source: str, table: int | str = 1) -> dict[str, list[dict[str, Any]]]:
+    """``{row label: [summary per seed]}`` of a table's rows (Table 1 by default) from the run records (one noise
+    setting), by run id."""
     from sb3_driqn.experiments.runner import row_summaries
 
-    return row_summaries(get_table(1), dict(sorted(results.items())), source)
+    return row_summaries(get_table(table), dict(sorted(results.items())), source)
 
 
 #: Intervals over seeds: the Student-t interval (the default) or the percentile bootstrap (a named option).
 INTERVALS = ("t", "bootstrap")
 
 
-def values_by_seed(results: dict[str, Any], source: str, metric: str = "SR") -> dict[str, dict[int, float]]:
-    """Per Table 1 row: ``{seed: value}`` of one summary entry (``"SR"``, ``"SR_worst"``, ``"SR[gaussian]"``, or of the
-    sonar reliance: ``"SR_clean"``, ``"SR_blanked"``, ``"SR_drop"``) in one evaluation of the run records.
+def values_by_seed(
+    results: dict[str, Any], source: str, metric: str = "SR", table: int | str = 1
+) -> dict[str, dict[int, float]]:
+    """Per row of ``table`` (Table 1 by default; a table number or a study's name): ``{seed: value}`` of one summary
+    entry (``"SR"``, ``"SR_worst"``, ``"SR[gaussian]"``, or of the sonar reliance: ``"SR_clean"``, ``"SR_blanked"``,
+    ``"SR_drop"``) in one evaluation of the run records.
 
     :param results: the run records (``run_id -> result.json`` contents, one noise setting)
     :param source: ``"final"``, ``"heldout"``, ``"heldout_sonar"``, or ``"best"``/``"best_sonar"`` of
         :func:`_best_heldout_records`
     :param metric: the entry
+    :param table: whose rows
     """
-    spec = get_table(1)
+    spec = get_table(table)
     found: dict[str, dict[int, float]] = {}
     for _, record in sorted(results.items()):
         for method, strategy in spec.rows:
@@ -330,7 +337,12 @@ def values_by_seed(results: dict[str, Any], source: str, metric: str = "SR") -> 
 
 
 def sr_intervals(
-    results: dict[str, Any], source: str, confidence: float = 0.95, interval: str = "t", metric: str = "SR"
+    results: dict[str, Any],
+    source: str,
+    confidence: float = 0.95,
+    interval: str = "t",
+    metric: str = "SR",
+    table: int | str = 1,
 ) -> dict[str, dict[str, Any]]:
     """Per table row: the values per seed of ``metric`` (default SR), their mean and an interval of the mean over seeds.
 
@@ -341,12 +353,13 @@ def sr_intervals(
         for one run), or ``"bootstrap"``: the percentile bootstrap (:func:`~sb3_driqn.common.metrics.bootstrap_ci`;
         too narrow for few seeds: about 83% coverage for 5, so never a 95% CI)
     :param metric: the summary entry
+    :param table: whose rows (Table 1 by default)
     :return: ``{row: {"seeds", "values", "mean", "low", "high", "n"}}``
     """
     if interval not in INTERVALS:
         raise ValueError(f"interval={interval!r} is not an interval; allowed: {', '.join(map(repr, INTERVALS))}")
     intervals = {}
-    for label, per_seed in values_by_seed(results, source, metric).items():
+    for label, per_seed in values_by_seed(results, source, metric, table).items():
         values = list(per_seed.values())
         low, high = (t_interval if interval == "t" else bootstrap_ci)(values, confidence=confidence)
         intervals[label] = {
@@ -361,7 +374,13 @@ def sr_intervals(
 
 
 def paired_comparison(
-    results: dict[str, Any], first: str, second: str, source: str = "heldout", metric: str = "SR", confidence: float = 0.95
+    results: dict[str, Any],
+    first: str,
+    second: str,
+    source: str = "heldout",
+    metric: str = "SR",
+    confidence: float = 0.95,
+    table: int | str = 1,
 ) -> dict[str, Any]:
     """The paired comparison of two Table 1 rows over seeds: the difference ``first - second`` of ``metric`` per seed,
     its mean, Student-t interval and exact sign-flip permutation p-value
@@ -369,17 +388,19 @@ def paired_comparison(
 
     :raises ValueError: a row without values, or two rows without a common seed
     """
-    by_seed = values_by_seed(results, source, metric)
+    by_seed = values_by_seed(results, source, metric, table)
     for label in (first, second):
         if label not in by_seed:
             raise ValueError(f"row {label!r} has no {metric} in {source!r}; rows with values: {sorted(by_seed)}")
     return paired_difference(by_seed[first], by_seed[second], confidence=confidence)
 
 
-def comparison_sentence(results: dict[str, Any], first: str, second: str, source: str = "heldout", metric: str = "SR") -> str:
+def comparison_sentence(
+    results: dict[str, Any], first: str, second: str, source: str = "heldout", metric: str = "SR", table: int | str = 1
+) -> str:
     """:func:`paired_comparison` as a sentence: ``"DRIQN-greedy − IQN-greedy: −0.25 [−0.50, 0.00], p = 0.06 (5 paired
     seeds)"``."""
-    return format_paired_difference(first, second, paired_comparison(results, first, second, source, metric))
+    return format_paired_difference(first, second, paired_comparison(results, first, second, source, metric, table=table))
 
 
 #: The comparisons of the results page: each DRIQN row against its IQN row, IQN against DQN, greedy vs adaptive.
@@ -390,6 +411,18 @@ DEFAULT_COMPARISONS = (
     ("DRIQN-greedy", "DQN-greedy"),
     ("IQN-greedy", "IQN-adaptive"),
 )
+
+
+def default_comparisons(spec: Any) -> tuple[tuple[str, str], ...]:
+    """The paired comparisons a page shows by default: :data:`DEFAULT_COMPARISONS` for Table 1; otherwise every
+    other trained method's greedy row against IQN's greedy row (a study's arms against its baseline)."""
+    if spec.number == 1 and spec.key is None:
+        return DEFAULT_COMPARISONS
+    baseline = spec.row_label("IQN", "greedy")
+    rows = [spec.row_label(method, strategy) for method, strategy in spec.rows if strategy == "greedy"]
+    if baseline not in rows:
+        return ()
+    return tuple((row, baseline) for row in rows if row != baseline)
 
 
 def _number(value: float) -> str:
@@ -468,7 +501,8 @@ def write_report(
     command: str | None = None,
     title: str = "Results",
     interval: str = "t",
-    comparisons: Sequence[tuple[str, str]] = DEFAULT_COMPARISONS,
+    comparisons: Sequence[tuple[str, str]] | None = None,
+    table: int | str = 1,
 ) -> Path:
     """Write the results page of the sweep in ``results`` (an output directory of ``sb3-driqn reproduce``).
 
@@ -482,8 +516,11 @@ def write_report(
     :param title: the page's title
     :param interval: the interval of the means over seeds: ``"t"`` (Student-t 95%, the default) or
         ``"bootstrap"`` (percentile bootstrap, labelled as such: with few seeds it is not a 95% interval)
-    :param comparisons: pairs of Table 1 rows compared by their paired difference over seeds (rows without runs
-        are left out)
+    :param comparisons: pairs of rows compared by their paired difference over seeds (rows without runs are left
+        out); default: :data:`DEFAULT_COMPARISONS` for Table 1, every other trained method's greedy row against
+        IQN's for a study or another table (:func:`default_comparisons`)
+    :param table: the table the runs make (1, 2, 3) or a study (``"dro-rare-hard"``): its rows, columns and
+        comparisons; the paper's numbers are shown for Table 1 at a level the paper has
     :return: the page's path
     """
     if interval not in INTERVALS:
@@ -506,24 +543,34 @@ def write_report(
     if len(settings) != 1:
         raise ValueError(f"{runs_dir} holds runs of {len(settings)} noise settings; the page covers one")
     setting = NoiseSetting.from_json(next(iter(records.values()))["setting"])
-    level = f"{setting.level:g}"
-    suite_tables = render_tables([1], runs_dir, source="final")[1]["markdown"]
+    spec = get_table(table)
+    if comparisons is None:
+        comparisons = default_comparisons(spec)
+    suite_tables = render_tables([table], runs_dir, source="final")[table]["markdown"]
     has_heldout = any(record.get("heldout") for record in records.values())
-    heldout_tables = render_tables([1], runs_dir, source="heldout")[1]["markdown"] if has_heldout else None
+    heldout_tables = render_tables([table], runs_dir, source="heldout")[table]["markdown"] if has_heldout else None
 
-    paper_rows = paper_table1_column(setting.level, paper_results)
+    paper_rows = paper_table1_column(setting.level, paper_results) if spec.number == 1 and setting.is_uniform else None
 
     figures = write_figures(runs_dir, figures_dir)
-    driqn_logs = sorted(
-        run_dir / "progress.csv"
-        for run_dir, _, result in _finished_runs(runs_dir)
-        if result["method"] in ("DRIQN", "DRIQN-W") and (run_dir / "progress.csv").is_file()
-    )
-    if driqn_logs:
-        figure = plots.plot_group_weights(
-            driqn_logs, list(setting.conditions), title=f"DRIQN: QP weights and group losses, {setting.label}"
-        )
-        figures += plots.save_figure(figure, figures_dir / f"driqn_group_weights_{setting.name}")
+    # the QP weights over training: one figure per method of the DRIQN family (their logs have train/lambda_<g>)
+    driqn_logs: dict[str, list[Path]] = {}
+    for run_dir, _, result in _finished_runs(runs_dir):
+        method = result["method"]
+        if method in METHODS and METHODS[method].algo == "driqn" and (run_dir / "progress.csv").is_file():
+            driqn_logs.setdefault(method, []).append(run_dir / "progress.csv")
+    for method in (name for name in METHODS if name in driqn_logs):
+        stem = "driqn" if method == "DRIQN" else method.lower().replace("-", "_")
+        try:
+            figure = plots.plot_group_weights(
+                sorted(driqn_logs[method]),
+                list(setting.conditions),
+                title=f"{method}: QP weights and group losses, {setting.label}",
+            )
+        except ValueError as error:  # e.g. a short run that never saw the rare group: no lambda of it was logged
+            warnings.warn(f"no QP-weights figure for {method}: {error}", RuntimeWarning, stacklevel=2)
+            continue
+        figures += plots.save_figure(figure, figures_dir / f"{stem}_group_weights_{setting.name}")
         plt.close(figure)
 
     lines = [f"# {title}", ""]
@@ -552,9 +599,9 @@ def write_report(
         from sb3_driqn.experiments.runner import table_columns
         from sb3_driqn.experiments.tables import rows_from_summaries
 
-        best_columns = table_columns(get_table(1), "heldout")
+        best_columns = table_columns(spec, "heldout")
         best_rows, _ = rows_from_summaries(
-            {label: {None: found} for label, found in _rows_for(best_records, "best").items()}, best_columns
+            {label: {None: found} for label, found in _rows_for(best_records, "best", table).items()}, best_columns
         )
         lines += [
             "## Best checkpoints on the held-out suite",
@@ -567,17 +614,17 @@ def write_report(
         ]
     if paper_rows is not None:
         lines += [
-            f"## The paper's Table 1 at level {level}",
+            f"## The paper's Table 1 at level {setting.level:g}",
             "",
             "1.5e6 training steps, mean of 9 seeds (from `paper_results.json`; the paper gives no std).",
             "",
             results_table(paper_rows, show_std=False),
             "",
         ]
-    lines += _interval_section(records, best_records, has_heldout, paper_rows, interval)
-    lines += _condition_section(records, best_records, setting, has_heldout)
-    lines += _sonar_section(records, best_records)
-    lines += _comparison_section(records, best_records, has_heldout, comparisons)
+    lines += _interval_section(records, best_records, has_heldout, paper_rows, interval, table)
+    lines += _condition_section(records, best_records, setting, has_heldout, table)
+    lines += _sonar_section(records, best_records, table)
+    lines += _comparison_section(records, best_records, has_heldout, comparisons, table)
 
     if notes is not None:
         lines += [Path(notes).read_text().rstrip(), ""]
@@ -632,14 +679,16 @@ def _seed_phrase(intervals: Mapping[str, Mapping[str, Any]]) -> str:
     return f"{counts[0]} to {counts[-1]} seeds"
 
 
-def _interval_section(records, best_records, has_heldout, paper_rows, interval) -> list[str]:
+def _interval_section(records, best_records, has_heldout, paper_rows, interval, table=1) -> list[str]:
     """The SR of every row with its interval over seeds, on the suite, the held-out suite (SR, worst-condition SR,
     sonar drop) and for the best checkpoints."""
-    suite_sr = sr_intervals(records, "final", interval=interval)
-    heldout_sr = sr_intervals(records, "heldout", interval=interval) if has_heldout else {}
-    worst_sr = sr_intervals(records, "heldout", interval=interval, metric="SR_worst") if has_heldout else {}
-    sonar_drop = sr_intervals(records, "heldout_sonar", interval=interval, metric="SR_drop") if has_heldout else {}
-    best_sr = sr_intervals(best_records, "best", interval=interval) if best_records else {}
+    suite_sr = sr_intervals(records, "final", interval=interval, table=table)
+    heldout_sr = sr_intervals(records, "heldout", interval=interval, table=table) if has_heldout else {}
+    worst_sr = sr_intervals(records, "heldout", interval=interval, metric="SR_worst", table=table) if has_heldout else {}
+    sonar_drop = (
+        sr_intervals(records, "heldout_sonar", interval=interval, metric="SR_drop", table=table) if has_heldout else {}
+    )
+    best_sr = sr_intervals(best_records, "best", interval=interval, table=table) if best_records else {}
     name = "95% t-interval" if interval == "t" else "bootstrap interval"
     seeds = _seed_phrase(suite_sr)
     lines = [f"## Success rate with {'95% t-intervals' if interval == 't' else 'percentile bootstrap intervals'}", ""]
@@ -682,7 +731,7 @@ def _interval_section(records, best_records, has_heldout, paper_rows, interval) 
     return [*lines, ""]
 
 
-def _condition_section(records, best_records, setting, has_heldout) -> list[str]:
+def _condition_section(records, best_records, setting, has_heldout, table=1) -> list[str]:
     """SR per noise condition and the worst-condition SR on the held-out grid, final models and best checkpoints."""
     if not has_heldout:
         return []
@@ -699,19 +748,19 @@ def _condition_section(records, best_records, setting, has_heldout) -> list[str]
         "|---|---|" + "---|" * len(columns),
     ]
     for what, source_records, source in sources:
-        per_column = {column: values_by_seed(source_records, source, column) for column in columns}
-        for label in values_by_seed(source_records, source, "SR"):
+        per_column = {column: values_by_seed(source_records, source, column, table) for column in columns}
+        for label in values_by_seed(source_records, source, "SR", table):
             cells = [_mean_std_text(list(per_column[column].get(label, {}).values())) for column in columns]
             lines.append(f"| {label} | {what} | " + " | ".join(cells) + " |")
     return [*lines, ""]
 
 
-def _sonar_section(records, best_records) -> list[str]:
+def _sonar_section(records, best_records, table=1) -> list[str]:
     """SR with clean observations, with the sonar blanked, and the drop, per row (final models, best checkpoints)."""
     sources = [("final models", records, "heldout_sonar")]
     if best_records:
         sources.append(("best checkpoints", best_records, "best_sonar"))
-    if not any(values_by_seed(source_records, source, "SR_clean") for _, source_records, source in sources):
+    if not any(values_by_seed(source_records, source, "SR_clean", table) for _, source_records, source in sources):
         return []
     lines = [
         "## Sonar reliance (held-out suite)",
@@ -724,16 +773,16 @@ def _sonar_section(records, best_records) -> list[str]:
         "|---|---|---|---|---|",
     ]
     for what, source_records, source in sources:
-        clean = values_by_seed(source_records, source, "SR_clean")
-        blanked = values_by_seed(source_records, source, "SR_blanked")
-        drop = values_by_seed(source_records, source, "SR_drop")
+        clean = values_by_seed(source_records, source, "SR_clean", table)
+        blanked = values_by_seed(source_records, source, "SR_blanked", table)
+        drop = values_by_seed(source_records, source, "SR_drop", table)
         for label in clean:
             cells = [_mean_std_text(list(values.get(label, {}).values())) for values in (clean, blanked, drop)]
             lines.append(f"| {label} | {what} | " + " | ".join(cells) + " |")
     return [*lines, ""]
 
 
-def _comparison_section(records, best_records, has_heldout, comparisons) -> list[str]:
+def _comparison_section(records, best_records, has_heldout, comparisons, table=1) -> list[str]:
     """Generated sentences of the paired comparisons over seeds."""
     cases = [("SR, final models on the evaluation suite", records, "final", "SR")]
     if has_heldout:
@@ -746,11 +795,11 @@ def _comparison_section(records, best_records, has_heldout, comparisons) -> list
     paragraphs = []
     smallest_n = None
     for title, source_records, source, metric in cases:
-        available = values_by_seed(source_records, source, metric)
+        available = values_by_seed(source_records, source, metric, table)
         sentences = []
         for first, second in comparisons:
             if first in available and second in available and set(available[first]) & set(available[second]):
-                comparison = paired_comparison(source_records, first, second, source, metric)
+                comparison = paired_comparison(source_records, first, second, source, metric, table=table)
                 smallest_n = comparison["n"] if smallest_n is None else min(smallest_n, comparison["n"])
                 sentences.append(f"- {format_paired_difference(first, second, comparison)}")
         if sentences:

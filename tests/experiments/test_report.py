@@ -182,3 +182,19 @@ def test_report_command_writes_the_page_and_refuses_missing_inputs(sweep, tmp_pa
     assert "--notes" in capsys.readouterr().err
     assert cli_main(["report", str(tmp_path / "nothing")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_a_study_page_has_its_arms_their_comparisons_with_iqn_and_their_qp_weights(tmp_path, capsys):
+    """``write_report(table="dro-gp0.6")``: a study's rows (no paper column: the paper has no such table), every arm's
+    greedy row against IQN's, and one QP-weights figure per DRIQN-family arm."""
+    preset = get_preset("quick").with_overrides(n_seeds=1, total_timesteps=400, eval_freq=200, n_eval_scenarios=2)
+    preset = dataclasses.replace(preset, n_heldout_scenarios=2, hyperparam_overrides={"iqn": TINY, "driqn": TINY})
+    units = build_units(["dro-gp0.6"], preset, methods=["IQN", "DRIQN-QP-only"])
+    assert run_sweep(units, execute_run, tmp_path / "study/runs", progress=False).complete
+    page = write_report(tmp_path / "study", tmp_path / "page.md", tmp_path / "figures", table="dro-gp0.6")
+    text = page.read_text()
+    assert "## The paper's Table 1" not in text and "| DRIQN-QP-only | Greedy |" in text
+    assert "- DRIQN-QP-only-greedy − IQN-greedy: " in text
+    assert (tmp_path / "figures/driqn_qp_only_group_weights_gaussian+poisson-0.6.png").is_file()
+    assert cli_main(["report", str(tmp_path / "study"), "--table", "dro-elsewhere", "--output", str(page)]) == 2
+    assert "--table dro-elsewhere: " in capsys.readouterr().err
