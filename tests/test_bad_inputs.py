@@ -431,7 +431,7 @@ BAD_INPUTS: list[BadInput] = [
         "algorithm",
         "`DRIQN('MlpPolicy', env, substitution='everything')`",
         "ValueError",
-        "substitution='everything' is not supported; choose one of ('output_layer', 'whole_network')",
+        "substitution='everything' is not supported; choose one of ('output_layer', 'whole_network', 'none')",
         make_algorithm("DRIQN", substitution="everything"),
     ),
     BadInput(
