@@ -260,7 +260,10 @@ def write(path: Path, runs: dict[str, dict[str, Any]], threads: int) -> None:
                 torch=th.__version__,
                 stable_baselines3=stable_baselines3.__version__,
                 sb3_contrib=sb3_contrib.__version__,
-                note="runs made one after another on a machine shared with other jobs; wall times are indicative",
+                note=(
+                    "runs made one or two at a time (two processes on the 2 cores) on a machine shared with other "
+                    "jobs; wall times are indicative"
+                ),
             ),
             summary=summarise(runs),
             runs=dict(sorted(runs.items())),
