@@ -37,6 +37,7 @@ usv_nav/MarineNavNoisy-v0: &navigation
   body_learning_rate: 'learning_rate'
   group_batch_size: 'split'
   replay_buffer_class: 'GroupedReplayBuffer'
+  # eps=1e-8: the original code's Adam (IQN's default became 0.01 / batch_size in issue 14)
   policy_kwargs: "dict(net_arch=[64, 64], optimizer_kwargs=dict(eps=1e-8))"
   env_kwargs:
     noise: ['gaussian', 'poisson']
