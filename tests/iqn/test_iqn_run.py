@@ -289,3 +289,14 @@ def test_learn_warns_when_the_budget_leaves_no_gradient_step():
         warnings.simplefilter("error")
         model.learn(100, reset_num_timesteps=False)  # ends at 300: trains, no warning
     assert model._n_updates > 0
+
+
+def test_a_model_saved_with_another_adam_eps_keeps_it_when_loaded(tmp_path):
+    """Models saved before Adam's eps default changed (torch's 1e-8) resume with their own eps: the optimizer state
+    restores it over the new default."""
+    model = IQN("MlpPolicy", "CartPole-v1", buffer_size=10, seed=0)
+    for group in model.policy.optimizer.param_groups:
+        group["eps"] = 1e-8
+    model.save(tmp_path / "old.zip")
+    loaded = IQN.load(tmp_path / "old.zip")
+    assert loaded.policy_kwargs == {} and [group["eps"] for group in loaded.policy.optimizer.param_groups] == [1e-8]
