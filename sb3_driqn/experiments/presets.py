@@ -259,6 +259,10 @@ class MethodSpec:
         return self.algo in ("iqn", "driqn")
 
 
+#: The QP-only control's arguments (``sb3_driqn.driqn.QP_ONLY_CONTROL``, repeated here so that presets need no torch;
+#: a test checks that the two agree): IQN's learning rate for the body, IQN's batch split over the groups.
+_QP_ONLY = {"body_learning_rate": "learning_rate", "group_batch_size": "split"}
+
 #: The methods of the paper, by table name.
 METHODS: dict[str, MethodSpec] = {
     spec.name: spec
@@ -286,21 +290,21 @@ METHODS: dict[str, MethodSpec] = {
             "DRIQN-QP-only",
             "driqn",
             STRATEGIES,
-            algo_kwargs={"body_learning_rate": "learning_rate", "group_batch_size": "split"},
+            algo_kwargs=dict(_QP_ONLY),
             description="control: DRIQN whose only difference from IQN is the QP (IQN's learning rate and batch)",
         ),
         MethodSpec(
             "IQN-balanced",
             "driqn",
             STRATEGIES,
-            algo_kwargs={"body_learning_rate": "learning_rate", "group_batch_size": "split", "substitution": "none"},
+            algo_kwargs={**_QP_ONLY, "substitution": "none"},
             description="control: IQN with group-balanced batches (the QP-only control without the QP)",
         ),
         MethodSpec(
             "DRIQN-QP-only-auto",
             "driqn",
             STRATEGIES,
-            algo_kwargs={"body_learning_rate": "learning_rate", "group_batch_size": "split", "qp_eta": "auto"},
+            algo_kwargs={**_QP_ONLY, "qp_eta": "auto"},
             description="the control with qp_eta='auto'",
         ),
     )
