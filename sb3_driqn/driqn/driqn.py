@@ -239,7 +239,8 @@ class DRIQN(IQN):
         ):
             raise ValueError(
                 f"replay_buffer_class={replay_buffer_class!r} must be None or an InferredGroupReplayBuffer subclass "
-                "with grouping (the groups come from the observations)"
+                "with grouping (the groups come from the observations); in a hyperparameter file or --hyperparams: "
+                "replay_buffer_class:InferredGroupReplayBuffer"
             )
         if n_groups is not None and not (isinstance(n_groups, int | np.integer) and n_groups >= 1):
             raise ValueError(f"n_groups={n_groups!r} must be None (grow on first sight) or a positive integer")

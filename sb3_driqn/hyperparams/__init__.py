@@ -92,6 +92,9 @@ def evaluation_namespace() -> dict[str, Any]:
         pass
     else:
         namespace["GroupedReplayBuffer"] = GroupedReplayBuffer
+        from sb3_driqn.common.inferred_groups import InferredGroupReplayBuffer
+
+        namespace["InferredGroupReplayBuffer"] = InferredGroupReplayBuffer  # DRIQN with grouping={...}: no labels
     return namespace
 
 

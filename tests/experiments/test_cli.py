@@ -43,6 +43,22 @@ def test_train_driqn_w_prints_a_summary_with_the_qp_counts(tmp_path, capsys):
     assert load_model(tmp_path / "model.zip").substitution == "whole_network"
 
 
+def test_train_driqn_with_inferred_groups_from_the_command_line(tmp_path, capsys):
+    from sb3_driqn.common.inferred_groups import InferredGroupReplayBuffer
+    from sb3_driqn.experiments.runner import load_model
+
+    arguments = ["train", "--algo", "driqn", "--env", "usv_nav/MarineNavNoisy-FourTypes0.5-v0", "--timesteps", "200"]
+    arguments += ["--eval-freq", "0", "--eval-scenarios", "2", "--no-progress", "--hyperparams", *TINY, "grouping:{}"]
+    # the packaged file's labelled buffer cannot infer groups: a one-line error that names the fix
+    assert main([*arguments, "--output", str(tmp_path / "labelled")]) == 2
+    assert "replay_buffer_class:InferredGroupReplayBuffer" in capsys.readouterr().err
+    arguments += ["replay_buffer_class:InferredGroupReplayBuffer"]
+    assert main([*arguments, "--output", str(tmp_path / "inferred")]) == 0
+    model = load_model(tmp_path / "inferred" / "model.zip")
+    assert model.replay_buffer_class is InferredGroupReplayBuffer
+    assert model.replay_buffer_kwargs["reference_key"] == "noise_group", "the labels are kept for diagnostics only"
+
+
 def test_evaluate_a_model_and_a_planner(trained_dqn, tmp_path, capsys):
     output = tmp_path / "evaluation.json"
     common = ["--env", "usv_nav/MarineNavNoisy-v0", "--level", "0.2", "--eval-scenarios", "2", "--no-progress"]
