@@ -109,7 +109,7 @@ def build_parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     # -- train --------------------------------------------------------------------------------------------------------
-    train = commands.add_parser("train", help="train DQN, IQN, DRIQN or DRIQN-W on an environment")
+    train = commands.add_parser("train", help="train DQN, IQN, DRIQN, DRIQN-W or the QP-only control on an environment")
     train.add_argument(
         "--algo",
         choices=ALGO_CHOICES,
@@ -194,7 +194,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     # -- reproduce ----------------------------------------------------------------------------------------------------
-    reproduce = commands.add_parser("reproduce", help="run the paper's tables (resumable sweep), write tables and figures")
+    reproduce = commands.add_parser("reproduce", help="run the paper's tables or a study (resumable sweep), write tables and figures")
     reproduce.add_argument("--table", type=int, nargs="+", choices=sorted(TABLES), help="tables (default 1)")
     reproduce.add_argument(
         "--study", choices=sorted(STUDIES), help="a study instead of the paper's tables: its arms on its noise setting"
