@@ -15,8 +15,13 @@ result can be set beside the default IQN and QR-DQN entries of ``benchmarks/resu
 Results go to ``benchmarks/results/iqn_candidates.json`` (one entry per variant, environment and seed, rewritten
 atomically after each run; a rerun skips the entries already there with the same settings).
 
+The summary compares each variant with the default IQN and with QR-DQN (``comparisons``: Welch's difference of the
+final return and of the AUC), over all seeds, and for a variant with a registered confirmatory test
+(``CONFIRMATORY_SEEDS``) over those seeds alone.
+
 Usage: ``python benchmarks/bench_iqn_candidates.py --variants cosine_he [--envs CartPole-v1] [--seeds 0 1 2 3 4]
-[--output FILE]``.
+[--output FILE] [--reference benchmarks/results/iqn_vs_qrdqn.json]``; ``--summary-only`` rewrites the summary and
+comparisons from the stored runs.
 """
 
 from __future__ import annotations
@@ -37,6 +42,9 @@ import bench_iqn_vs_qrdqn as comparison  # noqa: E402
 from sb3_driqn.common.io import atomic_write_json  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "iqn_candidates.json"
+
+#: variant -> seeds of a confirmatory test registered before they ran (docs/iqn.md: n32 on fresh seeds 5-9)
+CONFIRMATORY_SEEDS: dict[str, tuple[int, ...]] = {"n32": (5, 6, 7, 8, 9)}
 
 
 def _cosine_he(model: Any) -> None:
@@ -89,6 +97,53 @@ def summarise(runs: dict[str, dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def comparisons(runs: dict[str, dict[str, Any]], reference: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """Per variant and environment, Welch's difference (:func:`bench_iqn_vs_qrdqn.welch_difference`) of the final
+    return and the AUC against the default IQN and against QR-DQN runs of ``reference`` (the entries of
+    ``iqn_vs_qrdqn.json``): over every seed either side has, and over the variant's confirmatory seeds alone."""
+    result: dict[str, Any] = {}
+    for key in summarise(runs):
+        variant, env_id = key.split("/", 1)
+        mine = [
+            entry
+            for entry in runs.values()
+            if entry["settings"]["variant"] == variant and entry["settings"]["base"]["env_id"] == env_id
+        ]
+        seed_sets = {"all seeds": None}
+        if variant in CONFIRMATORY_SEEDS:
+            seed_sets["confirmatory seeds " + ", ".join(map(str, CONFIRMATORY_SEEDS[variant]))] = CONFIRMATORY_SEEDS[variant]
+        entry_result: dict[str, Any] = {}
+        for algorithm in comparison.ALGORITHMS:
+            theirs = [
+                entry for entry in reference.values()
+                if entry["settings"]["algorithm"] == algorithm and entry["settings"]["env_id"] == env_id
+            ]
+            for label, seeds in seed_sets.items():
+                first = [entry for entry in mine if seeds is None or entry["seed"] in seeds]
+                second = [entry for entry in theirs if seeds is None or entry["seed"] in seeds]
+                entry_result[f"{variant}_minus_{algorithm}, {label}"] = dict(
+                    seeds=[sorted(entry["seed"] for entry in first), sorted(entry["seed"] for entry in second)],
+                    final=comparison.welch_difference(
+                        [entry["final_eval_return"] for entry in first], [entry["final_eval_return"] for entry in second]
+                    ),
+                    auc=comparison.welch_difference([entry["auc"] for entry in first], [entry["auc"] for entry in second]),
+                )
+        result[key] = entry_result
+    return result
+
+
+def write(path: Path, runs: dict[str, dict[str, Any]], reference_path: Path) -> None:
+    reference = json.loads(reference_path.read_text())["runs"] if reference_path.exists() else {}
+    atomic_write_json(path, dict(
+        benchmark="IQN variants (issue 14 candidates), the settings of bench_iqn_vs_qrdqn.py",
+        variants={name: description for name, (_, _, description) in VARIANTS.items()},
+        confirmatory_seeds={name: list(seeds) for name, seeds in CONFIRMATORY_SEEDS.items()},
+        summary=summarise(runs),
+        comparisons=comparisons(runs, reference),
+        runs=dict(sorted(runs.items())),
+    ))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--variants", nargs="+", required=True, choices=list(VARIANTS))
@@ -96,10 +151,14 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--output", type=Path, default=RESULTS)
+    parser.add_argument(
+        "--reference", type=Path, default=comparison.RESULTS, help="the default IQN and QR-DQN runs to compare with"
+    )
+    parser.add_argument("--summary-only", action="store_true", help="rewrite the summary and comparisons, run nothing")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
     runs: dict[str, dict[str, Any]] = json.loads(args.output.read_text())["runs"] if args.output.exists() else {}
-    for env_id in args.envs:
+    for env_id in [] if args.summary_only else args.envs:
         for seed in args.seeds:
             for variant in args.variants:
                 key = f"{variant}/{env_id}/seed{seed}"
@@ -109,13 +168,10 @@ def main() -> None:
                 runs[key] = run(variant, env_id, seed)
                 print(f"{key}: final {runs[key]['final_eval_return']:.1f}, AUC {runs[key]['auc']:.1f}, "
                       f"{runs[key]['wall_seconds']:.0f} s", flush=True)
-                atomic_write_json(args.output, dict(
-                    benchmark="IQN variants (issue 14 candidates), the settings of bench_iqn_vs_qrdqn.py",
-                    variants={name: description for name, (_, _, description) in VARIANTS.items()},
-                    summary=summarise(runs),
-                    runs=dict(sorted(runs.items())),
-                ))
-    print(json.dumps(summarise(runs), indent=1))
+                write(args.output, runs, args.reference)
+    write(args.output, runs, args.reference)
+    written = json.loads(args.output.read_text())
+    print(json.dumps(dict(summary=written["summary"], comparisons=written["comparisons"]), indent=1))
 
 
 if __name__ == "__main__":
