@@ -7,6 +7,7 @@ strict: true
 
 theme:
   name: material
+  font: false  # system fonts: no request to Google Fonts (the site reads the same offline)
   features:
     - navigation.sections
     - navigation.top
