@@ -132,6 +132,15 @@ def comparisons(runs: dict[str, dict[str, Any]], reference: dict[str, dict[str, 
     return result
 
 
+def extra_series(runs: dict[str, dict[str, Any]]) -> dict[str, dict[str, list[dict[str, Any]]]]:
+    """The variants' runs as extra curves of :func:`bench_iqn_vs_qrdqn.plot`: env id -> "IQN <variant>" -> runs."""
+    series: dict[str, dict[str, list[dict[str, Any]]]] = {}
+    for entry in sorted(runs.values(), key=lambda e: (e["settings"]["variant"], e["seed"])):
+        label = f"IQN {entry['settings']['variant']}"
+        series.setdefault(entry["settings"]["base"]["env_id"], {}).setdefault(label, []).append(entry)
+    return series
+
+
 def write(path: Path, runs: dict[str, dict[str, Any]], reference_path: Path) -> None:
     reference = json.loads(reference_path.read_text())["runs"] if reference_path.exists() else {}
     atomic_write_json(path, dict(
@@ -170,6 +179,10 @@ def main() -> None:
                       f"{runs[key]['wall_seconds']:.0f} s", flush=True)
                 write(args.output, runs, args.reference)
     write(args.output, runs, args.reference)
+    reference = json.loads(args.reference.read_text())["runs"] if args.reference.exists() else {}
+    if reference:
+        figure = comparison.plot(reference, args.output.with_suffix(".png"), extra_series=extra_series(runs), bands=False)
+        print(f"figure {figure}")
     written = json.loads(args.output.read_text())
     print(json.dumps(dict(summary=written["summary"], comparisons=written["comparisons"]), indent=1))
 

@@ -240,29 +240,44 @@ def welch_difference(first: list[float], second: list[float], confidence: float 
     )
 
 
-def plot(runs: dict[str, dict[str, Any]], path: Path) -> Path:
-    """Learning curves: mean over seeds, and the band between the worst and the best seed, one panel per env."""
+def plot(
+    runs: dict[str, dict[str, Any]],
+    path: Path,
+    extra_series: dict[str, dict[str, list[dict[str, Any]]]] | None = None,
+    bands: bool = True,
+) -> Path:
+    """Learning curves: mean over seeds, and the band between the worst and the best seed, one panel per env.
+    ``extra_series`` (env id -> label -> runs) adds curves, e.g. the candidate variants of ``bench_iqn_candidates``;
+    ``bands=False`` draws the means only."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    extra_series = extra_series or {}
     envs = [env_id for env_id in ZOO_QRDQN if any(r["settings"]["env_id"] == env_id for r in runs.values())]
     figure, axes = plt.subplots(1, max(len(envs), 1), figsize=(5.5 * max(len(envs), 1), 4), squeeze=False)
     for axis, env_id in zip(axes[0], envs):
-        for algorithm, colour in zip(ALGORITHMS, ("tab:blue", "tab:orange")):
-            mine = [r for r in runs.values() if r["settings"]["env_id"] == env_id and r["settings"]["algorithm"] == algorithm]
+        series = {
+            algorithm: [
+                r for r in runs.values() if r["settings"]["env_id"] == env_id and r["settings"]["algorithm"] == algorithm
+            ]
+            for algorithm in ALGORITHMS
+        }
+        series.update(extra_series.get(env_id, {}))
+        for (label, mine), colour in zip(series.items(), ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple")):
             if not mine:
                 continue
             steps = np.array(mine[0]["steps"])
             curves = np.array([r["eval_return"] for r in mine if r["steps"] == mine[0]["steps"]])
-            axis.plot(steps, curves.mean(axis=0), color=colour, label=f"{algorithm} (mean of {len(curves)} seeds)")
-            axis.fill_between(steps, curves.min(axis=0), curves.max(axis=0), color=colour, alpha=0.2, linewidth=0)
+            axis.plot(steps, curves.mean(axis=0), color=colour, label=f"{label} (mean of {len(curves)} seeds)")
+            if bands:
+                axis.fill_between(steps, curves.min(axis=0), curves.max(axis=0), color=colour, alpha=0.2, linewidth=0)
         axis.set_title(f"{env_id} (rl-zoo QR-DQN hyperparameters)")
         axis.set_xlabel("environment steps")
         axis.set_ylabel(f"evaluation return ({EVAL_EPISODES} deterministic episodes)")
         axis.grid(alpha=0.3)
-        axis.legend(loc="best", title="band: worst to best seed")
+        axis.legend(loc="best", title="band: worst to best seed" if bands else None)
     figure.tight_layout()
     with atomic_output_path(path) as temporary:
         figure.savefig(temporary, format="png", dpi=120)
