@@ -20,8 +20,8 @@ final return and of the AUC), over all seeds, and for a variant with a registere
 (``CONFIRMATORY_SEEDS``) over those seeds alone.
 
 Usage: ``python benchmarks/bench_iqn_candidates.py --variants cosine_he [--envs CartPole-v1] [--seeds 0 1 2 3 4]
-[--output FILE] [--reference benchmarks/results/iqn_vs_qrdqn.json]``; ``--summary-only`` rewrites the summary and
-comparisons from the stored runs.
+[--output FILE] [--reference benchmarks/results/iqn_vs_qrdqn.json]``; ``--summary-only`` (no ``--variants``
+needed) rewrites the summary, the comparisons and the figure from the stored runs.
 """
 
 from __future__ import annotations
@@ -155,7 +155,7 @@ def write(path: Path, runs: dict[str, dict[str, Any]], reference_path: Path) -> 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--variants", nargs="+", required=True, choices=list(VARIANTS))
+    parser.add_argument("--variants", nargs="+", default=[], choices=list(VARIANTS), help="variants to run")
     parser.add_argument("--envs", nargs="+", default=["CartPole-v1"], choices=list(comparison.ZOO_QRDQN))
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     parser.add_argument("--threads", type=int, default=1)
@@ -165,6 +165,8 @@ def main() -> None:
     )
     parser.add_argument("--summary-only", action="store_true", help="rewrite the summary and comparisons, run nothing")
     args = parser.parse_args()
+    if not args.variants and not args.summary_only:
+        parser.error("name the --variants to run, or pass --summary-only")
     th.set_num_threads(args.threads)
     runs: dict[str, dict[str, Any]] = json.loads(args.output.read_text())["runs"] if args.output.exists() else {}
     for env_id in [] if args.summary_only else args.envs:
