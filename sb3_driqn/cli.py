@@ -194,7 +194,9 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     # -- reproduce ----------------------------------------------------------------------------------------------------
-    reproduce = commands.add_parser("reproduce", help="run the paper's tables or a study (resumable sweep), write tables and figures")
+    reproduce = commands.add_parser(
+        "reproduce", help="run the paper's tables or a study (resumable sweep), write tables and figures"
+    )
     reproduce.add_argument("--table", type=int, nargs="+", choices=sorted(TABLES), help="tables (default 1)")
     reproduce.add_argument(
         "--study", choices=sorted(STUDIES), help="a study instead of the paper's tables: its arms on its noise setting"
