@@ -87,14 +87,17 @@ def run(variant: str, env_id: str, seed: int) -> dict[str, Any]:
     )
 
 
-def summarise(runs: dict[str, dict[str, Any]]) -> dict[str, Any]:
-    """Per variant and environment: :func:`bench_iqn_vs_qrdqn.seed_statistics` of its runs."""
+def grouped(runs: dict[str, dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
+    """The runs by ``"<variant>/<env id>"`` (keys sorted), each list sorted by seed."""
     groups: dict[str, list[dict[str, Any]]] = {}
     for entry in runs.values():
         groups.setdefault(f"{entry['settings']['variant']}/{entry['settings']['base']['env_id']}", []).append(entry)
-    return {
-        key: comparison.seed_statistics(sorted(entries, key=lambda e: e["seed"])) for key, entries in sorted(groups.items())
-    }
+    return {key: sorted(entries, key=lambda e: e["seed"]) for key, entries in sorted(groups.items())}
+
+
+def summarise(runs: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """Per variant and environment: :func:`bench_iqn_vs_qrdqn.seed_statistics` of its runs."""
+    return {key: comparison.seed_statistics(entries) for key, entries in grouped(runs).items()}
 
 
 def comparisons(runs: dict[str, dict[str, Any]], reference: dict[str, dict[str, Any]]) -> dict[str, Any]:
@@ -102,22 +105,14 @@ def comparisons(runs: dict[str, dict[str, Any]], reference: dict[str, dict[str, 
     return and the AUC against the default IQN and against QR-DQN runs of ``reference`` (the entries of
     ``iqn_vs_qrdqn.json``): over every seed either side has, and over the variant's confirmatory seeds alone."""
     result: dict[str, Any] = {}
-    for key in summarise(runs):
+    for key, mine in grouped(runs).items():
         variant, env_id = key.split("/", 1)
-        mine = [
-            entry
-            for entry in runs.values()
-            if entry["settings"]["variant"] == variant and entry["settings"]["base"]["env_id"] == env_id
-        ]
         seed_sets = {"all seeds": None}
         if variant in CONFIRMATORY_SEEDS:
             seed_sets["confirmatory seeds " + ", ".join(map(str, CONFIRMATORY_SEEDS[variant]))] = CONFIRMATORY_SEEDS[variant]
         entry_result: dict[str, Any] = {}
         for algorithm in comparison.ALGORITHMS:
-            theirs = [
-                entry for entry in reference.values()
-                if entry["settings"]["algorithm"] == algorithm and entry["settings"]["env_id"] == env_id
-            ]
+            theirs = comparison.runs_of(reference, algorithm, env_id)
             for label, seeds in seed_sets.items():
                 first = [entry for entry in mine if seeds is None or entry["seed"] in seeds]
                 second = [entry for entry in theirs if seeds is None or entry["seed"] in seeds]
@@ -135,22 +130,24 @@ def comparisons(runs: dict[str, dict[str, Any]], reference: dict[str, dict[str, 
 def extra_series(runs: dict[str, dict[str, Any]]) -> dict[str, dict[str, list[dict[str, Any]]]]:
     """The variants' runs as extra curves of :func:`bench_iqn_vs_qrdqn.plot`: env id -> "IQN <variant>" -> runs."""
     series: dict[str, dict[str, list[dict[str, Any]]]] = {}
-    for entry in sorted(runs.values(), key=lambda e: (e["settings"]["variant"], e["seed"])):
-        label = f"IQN {entry['settings']['variant']}"
-        series.setdefault(entry["settings"]["base"]["env_id"], {}).setdefault(label, []).append(entry)
+    for key, entries in grouped(runs).items():
+        variant, env_id = key.split("/", 1)
+        series.setdefault(env_id, {})[f"IQN {variant}"] = entries
     return series
 
 
-def write(path: Path, runs: dict[str, dict[str, Any]], reference_path: Path) -> None:
-    reference = json.loads(reference_path.read_text())["runs"] if reference_path.exists() else {}
-    atomic_write_json(path, dict(
+def write(path: Path, runs: dict[str, dict[str, Any]], reference: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """Write the results file (atomically) and return what was written."""
+    results = dict(
         benchmark="IQN variants (issue 14 candidates), the settings of bench_iqn_vs_qrdqn.py",
         variants={name: description for name, (_, _, description) in VARIANTS.items()},
         confirmatory_seeds={name: list(seeds) for name, seeds in CONFIRMATORY_SEEDS.items()},
         summary=summarise(runs),
         comparisons=comparisons(runs, reference),
         runs=dict(sorted(runs.items())),
-    ))
+    )
+    atomic_write_json(path, results)
+    return results
 
 
 def main() -> None:
@@ -168,7 +165,7 @@ def main() -> None:
     if not args.variants and not args.summary_only:
         parser.error("name the --variants to run, or pass --summary-only")
     th.set_num_threads(args.threads)
-    runs: dict[str, dict[str, Any]] = json.loads(args.output.read_text())["runs"] if args.output.exists() else {}
+    runs = comparison.load_runs(args.output)
     for env_id in [] if args.summary_only else args.envs:
         for seed in args.seeds:
             for variant in args.variants:
@@ -179,13 +176,12 @@ def main() -> None:
                 runs[key] = run(variant, env_id, seed)
                 print(f"{key}: final {runs[key]['final_eval_return']:.1f}, AUC {runs[key]['auc']:.1f}, "
                       f"{runs[key]['wall_seconds']:.0f} s", flush=True)
-                write(args.output, runs, args.reference)
-    write(args.output, runs, args.reference)
-    reference = json.loads(args.reference.read_text())["runs"] if args.reference.exists() else {}
+                write(args.output, runs, comparison.load_runs(args.reference))  # re-read: its runs may grow meanwhile
+    reference = comparison.load_runs(args.reference)
+    written = write(args.output, runs, reference)
     if reference:
         figure = comparison.plot(reference, args.output.with_suffix(".png"), extra_series=extra_series(runs), bands=False)
         print(f"figure {figure}")
-    written = json.loads(args.output.read_text())
     print(json.dumps(dict(summary=written["summary"], comparisons=written["comparisons"]), indent=1))
 
 

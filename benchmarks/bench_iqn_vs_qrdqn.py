@@ -182,15 +182,23 @@ def entry_key(algorithm: str, env_id: str, seed: int) -> str:
     return f"{algorithm}/{env_id}/seed{seed}"
 
 
+def load_runs(path: Path) -> dict[str, dict[str, Any]]:
+    """The ``runs`` of a results file; none if it does not exist yet."""
+    return json.loads(path.read_text())["runs"] if path.exists() else {}
+
+
+def runs_of(runs: dict[str, dict[str, Any]], algorithm: str, env_id: str) -> list[dict[str, Any]]:
+    """The entries of ``algorithm`` on ``env_id``, sorted by seed."""
+    mine = (r for r in runs.values() if r["settings"]["env_id"] == env_id and r["settings"]["algorithm"] == algorithm)
+    return sorted(mine, key=lambda r: r["seed"])
+
+
 def summarise(runs: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
     """Per environment and algorithm: final evaluation and AUC, mean over seeds and worst seed."""
     summary: dict[str, dict[str, Any]] = {}
     for env_id in ZOO_QRDQN:
         for algorithm in ALGORITHMS:
-            mine = sorted(
-                (r for r in runs.values() if r["settings"]["env_id"] == env_id and r["settings"]["algorithm"] == algorithm),
-                key=lambda r: r["seed"],
-            )
+            mine = runs_of(runs, algorithm, env_id)
             if not mine:
                 continue
             summary.setdefault(env_id, {})[algorithm] = dict(
@@ -258,12 +266,7 @@ def plot(
     envs = [env_id for env_id in ZOO_QRDQN if any(r["settings"]["env_id"] == env_id for r in runs.values())]
     figure, axes = plt.subplots(1, max(len(envs), 1), figsize=(5.5 * max(len(envs), 1), 4), squeeze=False)
     for axis, env_id in zip(axes[0], envs):
-        series = {
-            algorithm: [
-                r for r in runs.values() if r["settings"]["env_id"] == env_id and r["settings"]["algorithm"] == algorithm
-            ]
-            for algorithm in ALGORITHMS
-        }
+        series = {algorithm: runs_of(runs, algorithm, env_id) for algorithm in ALGORITHMS}
         series.update(extra_series.get(env_id, {}))
         for (label, mine), colour in zip(series.items(), ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple")):
             if not mine:
@@ -344,7 +347,7 @@ def main() -> None:
     args = parser.parse_args()
     th.set_num_threads(args.threads)
 
-    runs: dict[str, dict[str, Any]] = json.loads(args.output.read_text())["runs"] if args.output.exists() else {}
+    runs = load_runs(args.output)
     for other in args.merge:
         runs.update(json.loads(other.read_text())["runs"])
     figure_path = args.output.with_suffix(".png")
