@@ -20,16 +20,21 @@ final return and of the AUC), over all seeds, and for a variant with a registere
 (``CONFIRMATORY_SEEDS``) over those seeds alone.
 
 Usage: ``python benchmarks/bench_iqn_candidates.py --variants cosine_he [--envs CartPole-v1] [--seeds 0 1 2 3 4]
-[--output FILE] [--reference benchmarks/results/iqn_vs_qrdqn.json]``; ``--summary-only`` (no ``--variants``
-needed) rewrites the summary, the comparisons and the figure from the stored runs.
+[--output FILE] [--reference benchmarks/results/iqn_vs_qrdqn.json] [--checkpoints]``; ``--summary-only`` (no
+``--variants`` needed) rewrites the summary, the comparisons and the figure from the stored runs. Processes may share
+one ``--output`` (for example one per core, each with its own ``--seeds``): each adds its runs under a file lock,
+re-reading the file first. ``--checkpoints`` makes every run resumable (see ``bench_iqn_vs_qrdqn.py``).
 """
 
 from __future__ import annotations
 
 import argparse
+import fcntl
 import json
+import shutil
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -77,14 +82,28 @@ def make_variant(variant: str, env_id: str, seed: int) -> Any:
     return model
 
 
-def run(variant: str, env_id: str, seed: int) -> dict[str, Any]:
+def run(variant: str, env_id: str, seed: int, checkpoint_dir: Path | None = None) -> dict[str, Any]:
+    """Train one variant run and return its results entry (checkpointed in ``checkpoint_dir``, resumed from it)."""
     model = make_variant(variant, env_id, seed)
+    run_settings = variant_settings(variant, env_id)
     return dict(
-        settings=variant_settings(variant, env_id),
+        settings=run_settings,
         source=comparison.source_state(),
         seed=seed,
-        **comparison.train_with_evaluation(model, env_id, seed),
+        **comparison.train_with_evaluation(model, env_id, seed, checkpoint_dir=checkpoint_dir, run_settings=run_settings),
     )
+
+
+@contextmanager
+def locked(path: Path) -> Iterator[None]:
+    """Hold an exclusive lock on ``<path>.lock`` (so that processes sharing one results file add to it in turn)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(path.name + ".lock"), "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
 
 
 def grouped(runs: dict[str, dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
@@ -161,24 +180,33 @@ def main() -> None:
         "--reference", type=Path, default=comparison.RESULTS, help="the default IQN and QR-DQN runs to compare with"
     )
     parser.add_argument("--summary-only", action="store_true", help="rewrite the summary and comparisons, run nothing")
+    parser.add_argument("--checkpoints", action="store_true", help=comparison.CHECKPOINTS_HELP)
     args = parser.parse_args()
     if not args.variants and not args.summary_only:
         parser.error("name the --variants to run, or pass --summary-only")
     th.set_num_threads(args.threads)
-    runs = comparison.load_runs(args.output)
     for env_id in [] if args.summary_only else args.envs:
         for seed in args.seeds:
             for variant in args.variants:
                 key = f"{variant}/{env_id}/seed{seed}"
-                if key in runs and runs[key]["settings"] == variant_settings(variant, env_id):
+                checkpoint_dir = comparison.checkpoint_dir_of(key, args.checkpoints)
+                stored = comparison.load_runs(args.output).get(key)
+                if stored is not None and stored["settings"] == variant_settings(variant, env_id):
                     print(f"{key}: already in {args.output}, skipped", flush=True)
                     continue
-                runs[key] = run(variant, env_id, seed)
-                print(f"{key}: final {runs[key]['final_eval_return']:.1f}, AUC {runs[key]['auc']:.1f}, "
-                      f"{runs[key]['wall_seconds']:.0f} s", flush=True)
-                write(args.output, runs, comparison.load_runs(args.reference))  # re-read: its runs may grow meanwhile
-    reference = comparison.load_runs(args.reference)
-    written = write(args.output, runs, reference)
+                entry = run(variant, env_id, seed, checkpoint_dir)
+                print(
+                    f"{key}: final {entry['final_eval_return']:.1f}, AUC {entry['auc']:.1f}, {entry['wall_seconds']:.0f} s",
+                    flush=True,
+                )
+                with locked(args.output):  # re-read both files: another process may have added runs meanwhile
+                    write(args.output, {**comparison.load_runs(args.output), key: entry}, comparison.load_runs(args.reference))
+                if checkpoint_dir is not None:
+                    shutil.rmtree(checkpoint_dir, ignore_errors=True)  # recorded: the checkpoints are done with
+    with locked(args.output):
+        runs = comparison.load_runs(args.output)
+        reference = comparison.load_runs(args.reference)
+        written = write(args.output, runs, reference)
     if reference:
         figure = comparison.plot(reference, args.output.with_suffix(".png"), extra_series=extra_series(runs), bands=False)
         print(f"figure {figure}")

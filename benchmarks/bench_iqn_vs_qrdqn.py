@@ -18,8 +18,11 @@ interrupted benchmark resumes where it stopped (``--force`` reruns them). ``--pl
 (``iqn_vs_qrdqn.png``: mean evaluation return against steps, with the band between the worst and the best seed).
 
 Usage: ``python benchmarks/bench_iqn_vs_qrdqn.py [--envs CartPole-v1 Acrobot-v1] [--algorithms IQN QRDQN]
-[--seeds 0 1 2 3 4] [--threads 1] [--force] [--plot-only] [--output FILE] [--merge FILE ...]``. Two processes can
-share the machine's two cores, each with its own ``--output``; ``--merge`` then joins their entries into one file.
+[--seeds 0 1 2 3 4] [--threads 1] [--force] [--plot-only] [--checkpoints] [--output FILE] [--merge FILE ...]``. Two
+processes can share the machine's two cores, each with its own ``--output``; ``--merge`` then joins their entries into
+one file. ``--checkpoints`` checkpoints every run (``CHECKPOINT_FREQ`` steps) so that a killed benchmark, started
+again with the same arguments, resumes its unfinished run where the last checkpoint left it, with the result an
+uninterrupted run would have had.
 """
 
 from __future__ import annotations
@@ -28,11 +31,14 @@ import argparse
 import inspect
 import json
 import os
+import pickle
 import platform
+import shutil
 import time
 from pathlib import Path
 from typing import Any
 
+import cloudpickle
 import numpy as np
 import sb3_contrib
 import stable_baselines3
@@ -44,7 +50,14 @@ from stable_baselines3.common.evaluation import evaluate_policy
 
 import sb3_driqn
 from sb3_driqn import IQN
-from sb3_driqn.common.io import atomic_output_path, atomic_write_json
+from sb3_driqn.common.checkpoint import (
+    CheckpointError,
+    TrainingCheckpointCallback,
+    checkpoint_summary,
+    find_checkpoint,
+    resume_training,
+)
+from sb3_driqn.common.io import atomic_output_path, atomic_write_bytes, atomic_write_json
 
 RESULTS = Path(__file__).resolve().parent / "results" / "iqn_vs_qrdqn.json"
 ALGORITHMS = ("IQN", "QRDQN")
@@ -148,38 +161,148 @@ class PeriodicEvaluation(BaseCallback):
         return True
 
 
-def run(algorithm: str, env_id: str, seed: int) -> dict[str, Any]:
-    """Train one model and return its results entry."""
+def run(algorithm: str, env_id: str, seed: int, checkpoint_dir: Path | None = None) -> dict[str, Any]:
+    """Train one model and return its results entry (checkpointed in ``checkpoint_dir``, resumed from it if there)."""
     model = make_model(algorithm, env_id, seed)
+    run_settings = settings(algorithm, env_id)
     return dict(
-        settings=settings(algorithm, env_id),
+        settings=run_settings,
         source=source_state(),
         seed=seed,
-        **train_with_evaluation(model, env_id, seed),
-        gradient_steps=int(model._n_updates),
+        **train_with_evaluation(model, env_id, seed, checkpoint_dir=checkpoint_dir, run_settings=run_settings),
         load_average_at_end=list(os.getloadavg()),
     )
 
 
-def train_with_evaluation(model: Any, env_id: str, seed: int) -> dict[str, Any]:
+#: environment steps between the checkpoints of a run (``--checkpoints``): a killed run loses at most this many
+CHECKPOINT_FREQ = 10_000
+#: where ``--checkpoints`` keeps the checkpoints of unfinished runs (one directory per run, removed once it is recorded)
+CHECKPOINTS = Path(__file__).resolve().parent / "results" / "checkpoints"
+CHECKPOINTS_HELP = (
+    f"checkpoint each run every {CHECKPOINT_FREQ} steps under benchmarks/results/checkpoints/, and resume an "
+    "interrupted run from there (same result as an uninterrupted run)"
+)
+
+
+class EvaluationCheckpoint(TrainingCheckpointCallback):
+    """A training checkpoint that also keeps the benchmark's :class:`PeriodicEvaluation`: its steps and returns, its
+    evaluation environment (pickled, so that the next evaluation episodes are the same ones) and the wall time so far.
+
+    Before each checkpoint ``checkpoint_<t>`` the evaluation goes atomically into ``evaluation_<t>.pkl`` beside the
+    checkpoints' directory, so a checkpoint on disk always has its evaluation (an evaluation file without a checkpoint,
+    left by a kill between the two writes, is never read).
+    """
+
+    def __init__(self, save_freq: int, run_dir: Path, evaluation: PeriodicEvaluation, wall_seconds_before: float):
+        super().__init__(save_freq, run_dir / "checkpoints", keep_last=1, save_on_training_end=False)
+        self.run_dir = run_dir
+        self.evaluation = evaluation
+        self.wall_seconds_before = wall_seconds_before
+        self.resumed_at: list[int] = []
+        self.started = time.perf_counter()
+
+    def wall_seconds(self) -> float:
+        return self.wall_seconds_before + time.perf_counter() - self.started
+
+    def save(self, reason: str = "periodic", update_latest: bool | None = None) -> Path:
+        steps = int(self.model.num_timesteps)
+        state = dict(
+            steps=list(self.evaluation.steps),
+            returns=list(self.evaluation.returns),
+            eval_env=self.evaluation.eval_env,
+            wall_seconds=self.wall_seconds(),
+            resumed_at=list(self.resumed_at),
+        )
+        atomic_write_bytes(self.run_dir / f"evaluation_{steps}.pkl", cloudpickle.dumps(state))
+        path = super().save(reason, update_latest)
+        for old in self.run_dir.glob("evaluation_*.pkl"):
+            if old.name != f"evaluation_{steps}.pkl":
+                old.unlink(missing_ok=True)
+        return path
+
+
+def _resumable(run_dir: Path, run_settings: dict[str, Any]) -> tuple[Path, dict[str, Any]] | None:
+    """The latest checkpoint of ``run_dir`` and its evaluation state, if the run there has ``run_settings``."""
+    try:
+        stored = json.loads((run_dir / "run.json").read_text())
+        checkpoint = find_checkpoint(run_dir / "checkpoints")
+        steps = int(checkpoint_summary(checkpoint)["num_timesteps"])
+        with open(run_dir / f"evaluation_{steps}.pkl", "rb") as handle:
+            state = pickle.load(handle)
+    except (OSError, ValueError, KeyError, CheckpointError, pickle.UnpicklingError, EOFError):
+        return None
+    return (checkpoint, state) if stored == json.loads(json.dumps(run_settings)) else None
+
+
+def train_with_evaluation(
+    model: Any,
+    env_id: str,
+    seed: int,
+    *,
+    checkpoint_dir: Path | None = None,
+    run_settings: dict[str, Any] | None = None,
+    total_timesteps: int | None = None,
+    eval_freq: int | None = None,
+    checkpoint_freq: int = CHECKPOINT_FREQ,
+) -> dict[str, Any]:
     """Train ``model`` for the zoo entry's steps with the periodic evaluation; its evaluation steps and returns, the
-    final evaluation, the AUC and the wall time."""
-    evaluation = PeriodicEvaluation(make_vec_env(env_id, n_envs=1, seed=10_000 + seed), EVAL_FREQ[env_id], EVAL_EPISODES)
+    final evaluation, the AUC and the wall time.
+
+    With ``checkpoint_dir`` the run is checkpointed every ``checkpoint_freq`` steps (model, replay buffer, training and
+    evaluation environments, random states, evaluation history: :mod:`sb3_driqn.common.checkpoint`). If that directory
+    already holds a checkpoint of a run with the same ``run_settings`` and seed, training resumes from it instead of
+    starting ``model`` (built afresh by the caller, then unused), and the result is the same as that of an
+    uninterrupted run; its wall time is the sum of the segments', and ``resumed_at`` lists the steps it resumed at.
+    ``total_timesteps`` and ``eval_freq`` override the zoo entry's (for tests).
+    """
+    total = ZOO_QRDQN[env_id]["n_timesteps"] if total_timesteps is None else total_timesteps
+    frequency = EVAL_FREQ[env_id] if eval_freq is None else eval_freq
+    evaluation = PeriodicEvaluation(make_vec_env(env_id, n_envs=1, seed=10_000 + seed), frequency, EVAL_EPISODES)
     start = time.perf_counter()
-    # One learn() call, so that the exploration schedule and train_freq behave as in rl-zoo
-    model.learn(total_timesteps=ZOO_QRDQN[env_id]["n_timesteps"], callback=evaluation)
+    if checkpoint_dir is None:
+        # One learn() call, so that the exploration schedule and train_freq behave as in rl-zoo
+        model.learn(total_timesteps=total, callback=evaluation)
+        wall_seconds, resumed_at = time.perf_counter() - start, []
+    else:
+        identity = dict(settings=run_settings, seed=seed, total_timesteps=total, eval_freq=frequency)
+        found = _resumable(checkpoint_dir, identity)
+        wall_before, resumed_at = 0.0, []
+        if found is None:
+            shutil.rmtree(checkpoint_dir, ignore_errors=True)
+            atomic_write_json(checkpoint_dir / "run.json", identity)
+        else:
+            checkpoint, state = found
+            evaluation.eval_env.close()
+            evaluation.eval_env = state["eval_env"]
+            evaluation.steps, evaluation.returns = state["steps"], state["returns"]
+            wall_before = float(state["wall_seconds"])
+            resumed_at = [*state.get("resumed_at", []), int(checkpoint_summary(checkpoint)["num_timesteps"])]
+        saver = EvaluationCheckpoint(checkpoint_freq, checkpoint_dir, evaluation, wall_before)
+        saver.resumed_at = resumed_at
+        if found is None:
+            model.learn(total_timesteps=total, callback=[evaluation, saver])
+        else:
+            model = resume_training(found[0], total, callback=[evaluation, saver])
+        wall_seconds = saver.wall_seconds()
     returns = evaluation.returns
     return dict(
         steps=evaluation.steps,
         eval_return=returns,
         final_eval_return=returns[-1],
         auc=float(np.mean(returns)),
-        wall_seconds=time.perf_counter() - start,
+        wall_seconds=wall_seconds,
+        **({"resumed_at": resumed_at} if resumed_at else {}),
+        gradient_steps=int(model._n_updates),
     )
 
 
 def entry_key(algorithm: str, env_id: str, seed: int) -> str:
     return f"{algorithm}/{env_id}/seed{seed}"
+
+
+def checkpoint_dir_of(key: str, enabled: bool) -> Path | None:
+    """The checkpoint directory of the run ``key`` under :data:`CHECKPOINTS` (``None`` when not ``enabled``)."""
+    return CHECKPOINTS / key.replace("/", "+") if enabled else None
 
 
 def load_runs(path: Path) -> dict[str, dict[str, Any]]:
@@ -337,6 +460,7 @@ def main() -> None:
     parser.add_argument("--output", type=Path, default=RESULTS)
     parser.add_argument("--force", action="store_true", help="rerun entries already in --output")
     parser.add_argument("--plot-only", action="store_true", help="only redraw the figure from --output")
+    parser.add_argument("--checkpoints", action="store_true", help=CHECKPOINTS_HELP)
     parser.add_argument(
         "--merge",
         type=Path,
@@ -356,10 +480,11 @@ def main() -> None:
             for seed in args.seeds:
                 for algorithm in args.algorithms:
                     key = entry_key(algorithm, env_id, seed)
+                    checkpoint_dir = checkpoint_dir_of(key, args.checkpoints)
                     if not args.force and key in runs and runs[key]["settings"] == settings(algorithm, env_id):
                         print(f"{key}: already in {args.output}, skipped", flush=True)
                         continue
-                    runs[key] = run(algorithm, env_id, seed)
+                    runs[key] = run(algorithm, env_id, seed, checkpoint_dir)
                     entry = runs[key]
                     print(
                         f"{key}: final {entry['final_eval_return']:.1f}, AUC {entry['auc']:.1f}, "
@@ -367,6 +492,8 @@ def main() -> None:
                         flush=True,
                     )
                     write(args.output, runs, args.threads)
+                    if checkpoint_dir is not None:
+                        shutil.rmtree(checkpoint_dir, ignore_errors=True)  # recorded: the checkpoints are done with
                     plot(runs, figure_path)
     write(args.output, runs, args.threads)
     plot(runs, figure_path)
