@@ -472,18 +472,24 @@ def environment_description() -> dict[str, Any]:
     }
 
 
-def _run_times(runs_dir: Path) -> dict[str, list[float]]:
-    """Wall time (s) of each finished run, by method (from the sweep's ``status.json``)."""
+def _run_times(runs_dir: Path) -> tuple[dict[str, list[float]], dict[str, int]]:
+    """Wall time (s) of each finished run made in one go, by method (from the sweep's ``status.json``), and the number
+    of runs per method that were resumed from a checkpoint (their ``status.json`` times only the last segment)."""
     times: dict[str, list[float]] = {}
+    resumed: dict[str, int] = {}
     for marker in sorted(runs_dir.rglob("done")):
         try:
             status = json.loads((marker.parent / "status.json").read_text())
             result = json.loads((marker.parent / "result.json").read_text())
         except (OSError, ValueError):
             continue
-        if "elapsed_s" in status and "method" in result:
+        if "elapsed_s" not in status or "method" not in result:
+            continue
+        if result.get("resumed_from") is not None:
+            resumed[result["method"]] = resumed.get(result["method"], 0) + 1
+        else:
             times.setdefault(result["method"], []).append(float(status["elapsed_s"]))
-    return times
+    return times, resumed
 
 
 def _figure_link(path: Path, page: Path) -> str:
@@ -635,18 +641,24 @@ def write_report(
             lines += [f"![{figure_path.stem}]({_figure_link(figure_path, page)})", ""]
 
     environment = environment_description()
-    times = _run_times(runs_dir)
+    times, resumed = _run_times(runs_dir)
     lines += ["## How the runs were made", ""]
     if command:
         lines += ["```", command, "```", ""]
-    lines += ["| Method | runs | wall time per run (s), mean [min, max] |", "|---|---|---|"]
-    for method in (name for name in METHODS if name in times):
-        values = times[method]
-        lines.append(f"| {method} | {len(values)} | {np.mean(values):.0f} [{min(values):.0f}, {max(values):.0f}] |")
+    lines += [
+        "| Method | runs in one go | resumed runs | wall time per run in one go (s), mean [min, max] |",
+        "|---|---|---|---|",
+    ]
+    for method in (name for name in METHODS if name in times or name in resumed):
+        values = times.get(method, [])
+        spread = f"{np.mean(values):.0f} [{min(values):.0f}, {max(values):.0f}]" if values else "n/a"
+        lines.append(f"| {method} | {len(values)} | {resumed.get(method, 0)} | {spread} |")
     total = sum(sum(values) for values in times.values())
     lines += [
         "",
-        f"Sum of the run wall times: {total / 3600:.2f} h (each run includes its periodic and final evaluations).",
+        f"Sum of the wall times of the runs made in one go: {total / 3600:.2f} h (each run includes its periodic and "
+        "final evaluations). A run resumed from a checkpoint records the time of its last segment only, so resumed runs "
+        "are left out of the times.",
         "",
         f"Machine: {environment['cpu']}, {environment['cpu_count']} CPUs, {environment['platform']}, "
         f"Python {environment['python']}.",

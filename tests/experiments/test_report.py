@@ -198,3 +198,17 @@ def test_a_study_page_has_its_arms_their_comparisons_with_iqn_and_their_qp_weigh
     assert (tmp_path / "figures/driqn_qp_only_group_weights_gaussian+poisson-0.6.png").is_file()
     assert cli_main(["report", str(tmp_path / "study"), "--table", "dro-elsewhere", "--output", str(page)]) == 2
     assert "--table dro-elsewhere: " in capsys.readouterr().err
+
+
+def test_resumed_runs_are_counted_but_left_out_of_the_run_times(tmp_path):
+    from sb3_driqn.experiments.report import _run_times
+
+    runs = (("a", "IQN", 800.0, None), ("b", "IQN", 200.0, 400_000), ("c", "DQN", 90.0, None))
+    for name, method, elapsed, resumed_from in runs:
+        run = tmp_path / name
+        run.mkdir()
+        (run / "status.json").write_text(json.dumps({"elapsed_s": elapsed}))
+        (run / "result.json").write_text(json.dumps({"method": method, "resumed_from": resumed_from}))
+        (run / "done").write_text("")
+    times, resumed = _run_times(tmp_path)
+    assert times == {"IQN": [800.0], "DQN": [90.0]} and resumed == {"IQN": 1}
