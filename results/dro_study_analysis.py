@@ -10,8 +10,9 @@ they promise, and nothing is chosen after seeing the outcomes.
   comparisons of a setting (1 - 0.05 / 3).
 - **Secondary**: the same paired comparisons for the mean SR, the SR per condition, the SR weighted by the conditions'
   training frequencies (setting 2: 0.85 / 0.15), the adaptive strategy, and the sonar reliance (SR clean, SR blanked,
-  their drop); the QP diagnostics of every DRIQN-family run from its ``progress.csv`` (means over all dumps, and over
-  the second half of training).
+  their drop); the QP diagnostics of every DRIQN-family run from its training log (``progress.csv``, and for a
+  resumed run the earlier segments ``progress-until-<steps>.csv`` too; means over all dumps, and over the second half
+  of training).
 - **Exploratory**: the primary metric for DRIQN-auto - DRIQN (the step scale) and DRIQN - DRIQN-QP-only (the body's
   learning-rate decay and the doubled batch).
 - **Manipulation check** (setting 2's premise): IQN's greedy sonar drop on the held-out suite, mean and 95% interval.
@@ -24,11 +25,12 @@ fewer seeds than ``--seeds``) unless ``--allow-incomplete``.
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import sys
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 ARMS = ("DRIQN", "DRIQN-auto", "DRIQN-QP-only")
 BASELINE = "IQN"
@@ -100,26 +102,35 @@ def compare(first: dict[int, float], baseline: dict[int, float], confidence: flo
     return paired_difference(first, baseline, confidence)
 
 
-def qp_diagnostics(progress: Path) -> dict[str, Any]:
-    """Means of the QP diagnostics and of each ``lambda_<g>`` over the dumps of a run, all and second half."""
-    with progress.open(newline="") as stream:
-        rows = list(csv.DictReader(stream))
-    steps = [float(row.get("time/total_timesteps") or "nan") for row in rows]
-    finite_steps = [step for step in steps if math.isfinite(step)]
-    half = max(finite_steps) / 2 if finite_steps else math.inf
-    keys = [key[len("train/") :] for key in (rows[0] if rows else {}) if key.startswith("train/lambda_")]
+def qp_diagnostics(run_dir: Path) -> dict[str, Any]:
+    """Means of the QP diagnostics and of each ``lambda_<g>`` over the dumps of a run, all and second half.
+
+    The dumps are the run's whole training log (:func:`sb3_driqn.experiments.plots.read_run_progress`): for a run
+    resumed from a checkpoint, its earlier segments (``progress-until-<steps>.csv``) as well as ``progress.csv``.
+    """
+    from sb3_driqn.experiments.plots import read_run_progress
+
+    log = read_run_progress(run_dir)
+    steps = log.get("time/total_timesteps")
+    if steps is None:
+        return {}
+    finite_steps = steps[np.isfinite(steps)]
+    half = finite_steps.max() / 2 if finite_steps.size else math.inf
+    keys = [key[len("train/") :] for key in log if key.startswith("train/lambda_")]
     keys += [key for key in DIAGNOSTICS if key not in keys]
     result: dict[str, Any] = {}
     for key in keys:
-        column = f"train/{key}"
-        pairs = [(step, float(row[column])) for step, row in zip(steps, rows) if row.get(column) not in (None, "")]
-        if not pairs:
+        values = log.get(f"train/{key}")
+        if values is None:
             continue
-        late = [value for step, value in pairs if step > half]
+        logged = np.isfinite(values)
+        if not logged.any():
+            continue
+        late = logged & (steps > half)
         result[key] = {
-            "mean": sum(value for _, value in pairs) / len(pairs),
-            "mean_second_half": sum(late) / len(late) if late else math.nan,
-            "dumps": len(pairs),
+            "mean": float(values[logged].mean()),
+            "mean_second_half": float(values[late].mean()) if late.any() else math.nan,
+            "dumps": int(logged.sum()),
         }
     return result
 
@@ -190,9 +201,8 @@ def analyze(results_dir: Path, study: str, n_seeds: int = 5, allow_incomplete: b
             for first, second in AMENDMENT_PAIRS if has_control else ():
                 analysis["amendment"][f"{first} - {second}"] = compare(values[first][PRIMARY], values[second][PRIMARY])
     for run_id, record in sorted(records.items()):
-        progress = runs_dir / run_id / "progress.csv"
-        if record["method"] in ARMS and progress.is_file():
-            analysis["qp"][run_id] = qp_diagnostics(progress)
+        if record["method"] in ARMS and (runs_dir / run_id / "progress.csv").is_file():
+            analysis["qp"][run_id] = qp_diagnostics(runs_dir / run_id)
     return analysis
 
 

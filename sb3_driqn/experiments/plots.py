@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -234,9 +235,12 @@ def _finish_figure(
 
 
 def read_progress(path: str | os.PathLike) -> dict[str, np.ndarray]:
-    """The columns of an SB3 ``progress.csv`` as float arrays (empty cells are NaN)."""
+    """The columns of an SB3 ``progress.csv`` as float arrays (empty cells are NaN); given a run directory, its whole
+    training log (:func:`read_run_progress`)."""
     import csv
 
+    if Path(path).is_dir():
+        return read_run_progress(path)
     with Path(path).open(newline="") as stream:
         rows = list(csv.DictReader(stream))
     if not rows:
@@ -248,6 +252,41 @@ def read_progress(path: str | os.PathLike) -> dict[str, np.ndarray]:
         except ValueError:
             continue  # a text column (qp_status)
     return columns
+
+
+def read_run_progress(run_dir: str | os.PathLike) -> dict[str, np.ndarray]:
+    """The whole training log of a run directory of ``sb3-driqn reproduce``, as float columns.
+
+    A run resumed from a checkpoint at ``s`` steps keeps the interrupted process's log as
+    ``progress-until-<s>.csv`` and starts ``progress.csv`` anew (SB3's CSV writer cannot append). The log is those
+    files in order of ``s``, each cut to the rows after the previous segment's checkpoint and at or before its own
+    (the interrupted process may have logged past the checkpoint it was resumed from, and those steps were redone),
+    then ``progress.csv`` from the last checkpoint on. Rows without a step count stay with their segment. Columns
+    missing from a segment are NaN there.
+    """
+    run_dir = Path(run_dir)
+    earlier = sorted(
+        (int(match.group(1)), path)
+        for path in run_dir.glob("progress-until-*.csv")
+        if (match := re.fullmatch(r"progress-until-(\d+)\.csv", path.name))
+    )
+    segments = [*earlier, (None, run_dir / "progress.csv")]
+    pieces: list[dict[str, np.ndarray]] = []
+    start = -np.inf
+    for until, path in segments:
+        if not path.is_file():
+            raise FileNotFoundError(f"{path} does not exist: the run has no training log there")
+        log = read_progress(path)
+        steps = log.get("time/total_timesteps", np.full(len(next(iter(log.values()))), np.nan))
+        end = np.inf if until is None else until
+        keep = ~np.isfinite(steps) | ((steps > start) & (steps <= end))
+        pieces.append({key: values[keep] for key, values in log.items()})
+        start = end
+    keys = list(dict.fromkeys(key for piece in pieces for key in piece))
+    return {
+        key: np.concatenate([piece.get(key, np.full(len(next(iter(piece.values()))), np.nan)) for piece in pieces])
+        for key in keys
+    }
 
 
 def _one_value_per_step(steps: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -271,7 +310,7 @@ def plot_group_weights(
     line per seed (EMA-smoothed over log rows; rows logged at the same step are first averaged into one) and the
     mean over seeds.
 
-    :param runs: one ``progress.csv`` (or its folder) per seed
+    :param runs: one ``progress.csv``, or one run directory (its whole log, resumed segments included), per seed
     :param group_names: the groups' names, in group order (e.g. the noise conditions)
     :param span: EMA span in log rows
     :param path: if given, save PNG and PDF there
@@ -279,7 +318,7 @@ def plot_group_weights(
     """
     if not runs:
         raise ValueError("runs is empty: give one progress.csv per seed")
-    logs = [read_progress(Path(run) / "progress.csv" if Path(run).is_dir() else run) for run in runs]
+    logs = [read_progress(run) for run in runs]  # a directory: its whole log
     figure, axes = plt.subplots(1, 2, figsize=(10, 3.6), squeeze=False)
     cycle = plt.rcParams["axes.prop_cycle"].by_key().get("color", ["C0"])
     for panel, (axis, key, label) in enumerate(

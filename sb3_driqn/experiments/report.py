@@ -564,7 +564,7 @@ def write_report(
     for run_dir, _, result in _finished_runs(runs_dir):
         method = result["method"]
         if method in METHODS and METHODS[method].algo == "driqn" and (run_dir / "progress.csv").is_file():
-            driqn_logs.setdefault(method, []).append(run_dir / "progress.csv")
+            driqn_logs.setdefault(method, []).append(run_dir)  # the whole log, the segments of a resumed run included
     for method in (name for name in METHODS if name in driqn_logs):
         stem = "driqn" if method == "DRIQN" else method.lower().replace("-", "_")
         try:

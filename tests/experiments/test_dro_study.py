@@ -107,3 +107,15 @@ def test_the_exploratory_pairs_compare_one_change_each(tmp_path, study_analysis)
     exploratory = study_analysis.analyze(tmp_path, "dro-rare-hard")["exploratory"]
     assert exploratory["DRIQN-auto - DRIQN"]["mean"] == pytest.approx(0.1)
     assert exploratory["DRIQN - DRIQN-QP-only"]["mean"] == pytest.approx(-0.2)
+
+
+def test_the_qp_diagnostics_of_a_resumed_run_cover_all_its_segments(tmp_path, study_analysis):
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    header = "time/total_timesteps,train/lambda_0,train/lambda_1,train/qp_eta\n"
+    # resumed from the checkpoint at 2000 steps; the interrupted process had logged 3000 too, a step done again
+    (run_dir / "progress-until-2000.csv").write_text(header + "1000,0.2,0.8,1.0\n2000,0.2,0.8,1.0\n3000,0.9,0.1,1.0\n")
+    (run_dir / "progress.csv").write_text(header + "3000,0.6,0.4,1.0\n4000,0.6,0.4,1.0\n")
+    diagnostics = study_analysis.qp_diagnostics(run_dir)
+    assert diagnostics["lambda_0"] == {"mean": pytest.approx(0.4), "mean_second_half": pytest.approx(0.6), "dumps": 4}
+    assert diagnostics["qp_eta"]["dumps"] == 4

@@ -15,6 +15,7 @@ from sb3_driqn.experiments.plots import (
     plot_group_weights,
     plot_learning_curves,
     plot_trajectories,
+    read_run_progress,
     save_figure,
 )
 
@@ -106,6 +107,32 @@ def test_group_weights_average_rows_logged_at_the_same_step(tmp_path):
         assert list(line.get_xdata()) == [100, 200, 300], "one point per step: no vertical segment"
     mean_lambda_0 = figure.axes[0].get_lines()[1].get_ydata()
     assert np.allclose(mean_lambda_0, [0.5, 0.6, 0.3])
+
+
+def _write_log(path, rows, columns=("time/total_timesteps", "train/lambda_0", "train/lambda_1")):
+    """A progress.csv of ``rows`` under ``columns``, with group losses 1 and 2 added to every row."""
+    lines = [",".join((*columns, "train/group_loss_0", "train/group_loss_1"))]
+    lines += [",".join(str(value) for value in (*row, 1.0, 2.0)) for row in rows]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_the_log_of_a_run_resumed_twice_is_its_segments_without_the_redone_steps(tmp_path):
+    # resumed from the checkpoint at 300 (the first process had logged up to 400) and then at 600
+    _write_log(tmp_path / "progress-until-300.csv", [(100, 0.1, 0.9), (200, 0.2, 0.8), (300, 0.3, 0.7), (400, 0.9, 0.1)])
+    _write_log(tmp_path / "progress-until-600.csv", [(400, 0.4, 0.6), (500, 0.5, 0.5), (600, 0.6, 0.4), (700, 0.9, 0.1)])
+    columns = ("time/total_timesteps", "train/lambda_0", "train/lambda_1", "train/qp_eta")
+    _write_log(tmp_path / "progress.csv", [(700, 0.7, 0.3, 1.0), ("", "", "", ""), (800, 0.8, 0.2, 1.0)], columns)
+    log = read_run_progress(tmp_path)
+    steps = log["time/total_timesteps"]
+    assert list(steps[np.isfinite(steps)]) == [100, 200, 300, 400, 500, 600, 700, 800]
+    assert np.allclose(log["train/lambda_0"][np.isfinite(steps)], [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8])
+    assert len(steps) == 9 and np.isnan(steps[7]), "the row without a step count stays with its segment"
+    eta = log["train/qp_eta"]  # a column of the last segment only: NaN before it
+    assert np.isnan(eta[:6]).all() and eta[6] == 1.0 and np.isnan(eta[7]) and eta[8] == 1.0
+    figure = plot_group_weights([tmp_path], ["gaussian", "poisson"], span=1)
+    assert list(figure.axes[0].get_lines()[0].get_xdata()) == [100, 200, 300, 400, 500, 600, 700, 800]
+    with pytest.raises(FileNotFoundError, match="has no training log"):
+        read_run_progress(tmp_path / "missing")
 
 
 def test_trajectory_comparison_runs_each_method_on_the_same_scenario(tmp_path):
