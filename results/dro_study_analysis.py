@@ -18,7 +18,8 @@ they promise, and nothing is chosen after seeing the outcomes.
 - **Manipulation check** (setting 2's premise): IQN's greedy sonar drop on the held-out suite, mean and 95% interval.
 
 Usage: ``python results/dro_study_analysis.py results/dro-study-rare-hard --study dro-rare-hard`` writes
-``analysis.json`` into the results directory and prints the sentences. It refuses an incomplete study (an arm with
+``analysis.json`` into the results directory, and ``analysis.md`` with its tables (the primary metric seed by seed,
+SR per condition, the QP diagnostics), and prints the sentences. It refuses an incomplete study (an arm with
 fewer seeds than ``--seeds``) unless ``--allow-incomplete``.
 """
 
@@ -230,6 +231,93 @@ def sentences(analysis: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _interval(comparison: dict[str, Any] | None) -> str:
+    if comparison is None:
+        return "n/a"
+    return f"{comparison['mean']:+.2f} [{comparison['low']:+.2f}, {comparison['high']:+.2f}]".replace("-", "−")
+
+
+def _number(value: float, digits: int = 2) -> str:
+    return "n/a" if value is None or not math.isfinite(value) else f"{value:.{digits}f}".replace("-", "−")
+
+
+def markdown_tables(analysis: dict[str, Any]) -> str:
+    """The analysis as markdown tables, for the results page: the primary metric seed by seed with each arm's paired
+    comparison; SR per condition and sonar drop per arm and strategy (mean [95% t-interval] over seeds); the QP
+    diagnostics (the mean over seeds of each run's mean over its dumps, all of training / second half)."""
+    greedy = analysis["secondary"]["greedy"]
+    methods = list(analysis["seeds"])
+    seeds = sorted({seed for found in analysis["seeds"].values() for seed in found})
+    lines = [
+        f"Greedy {PRIMARY} of the final models on the held-out grid, per seed; each arm paired with {BASELINE} by seed "
+        "(mean, 95% t-interval, exact sign-flip p).",
+        "",
+        "| arm | " + " | ".join(f"seed {seed}" for seed in seeds) + f" | mean | − {BASELINE} [95%] | p | Bonferroni interval |",
+        "|---|" + "---|" * (len(seeds) + 4),
+    ]
+    amendment = {pair.split(" - ")[0]: comparison for pair, comparison in analysis.get("amendment", {}).items()}
+    for method in methods:
+        entry = greedy.get(method, {}).get(PRIMARY, {"seeds": [], "values": [], "mean": math.nan})
+        by_seed = dict(zip(entry["seeds"], entry["values"]))
+        cells = [_number(by_seed.get(seed, math.nan)) for seed in seeds] + [_number(entry["mean"])]
+        if method == BASELINE:
+            cells += ["", "", ""]
+        elif method in analysis["primary"]:
+            primary = analysis["primary"][method]
+            comparison = primary["comparison"]
+            p_value = _number(comparison["p_value"]) if comparison else "n/a"
+            bonferroni = primary["bonferroni"]
+            band = f"[{_number(bonferroni['low'])}, {_number(bonferroni['high'])}]" if bonferroni else "n/a"
+            cells += [_interval(comparison), p_value, band]
+        else:
+            comparison = amendment.get(method)
+            cells += [_interval(comparison), _number(comparison["p_value"]) if comparison else "n/a", "(amendment)"]
+        lines.append(f"| {method} | " + " | ".join(cells) + " |")
+    from sb3_driqn.experiments.presets import NoiseSetting
+
+    conditions = NoiseSetting.from_json(analysis["setting"]).conditions
+    for strategy in ("greedy", "adaptive"):
+        section = analysis["secondary"][strategy]
+        metrics = [f"SR[{condition}]" for condition in conditions] + ["SR_worst", "SR_drop"]
+        lines += ["", f"{strategy.capitalize()}, final models, held-out grid: mean [95% t-interval] over seeds.", ""]
+        lines += ["| arm | " + " | ".join(metrics) + " |", "|---|" + "---|" * len(metrics)]
+        for method in methods:
+            row = section.get(method, {})
+            cells = [
+                f"{_number(row[m]['mean'])} [{_number(row[m]['low'])}, {_number(row[m]['high'])}]" if m in row else "n/a"
+                for m in metrics
+            ]
+            lines.append(f"| {method} | " + " | ".join(cells) + " |")
+    runs_by_arm: dict[str, list[dict[str, Any]]] = {}
+    for run_id, diagnostics in analysis["qp"].items():
+        runs_by_arm.setdefault(run_id.split("/")[0], []).append(diagnostics)
+    if runs_by_arm:
+        arms = [arm for arm in ARMS if arm in runs_by_arm]
+        keys = sorted({key for runs in runs_by_arm.values() for run in runs for key in run if key.startswith("lambda_")})
+        keys = [key for key in keys if key not in DIAGNOSTICS] + list(DIAGNOSTICS)
+        lines += [
+            "",
+            "QP diagnostics: the mean over seeds of each run's mean over its dumps, all of training / second half "
+            "(n/a: not logged by those runs).",
+            "",
+            "| diagnostic | " + " | ".join(arms) + " |",
+            "|---|" + "---|" * len(arms),
+        ]
+        for key in keys:
+            cells = []
+            for arm in arms:
+                found = [run[key] for run in runs_by_arm[arm] if key in run]
+                if not found:
+                    cells.append("n/a")
+                    continue
+                digits = 4 if key == "qp_eta" else 2
+                overall = _number(sum(item["mean"] for item in found) / len(found), digits)
+                late = _number(sum(item["mean_second_half"] for item in found) / len(found), digits)
+                cells.append(f"{overall} / {late}")
+            lines.append(f"| `{key}` | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("results", type=Path, help="the study's output directory of sb3-driqn reproduce")
@@ -245,7 +333,11 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as error:
         print(f"dro_study_analysis: error: {error}", file=sys.stderr)
         return 2
-    atomic_write_json(args.results / ("analysis.json" if analysis["complete"] else "analysis_incomplete.json"), analysis)
+    from sb3_driqn.common.io import atomic_write_text
+
+    stem = "analysis" if analysis["complete"] else "analysis_incomplete"
+    atomic_write_json(args.results / f"{stem}.json", analysis)
+    atomic_write_text(args.results / f"{stem}.md", markdown_tables(analysis))
     print("\n".join(sentences(analysis)))
     return 0
 

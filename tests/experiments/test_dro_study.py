@@ -119,3 +119,20 @@ def test_the_qp_diagnostics_of_a_resumed_run_cover_all_its_segments(tmp_path, st
     diagnostics = study_analysis.qp_diagnostics(run_dir)
     assert diagnostics["lambda_0"] == {"mean": pytest.approx(0.4), "mean_second_half": pytest.approx(0.6), "dumps": 4}
     assert diagnostics["qp_eta"]["dumps"] == 4
+
+
+def test_the_markdown_tables_show_the_seeds_the_comparisons_and_the_diagnostics(tmp_path, study_analysis):
+    runs = tmp_path / "runs"
+    for seed in range(5):
+        write_run(runs, "IQN", seed, {"gaussian": 0.9, "poisson": 0.3 + 0.1 * seed}, drop=0.2)
+        for arm in ("DRIQN", "DRIQN-auto", "DRIQN-QP-only"):
+            write_run(runs, arm, seed, {"gaussian": 0.8, "poisson": 0.35 + 0.1 * seed}, 0.1, [0.6, 0.8])
+        write_run(runs, "IQN-balanced", seed, {"gaussian": 0.85, "poisson": 0.3 + 0.1 * seed}, 0.1)
+    assert study_analysis.main([str(tmp_path), "--study", "dro-rare-hard"]) == 0
+    text = (tmp_path / "analysis.md").read_text()
+    assert "| IQN | 0.30 | 0.40 | 0.50 | 0.60 | 0.70 | 0.50 |  |  |  |" in text
+    auto = next(line for line in text.splitlines() if line.startswith("| DRIQN-auto | 0.35 |"))
+    assert "| +0.05 [+0.05, +0.05] | 0.06 |" in auto, "the same +0.05 on every seed: a zero-width interval, p = 2/32"
+    assert "| IQN-balanced | 0.30 |" in text and "(amendment)" in text
+    assert "| `lambda_0` | 0.70 / 0.80 | 0.70 / 0.80 | 0.70 / 0.80 |" in text
+    assert "| `qp_eta` | 1.0000 / 1.0000 |" in text and "| `qp_loss_share` | n/a | n/a | n/a |" in text
