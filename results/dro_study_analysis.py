@@ -252,7 +252,9 @@ def markdown_tables(analysis: dict[str, Any]) -> str:
         f"Greedy {PRIMARY} of the final models on the held-out grid, per seed; each arm paired with {BASELINE} by seed "
         "(mean, 95% t-interval, exact sign-flip p).",
         "",
-        "| arm | " + " | ".join(f"seed {seed}" for seed in seeds) + f" | mean | − {BASELINE} [95%] | p | Bonferroni interval |",
+        "| arm | "
+        + " | ".join(f"seed {seed}" for seed in seeds)
+        + f" | mean | − {BASELINE} [95%] | p | Bonferroni interval |",
         "|---|" + "---|" * (len(seeds) + 4),
     ]
     amendment = {pair.split(" - ")[0]: comparison for pair, comparison in analysis.get("amendment", {}).items()}
