@@ -25,6 +25,7 @@ nav:
   - Groups without labels: grouping.md
   - Evaluation: evaluation.md
   - Results: results.md
+  - "DRO study: gaussian + poisson 0.6": dro-study-gp0.6.md
   - "DRO study: rare, hard condition": dro-study-rare-hard.md
   - CLI reference: cli.md
   - Checkpoints and resume: checkpointing.md
