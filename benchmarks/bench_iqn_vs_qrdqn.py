@@ -221,8 +221,9 @@ class EvaluationCheckpoint(TrainingCheckpointCallback):
         return path
 
 
-def _resumable(run_dir: Path, run_settings: dict[str, Any]) -> tuple[Path, dict[str, Any]] | None:
-    """The latest checkpoint of ``run_dir`` and its evaluation state, if the run there has ``run_settings``."""
+def _resumable(run_dir: Path, run_settings: dict[str, Any]) -> tuple[Path, int, dict[str, Any]] | None:
+    """The latest checkpoint of ``run_dir``, its step count and its evaluation state, if the run there has
+    ``run_settings``."""
     try:
         stored = json.loads((run_dir / "run.json").read_text())
         checkpoint = find_checkpoint(run_dir / "checkpoints")
@@ -231,7 +232,7 @@ def _resumable(run_dir: Path, run_settings: dict[str, Any]) -> tuple[Path, dict[
             state = pickle.load(handle)
     except (OSError, ValueError, KeyError, CheckpointError, pickle.UnpicklingError, EOFError):
         return None
-    return (checkpoint, state) if stored == json.loads(json.dumps(run_settings)) else None
+    return (checkpoint, steps, state) if stored == json.loads(json.dumps(run_settings)) else None
 
 
 def train_with_evaluation(
@@ -271,12 +272,12 @@ def train_with_evaluation(
             shutil.rmtree(checkpoint_dir, ignore_errors=True)
             atomic_write_json(checkpoint_dir / "run.json", identity)
         else:
-            checkpoint, state = found
+            _, steps, state = found
             evaluation.eval_env.close()
             evaluation.eval_env = state["eval_env"]
             evaluation.steps, evaluation.returns = state["steps"], state["returns"]
             wall_before = float(state["wall_seconds"])
-            resumed_at = [*state.get("resumed_at", []), int(checkpoint_summary(checkpoint)["num_timesteps"])]
+            resumed_at = [*state.get("resumed_at", []), steps]
         saver = EvaluationCheckpoint(checkpoint_freq, checkpoint_dir, evaluation, wall_before)
         saver.resumed_at = resumed_at
         if found is None:
