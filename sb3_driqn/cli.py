@@ -245,6 +245,11 @@ def build_parser() -> argparse.ArgumentParser:
         default="1",
         help="the table the runs make: 1, 2, 3, or a study's name (dro-gp0.6, dro-rare-hard); default 1",
     )
+    report.add_argument(
+        "--level",
+        type=float,
+        help="the noise level the page covers, for a directory with runs at several levels (reproduce --levels)",
+    )
 
     table = commands.add_parser("table", help="the paper-style tables from a results directory")
     table.add_argument("results", type=Path, help="a directory written by `sb3-driqn reproduce` (or its runs/)")
@@ -713,6 +718,7 @@ def _report(args: argparse.Namespace) -> int:
         command=args.sweep_command,
         title=args.title,
         table=table,
+        level=args.level,
     )
     _print(f"page: {written}")
     _print(f"figures: {figures}")

@@ -251,14 +251,15 @@ def reevaluate_heldout(runs_dir: str | os.PathLike, n_envs: int | None = None, l
     return written
 
 
-def _best_heldout_records(runs_dir: Path) -> dict[str, Any]:
+def _best_heldout_records(runs_dir: Path, setting: NoiseSetting | None = None) -> dict[str, Any]:
     """Run records whose ``"best"`` entry holds the summaries of ``best_heldout_evaluation.json`` and whose
     ``"best_sonar"`` entry the sonar reliance of ``best_heldout_sonar_reliance.json`` (planners, which have no
-    checkpoints: their held-out entries); empty when no trained run has the file."""
+    checkpoints: their held-out entries); empty when no trained run has the file. Only the runs of ``setting``
+    when one is given."""
     from sb3_driqn.experiments.runner import _finished_runs, sonar_reliance_summary
 
     records = {}
-    for run_dir, _, result in _finished_runs(runs_dir):
+    for run_dir, _, result in _finished_runs(runs_dir, setting):
         if (run_dir / BEST_HELDOUT_FILE).is_file():
             evaluations = json.loads((run_dir / BEST_HELDOUT_FILE).read_text())
             record = {**result, "best": {strategy: evaluation["summary"] for strategy, evaluation in evaluations.items()}}
@@ -267,7 +268,7 @@ def _best_heldout_records(runs_dir: Path) -> dict[str, Any]:
                 record["best_sonar"] = {strategy: sonar_reliance_summary(evaluation) for strategy, evaluation in sonar.items()}
             records[str(run_dir.relative_to(runs_dir))] = record
     if records:
-        for run_dir, _, result in _finished_runs(runs_dir):
+        for run_dir, _, result in _finished_runs(runs_dir, setting):
             if not (run_dir / "best_model.zip").is_file() and result.get("heldout"):
                 record = {**result, "best": result["heldout"]}
                 if result.get("heldout_sonar"):
@@ -472,9 +473,10 @@ def environment_description() -> dict[str, Any]:
     }
 
 
-def _run_times(runs_dir: Path) -> tuple[dict[str, list[float]], dict[str, int]]:
+def _run_times(runs_dir: Path, setting: NoiseSetting | None = None) -> tuple[dict[str, list[float]], dict[str, int]]:
     """Wall time (s) of each finished run made in one go, by method (from the sweep's ``status.json``), and the number
-    of runs per method that were resumed from a checkpoint (their ``status.json`` times only the last segment)."""
+    of runs per method that were resumed from a checkpoint (their ``status.json`` times only the last segment); only
+    the runs of ``setting`` when one is given."""
     times: dict[str, list[float]] = {}
     resumed: dict[str, int] = {}
     for marker in sorted(runs_dir.rglob("done")):
@@ -485,11 +487,31 @@ def _run_times(runs_dir: Path) -> tuple[dict[str, list[float]], dict[str, int]]:
             continue
         if "elapsed_s" not in status or "method" not in result:
             continue
+        if setting is not None and NoiseSetting.from_json(result["setting"]) != setting:
+            continue
         if result.get("resumed_from") is not None:
             resumed[result["method"]] = resumed.get(result["method"], 0) + 1
         else:
             times.setdefault(result["method"], []).append(float(status["elapsed_s"]))
     return times, resumed
+
+
+def _page_setting(records: Mapping[str, Any], runs_dir: Path, level: float | None) -> NoiseSetting:
+    """The one noise setting a page covers: the directory's only one, or the one at ``level``."""
+    settings = sorted({NoiseSetting.from_json(record["setting"]) for record in records.values()}, key=lambda s: s.name)
+    if level is None:
+        if len(settings) == 1:
+            return settings[0]
+        raise ValueError(
+            f"{runs_dir} holds runs of {len(settings)} noise settings ({', '.join(s.name for s in settings)}); a page "
+            "covers one: pass level= (--level) to choose it"
+        )
+    chosen = [setting for setting in settings if setting.is_uniform and np.isclose(setting.level, level)]
+    if len(chosen) != 1:
+        found = ", ".join(s.name for s in settings)
+        reason = "no" if not chosen else f"{len(chosen)}"
+        raise ValueError(f"level={level:g}: {reason} noise settings of {runs_dir} at that level (found: {found})")
+    return chosen[0]
 
 
 def _figure_link(path: Path, page: Path) -> str:
@@ -509,6 +531,7 @@ def write_report(
     interval: str = "t",
     comparisons: Sequence[tuple[str, str]] | None = None,
     table: int | str = 1,
+    level: float | None = None,
 ) -> Path:
     """Write the results page of the sweep in ``results`` (an output directory of ``sb3-driqn reproduce``).
 
@@ -527,6 +550,8 @@ def write_report(
         IQN's for a study or another table (:func:`default_comparisons`)
     :param table: the table the runs make (1, 2, 3) or a study (``"dro-rare-hard"``): its rows, columns and
         comparisons; the paper's numbers are shown for Table 1 at a level the paper has
+    :param level: the noise level whose runs the page covers, for a directory with runs at several levels (one
+        sweep of ``reproduce --levels 0.4 0.2``); ``None`` when the directory holds one noise setting
     :return: the page's path
     """
     if interval not in INTERVALS:
@@ -545,23 +570,23 @@ def write_report(
     records = load_results(runs_dir)
     if not records:
         raise ValueError(f"no finished runs under {runs_dir}; run `sb3-driqn reproduce` first")
-    settings = {json.dumps(record["setting"], sort_keys=True) for record in records.values()}
-    if len(settings) != 1:
-        raise ValueError(f"{runs_dir} holds runs of {len(settings)} noise settings; the page covers one")
-    setting = NoiseSetting.from_json(next(iter(records.values()))["setting"])
+    setting = _page_setting(records, runs_dir, level)
+    records = {run_id: record for run_id, record in records.items() if NoiseSetting.from_json(record["setting"]) == setting}
     spec = get_table(table)
     if comparisons is None:
         comparisons = default_comparisons(spec)
-    suite_tables = render_tables([table], runs_dir, source="final")[table]["markdown"]
+    suite_tables = render_tables([table], runs_dir, source="final", setting=setting)[table]["markdown"]
     has_heldout = any(record.get("heldout") for record in records.values())
-    heldout_tables = render_tables([table], runs_dir, source="heldout")[table]["markdown"] if has_heldout else None
+    heldout_tables = (
+        render_tables([table], runs_dir, source="heldout", setting=setting)[table]["markdown"] if has_heldout else None
+    )
 
     paper_rows = paper_table1_column(setting.level, paper_results) if spec.number == 1 and setting.is_uniform else None
 
-    figures = write_figures(runs_dir, figures_dir)
+    figures = write_figures(runs_dir, figures_dir, setting=setting)
     # the QP weights over training: one figure per method of the DRIQN family (their logs have train/lambda_<g>)
     driqn_logs: dict[str, list[Path]] = {}
-    for run_dir, _, result in _finished_runs(runs_dir):
+    for run_dir, _, result in _finished_runs(runs_dir, setting):
         method = result["method"]
         if method in METHODS and METHODS[method].algo == "driqn" and (run_dir / "progress.csv").is_file():
             driqn_logs.setdefault(method, []).append(run_dir)  # the whole log, the segments of a resumed run included
@@ -600,7 +625,7 @@ def write_report(
     ]
     if heldout_tables is not None:
         lines += ["## Final models on the held-out suite", "", _GRID_NOTE, "", heldout_tables, ""]
-    best_records = _best_heldout_records(runs_dir)
+    best_records = _best_heldout_records(runs_dir, setting)
     if best_records:
         from sb3_driqn.experiments.runner import table_columns
         from sb3_driqn.experiments.tables import rows_from_summaries
@@ -641,7 +666,7 @@ def write_report(
             lines += [f"![{figure_path.stem}]({_figure_link(figure_path, page)})", ""]
 
     environment = environment_description()
-    times, resumed = _run_times(runs_dir)
+    times, resumed = _run_times(runs_dir, setting)
     lines += ["## How the runs were made", ""]
     if command:
         lines += ["```", command, "```", ""]

@@ -21,7 +21,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -1016,6 +1016,7 @@ def render_tables(
     results_dir: str | os.PathLike,
     output_dir: str | os.PathLike | None = None,
     source: str = "final",
+    setting: NoiseSetting | None = None,
 ) -> dict[int, dict[str, str]]:
     """Render each table from the finished runs of a results directory, and write them to ``output_dir``.
 
@@ -1027,6 +1028,8 @@ def render_tables(
     :param output_dir: where ``table<N>.md`` and ``table<N>.tex`` go (``table<N>_heldout.*`` for the held-out
         source; ``None``: nothing written)
     :param source: ``"final"`` (the suite of the periodic evaluations) or ``"heldout"`` (the held-out suite)
+    :param setting: the columns of this noise setting alone (one level of Table 1), from its runs; default: every
+        setting of each table
     :return: ``{table number: {"markdown": text, "latex": text, "text": plain text for a terminal}}`` for the
         tables that have finished runs
     :raises ValueError: when no requested table has any finished run
@@ -1038,6 +1041,8 @@ def render_tables(
     problems = []
     for number in numbers:
         spec = get_table(number)
+        if setting is not None:
+            spec = replace(spec, settings=(setting,))
         columns = table_columns(spec, source)
         try:
             rows, levels, counts = collect_table(spec, results, source, columns)
@@ -1150,8 +1155,11 @@ def reproduce(
     return result
 
 
-def _finished_runs(results_dir: Path) -> list[tuple[Path, dict[str, Any], dict[str, Any]]]:
-    """``(run directory, unit config, result)`` of every finished run under ``results_dir``."""
+def _finished_runs(
+    results_dir: Path, setting: NoiseSetting | None = None
+) -> list[tuple[Path, dict[str, Any], dict[str, Any]]]:
+    """``(run directory, unit config, result)`` of every finished run under ``results_dir`` (of ``setting`` alone
+    when one is given)."""
     import json
 
     runs = []
@@ -1163,12 +1171,18 @@ def _finished_runs(results_dir: Path) -> list[tuple[Path, dict[str, Any], dict[s
         except (OSError, ValueError):
             continue
         if isinstance(result, dict) and "method" in result and "setting" in result:
-            runs.append((run_dir, unit.get("config", {}), result))
+            if setting is None or NoiseSetting.from_json(result["setting"]) == setting:
+                runs.append((run_dir, unit.get("config", {}), result))
     return runs
 
 
 def write_figures(
-    results_dir: str | os.PathLike, figures_dir: str | os.PathLike, *, scenario_index: int = 0, progress: bool = False
+    results_dir: str | os.PathLike,
+    figures_dir: str | os.PathLike,
+    *,
+    scenario_index: int = 0,
+    progress: bool = False,
+    setting: NoiseSetting | None = None,
 ) -> list[Path]:
     """Per noise setting: the learning-curve figure (SR, CR, FCR; mean and std over seeds of the EMA-smoothed
     curves) of the trained methods, and the trajectories of every method and strategy on one scenario of the
@@ -1178,6 +1192,7 @@ def write_figures(
     :param figures_dir: where the figures go
     :param scenario_index: which scenario of the suite the trajectory figure shows
     :param progress: show a progress bar over the figures
+    :param setting: the figures of this noise setting alone (default: of every setting with runs)
     :return: the paths written
     """
     import json
@@ -1194,7 +1209,7 @@ def write_figures(
 
     results_dir, figures_dir = Path(results_dir), Path(figures_dir)
     by_setting: dict[NoiseSetting, list[tuple[Path, dict[str, Any], dict[str, Any]]]] = {}
-    for run in _finished_runs(results_dir):
+    for run in _finished_runs(results_dir, setting):
         by_setting.setdefault(NoiseSetting.from_json(run[2]["setting"]), []).append(run)
     written: list[Path] = []
     for setting, runs in tqdm(

@@ -212,3 +212,33 @@ def test_resumed_runs_are_counted_but_left_out_of_the_run_times(tmp_path):
         (run / "done").write_text("")
     times, resumed = _run_times(tmp_path)
     assert times == {"IQN": [800.0], "DQN": [90.0]} and resumed == {"IQN": 1}
+
+
+def test_a_sweep_at_two_levels_gets_one_page_per_level(tmp_path, capsys):
+    """``reproduce --levels 0.6 0.4`` leaves two noise settings in one directory: a page covers one, chosen with
+    ``level=`` (``--level``), with that level's runs, table column, paper numbers and figures alone."""
+    preset = get_preset("quick").with_overrides(n_seeds=1, total_timesteps=400, eval_freq=200, n_eval_scenarios=2)
+    preset = dataclasses.replace(preset, hyperparam_overrides={"dqn": TINY})
+    units = build_units([1], preset, methods=["APF", "DQN"], levels=[0.6, 0.4])
+    assert run_sweep(units, execute_run, tmp_path / "levels/runs", progress=False).complete
+    with pytest.raises(ValueError, match=r"2 noise settings \(gaussian\+poisson-0\.4, gaussian\+poisson-0\.6\).*--level"):
+        write_report(tmp_path / "levels", tmp_path / "page.md", tmp_path / "figures")
+    with pytest.raises(ValueError, match=r"level=0\.2: no noise settings"):
+        write_report(tmp_path / "levels", tmp_path / "page.md", tmp_path / "figures", level=0.2)
+    assert not (tmp_path / "page.md").exists()
+
+    text = write_report(tmp_path / "levels", tmp_path / "page.md", tmp_path / "figures", level=0.4).read_text()
+    assert "Noise: gaussian + poisson at 0.4. Runs: APF 1, DQN 1." in text
+    assert "## The paper's Table 1 at level 0.4" in text and "level 0.6" not in text
+    dqn_sr = load_results(tmp_path / "levels/runs")["DQN/gaussian+poisson-0.4/seed_0"]["final"]["greedy"]["SR"]
+    suite = text[text.index("## Final models on the evaluation suite") : text.index("## The paper's Table 1")]
+    assert "0.6" not in suite.split("\n| ", 1)[1], "one level's columns, not three"
+    assert any(line.startswith("| DQN") and f"{dqn_sr:.2f}" in line for line in suite.splitlines())
+    figures = sorted(path.name for path in (tmp_path / "figures").iterdir())
+    assert "learning_curves_gaussian+poisson-0.4.png" in figures
+    assert not any("0.6" in name for name in figures), figures
+
+    assert cli_main(["report", str(tmp_path / "levels"), "--output", str(tmp_path / "p.md")]) == 2
+    assert "--level" in capsys.readouterr().err and not (tmp_path / "p.md").exists()
+    assert cli_main(["report", str(tmp_path / "levels"), "--level", "0.6", "--output", str(tmp_path / "p.md")]) == 0
+    assert "Noise: gaussian + poisson at 0.6. Runs: APF 1, DQN 1." in (tmp_path / "p.md").read_text()
