@@ -318,10 +318,12 @@ class TableSpec:
     :param number: 1, 2 or 3
     :param title: the paper's caption, shortened
     :param settings: the noise settings, one column group each (Table 1: three levels)
-    :param rows: ``(method, strategy)`` pairs in the paper's order (``strategy`` is ``None`` for planners)
+    :param rows: ``(method, strategy)`` pairs in the paper's order (``strategy`` is ``None`` for planners), the
+        paper's rows and then ours (:attr:`paper_rows`)
     :param columns: the metrics shown
     :param paper_key: the table's key in ``paper_results.json`` (``""``: no paper counterpart)
     :param key: the name of a study's table (:data:`STUDIES`), ``None`` for the paper's tables
+    :param extra_rows: how many of the last ``rows`` the paper does not have (Table 2's adaptive rows)
     """
 
     number: int
@@ -331,6 +333,7 @@ class TableSpec:
     columns: tuple[str, ...]
     paper_key: str
     key: str | None = None
+    extra_rows: int = 0
 
     @property
     def stem(self) -> str:
@@ -350,16 +353,33 @@ class TableSpec:
     def strategies_of(self, method: str) -> tuple[str | None, ...]:
         return tuple(strategy for name, strategy in self.rows if name == method)
 
+    @property
+    def paper_rows(self) -> tuple[tuple[str, str | None], ...]:
+        """The rows the paper's table has (all of :attr:`rows` but the :attr:`extra_rows`)."""
+        return self.rows[: len(self.rows) - self.extra_rows]
+
     def row_label(self, method: str, strategy: str | None) -> str:
-        """The row key used in ``paper_results.json`` (``"IQN-greedy"``; ``"DQN"`` in Table 2)."""
-        if strategy is None or len({s for _, s in self.rows if s is not None}) == 1:
-            return method
-        return f"{method}-{strategy}"
+        """The row's name in our tables: ``"IQN-greedy"``, or the method alone for a planner and in a table of one
+        strategy (``"DRIQN"`` in a greedy-only table)."""
+        return _row_label(self.rows, method, strategy)
+
+    def paper_label(self, method: str, strategy: str | None) -> str | None:
+        """The row's key in ``paper_results.json`` (``"DQN"`` in Table 2, whose rows are all greedy); ``None`` for a
+        row the paper does not have."""
+        if (method, strategy) not in self.paper_rows:
+            return None
+        return _row_label(self.paper_rows, method, strategy)
 
     def with_levels(self, levels: Sequence[float]) -> TableSpec:
         """The same table restricted or extended to other noise levels (same conditions)."""
         conditions = self.settings[0].conditions
         return replace(self, settings=tuple(NoiseSetting(conditions, level) for level in levels))
+
+
+def _row_label(rows: Sequence[tuple[str, str | None]], method: str, strategy: str | None) -> str:
+    if strategy is None or len({s for _, s in rows if s is not None}) == 1:
+        return method
+    return f"{method}-{strategy}"
 
 
 def _main_settings(levels: Iterable[float]) -> tuple[NoiseSetting, ...]:
@@ -386,11 +406,20 @@ TABLES: dict[int, TableSpec] = {
     ),
     2: TableSpec(
         2,
-        "Multi-noise robustness: four noise types at level 0.5, greedy strategy",
+        "Multi-noise robustness: four noise types at level 0.5 (the paper's rows are greedy; the adaptive rows are ours)",
         (NoiseSetting(FOUR_CONDITIONS, 0.5),),
-        (("APF", None), ("BA", None), ("DQN", "greedy"), ("IQN", "greedy"), ("DRIQN", "greedy")),
+        (
+            ("APF", None),
+            ("BA", None),
+            ("DQN", "greedy"),
+            ("IQN", "greedy"),
+            ("DRIQN", "greedy"),
+            ("IQN", "adaptive"),
+            ("DRIQN", "adaptive"),
+        ),
         ("SR", "CR", "TR", "FCR", "AT", "AE"),
         "table2_four_noise_types_greedy",
+        extra_rows=2,
     ),
     3: TableSpec(
         3,

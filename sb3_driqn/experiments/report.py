@@ -44,7 +44,7 @@ from sb3_driqn.common.metrics import (
     summary_value,
     t_interval,
 )
-from sb3_driqn.experiments.presets import METHODS, NoiseSetting, get_method, get_table
+from sb3_driqn.experiments.presets import METHODS, STRATEGIES, NoiseSetting, get_method, get_table
 from sb3_driqn.experiments.sweep import load_results
 
 __all__ = [
@@ -415,10 +415,14 @@ DEFAULT_COMPARISONS = (
 
 
 def default_comparisons(spec: Any) -> tuple[tuple[str, str], ...]:
-    """The paired comparisons a page shows by default: :data:`DEFAULT_COMPARISONS` for Table 1; otherwise every
-    other trained method's greedy row against IQN's greedy row (a study's arms against its baseline)."""
-    if spec.number == 1 and spec.key is None:
-        return DEFAULT_COMPARISONS
+    """The paired comparisons a page shows by default: those of :data:`DEFAULT_COMPARISONS` whose rows Table 1 or 2
+    has; for Table 3 DRIQN-W against DRIQN, greedy and adaptive; for a study every other trained method's greedy row
+    against IQN's greedy row (its arms against its baseline)."""
+    if spec.key is None and spec.number == 3:  # the subject against DRIQN, strategy by strategy
+        return tuple((f"DRIQN-W-{strategy}", f"DRIQN-{strategy}") for strategy in STRATEGIES)
+    if spec.key is None:
+        labels = {spec.row_label(method, strategy) for method, strategy in spec.rows}
+        return tuple(pair for pair in DEFAULT_COMPARISONS if set(pair) <= labels)
     baseline = spec.row_label("IQN", "greedy")
     rows = [spec.row_label(method, strategy) for method, strategy in spec.rows if strategy == "greedy"]
     if baseline not in rows:
@@ -496,6 +500,33 @@ def _run_times(runs_dir: Path, setting: NoiseSetting | None = None) -> tuple[dic
     return times, resumed
 
 
+def paper_rows_for(
+    spec: Any, setting: NoiseSetting, paper_results: str | os.PathLike | None = None
+) -> dict[str, dict[str, Any]] | None:
+    """The paper's numbers beside a page of table ``spec`` at ``setting``: ``{row label: {metric: value}}`` under
+    our row labels (Table 2's greedy ``"DQN"`` is our ``"DQN-greedy"``), for the paper's rows alone; ``None`` for
+    a study, and for a setting the paper's table does not have (Table 1 at a level it has no column for).
+
+    :param spec: the table
+    :param setting: the page's noise setting
+    :param paper_results: a ``paper_results.json`` (default: the copy shipped in the package)
+    """
+    from sb3_driqn.experiments.tables import load_paper_table, paper_table1_column
+
+    if spec.key is not None or not spec.paper_key or not setting.is_uniform:
+        return None
+    if spec.number == 1:
+        found = paper_table1_column(setting.level, paper_results)
+    elif setting in get_table(spec.number).settings:
+        found = load_paper_table(paper_results, spec.paper_key)[0]
+    else:
+        found = None
+    if found is None:
+        return None
+    labels = {spec.paper_label(method, strategy): spec.row_label(method, strategy) for method, strategy in spec.paper_rows}
+    return {labels[key]: values for key, values in found.items() if key in labels}
+
+
 def _page_setting(records: Mapping[str, Any], runs_dir: Path, level: float | None) -> NoiseSetting:
     """The one noise setting a page covers: the directory's only one, or the one at ``level``."""
     settings = sorted({NoiseSetting.from_json(record["setting"]) for record in records.values()}, key=lambda s: s.name)
@@ -563,7 +594,7 @@ def write_report(
 
     from sb3_driqn.experiments import plots
     from sb3_driqn.experiments.runner import _finished_runs, render_tables, write_figures
-    from sb3_driqn.experiments.tables import paper_table1_column, results_table
+    from sb3_driqn.experiments.tables import results_table
 
     results, page, figures_dir = Path(results), Path(page), Path(figures_dir)
     runs_dir = results / "runs" if (results / "runs").is_dir() else results
@@ -581,7 +612,7 @@ def write_report(
         render_tables([table], runs_dir, source="heldout", setting=setting)[table]["markdown"] if has_heldout else None
     )
 
-    paper_rows = paper_table1_column(setting.level, paper_results) if spec.number == 1 and setting.is_uniform else None
+    paper_rows = paper_rows_for(spec, setting, paper_results)
 
     figures = write_figures(runs_dir, figures_dir, setting=setting)
     # the QP weights over training: one figure per method of the DRIQN family (their logs have train/lambda_<g>)
@@ -645,7 +676,7 @@ def write_report(
         ]
     if paper_rows is not None:
         lines += [
-            f"## The paper's Table 1 at level {setting.level:g}",
+            f"## The paper's Table {spec.number}" + (f" at level {setting.level:g}" if spec.number == 1 else ""),
             "",
             "1.5e6 training steps, mean of 9 seeds (from `paper_results.json`; the paper gives no std).",
             "",

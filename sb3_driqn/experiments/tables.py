@@ -283,9 +283,21 @@ def rows_from_summaries(
     return rows, (None if without_levels else [str(level) for level in level_keys])
 
 
-def load_paper_table(path: str | os.PathLike, table: str = "table1_overall_by_noise_level") -> tuple[dict, list[str] | None]:
-    """Read one table of ``paper_results.json`` as ``(rows, levels)`` for :func:`results_table`."""
-    data = json.loads(Path(path).read_text())
+def _paper_results(path: str | os.PathLike | None) -> dict[str, Any]:
+    """The contents of a ``paper_results.json`` (``None``: the copy shipped in the package)."""
+    if path is None:
+        from importlib import resources
+
+        return json.loads(resources.files("sb3_driqn").joinpath("data/paper_results.json").read_text())
+    return json.loads(Path(path).read_text())
+
+
+def load_paper_table(
+    path: str | os.PathLike | None, table: str = "table1_overall_by_noise_level"
+) -> tuple[dict, list[str] | None]:
+    """Read one table of ``paper_results.json`` (``None``: the shipped copy) as ``(rows, levels)`` for
+    :func:`results_table`."""
+    data = _paper_results(path)
     if table not in data:
         tables = [key for key in data if key.startswith("table")]
         raise ValueError(f"table={table!r} not in {path}; available: {tables}")
@@ -300,13 +312,7 @@ def paper_table1_column(level: float | str, path: str | os.PathLike | None = Non
     :param level: the noise level (``0.6`` or ``"0.6"``)
     :param path: a ``paper_results.json`` (default: the copy shipped in the package)
     """
-    if path is None:
-        from importlib import resources
-
-        data = json.loads(resources.files("sb3_driqn").joinpath("data/paper_results.json").read_text())
-    else:
-        data = json.loads(Path(path).read_text())
-    table = data["table1_overall_by_noise_level"]
+    table = _paper_results(path)["table1_overall_by_noise_level"]
     key = f"{float(level):g}"
     if key not in table["levels"]:
         return None

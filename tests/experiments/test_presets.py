@@ -49,14 +49,19 @@ def test_tables_match_the_rows_and_columns_of_the_paper(shared_reference, number
     spec = get_table(number)
     reference = paper_tables[spec.paper_key]
     assert list(spec.columns) == reference["columns"]
-    assert [spec.row_label(method, strategy) for method, strategy in spec.rows] == list(reference["rows"])
+    assert [spec.paper_label(method, strategy) for method, strategy in spec.paper_rows] == list(reference["rows"])
     if "levels" in reference:
         assert [f"{s.level:g}" for s in spec.settings] == reference["levels"]
 
 
 def test_table_contents():
     assert get_table(2).settings == (NoiseSetting(FOUR_CONDITIONS, 0.5),)
-    assert {strategy for _, strategy in get_table(2).rows} == {None, "greedy"}
+    assert {strategy for _, strategy in get_table(2).paper_rows} == {None, "greedy"}, "the paper's rows are greedy"
+    extra = get_table(2).rows[len(get_table(2).paper_rows) :]
+    assert extra == (("IQN", "adaptive"), ("DRIQN", "adaptive")), "issue 18: greedy and adaptive"
+    assert get_table(2).row_label("DQN", "greedy") == "DQN-greedy" and get_table(2).paper_label("DQN", "greedy") == "DQN"
+    assert get_table(2).paper_label("IQN", "adaptive") is None
+    assert get_table(1).paper_label("IQN", "adaptive") == "IQN-adaptive"
     assert get_table(3).methods == ("DRIQN", "DRIQN-W")
     assert get_method("DRIQN-W").algo_kwargs == {"substitution": "whole_network"}
     assert get_method("DRIQN-W").algo == "driqn"

@@ -242,3 +242,37 @@ def test_a_sweep_at_two_levels_gets_one_page_per_level(tmp_path, capsys):
     assert "--level" in capsys.readouterr().err and not (tmp_path / "p.md").exists()
     assert cli_main(["report", str(tmp_path / "levels"), "--level", "0.6", "--output", str(tmp_path / "p.md")]) == 0
     assert "Noise: gaussian + poisson at 0.6. Runs: APF 1, DQN 1." in (tmp_path / "p.md").read_text()
+
+
+def test_tables_2_and_3_get_the_papers_numbers_under_our_row_labels_and_their_own_comparisons(tmp_path):
+    """Table 2's page: its paper rows (all greedy: ``"DQN"`` there) under our labels, our adaptive rows in the
+    tables but not in the paper's, the comparisons of its rows; Table 3 compares DRIQN-W with DRIQN, greedy and
+    adaptive, beside the paper's four rows."""
+    from sb3_driqn.experiments.presets import get_table
+    from sb3_driqn.experiments.report import default_comparisons, paper_rows_for
+
+    two, three = get_table(2), get_table(3)
+    paper_two = paper_rows_for(two, two.settings[0])
+    assert list(paper_two) == ["APF", "BA", "DQN-greedy", "IQN-greedy", "DRIQN-greedy"]
+    assert paper_two["IQN-greedy"]["SR"] == 0.54
+    assert paper_rows_for(two, dataclasses.replace(two.settings[0], level=0.4)) is None, "the paper has 0.5 alone"
+    assert list(paper_rows_for(three, three.settings[0])) == [
+        f"DRIQN{w}-{s}" for w in ("", "-W") for s in ("greedy", "adaptive")
+    ]
+    assert ("DRIQN-adaptive", "IQN-adaptive") in default_comparisons(two)
+    assert default_comparisons(three) == (("DRIQN-W-greedy", "DRIQN-greedy"), ("DRIQN-W-adaptive", "DRIQN-adaptive"))
+
+    preset = get_preset("quick").with_overrides(n_seeds=1, total_timesteps=400, eval_freq=200, n_eval_scenarios=2)
+    preset = dataclasses.replace(preset, n_heldout_scenarios=1, hyperparam_overrides={"dqn": TINY, "iqn": TINY})
+    units = build_units([2], preset, methods=["DQN", "IQN"])
+    assert run_sweep(units, execute_run, tmp_path / "two/runs", progress=False).complete
+    text = write_report(tmp_path / "two", tmp_path / "two.md", tmp_path / "figures", table=2).read_text()
+    paper = text[text.index("## The paper's Table 2") :]
+    paper = paper[: paper.index("\n## ")]
+    assert "| IQN | Greedy | <u>0.54</u> |" in paper and "Adaptive" not in paper
+    ours = text[: text.index("## The paper's Table 2")]
+    assert "| IQN | Adaptive |" in ours and "| DQN | Greedy |" in ours
+    assert "- IQN-greedy \u2212 DQN-greedy: " in text and "- IQN-greedy \u2212 IQN-adaptive: " in text
+    by_condition = text[text.index("## Success rate by noise condition") :]
+    for condition in two.settings[0].conditions:
+        assert condition in by_condition.split("\n## ")[0], condition
