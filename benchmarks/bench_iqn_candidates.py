@@ -17,7 +17,9 @@ atomically after each run; a rerun skips the entries already there with the same
 
 The summary compares each variant with the default IQN and with QR-DQN (``comparisons``: Welch's difference of the
 final return and of the AUC), over all seeds, and for a variant with a registered confirmatory test
-(``CONFIRMATORY_SEEDS``) over those seeds alone.
+(``CONFIRMATORY_SEEDS``) over those seeds alone. ``registered_decisions`` applies the rule registered for making a
+variant the generic default (``DEFAULT_RULES``: n32 on Acrobot-v1, seeds 0-4): ``agree`` is true or false once every
+seed of the rule has run for the variant and the default IQN, ``None`` before.
 
 Usage: ``python benchmarks/bench_iqn_candidates.py --variants cosine_he [--envs CartPole-v1] [--seeds 0 1 2 3 4]
 [--output FILE] [--reference benchmarks/results/iqn_vs_qrdqn.json] [--checkpoints]``; ``--summary-only`` (no
@@ -38,6 +40,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch as th
 from torch import nn
 
@@ -50,6 +53,14 @@ RESULTS = Path(__file__).resolve().parent / "results" / "iqn_candidates.json"
 
 #: variant -> seeds of a confirmatory test registered before they ran (docs/iqn.md: n32 on fresh seeds 5-9)
 CONFIRMATORY_SEEDS: dict[str, tuple[int, ...]] = {"n32": (5, 6, 7, 8, 9)}
+
+#: The rule that makes a variant the generic default once CartPole supported it (docs/iqn.md, fixed on 2026-12-15
+#: before any Acrobot run of n32 had finished): variant, environment, seeds.
+DEFAULT_RULES: dict[str, tuple[str, tuple[int, ...]]] = {"n32": ("Acrobot-v1", (0, 1, 2, 3, 4))}
+DEFAULT_RULE_TEXT = (
+    "over the seeds, the variant's mean AUC is above the default IQN's, and neither Welch 95% interval of variant - "
+    "default (AUC, final return) lies entirely below 0"
+)
 
 
 def _cosine_he(model: Any) -> None:
@@ -146,6 +157,36 @@ def comparisons(runs: dict[str, dict[str, Any]], reference: dict[str, dict[str, 
     return result
 
 
+def registered_decisions(runs: dict[str, dict[str, Any]], reference: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """Per variant of :data:`DEFAULT_RULES`: whether its runs and the default IQN's satisfy the registered rule
+    (``agree``: ``None`` until both have every seed of the rule), with the numbers it reads."""
+    decisions: dict[str, Any] = {}
+    for variant, (env_id, seeds) in DEFAULT_RULES.items():
+        mine = [entry for entry in grouped(runs).get(f"{variant}/{env_id}", []) if entry["seed"] in seeds]
+        default = [entry for entry in comparison.runs_of(reference, "IQN", env_id) if entry["seed"] in seeds]
+        decision: dict[str, Any] = dict(
+            rule=DEFAULT_RULE_TEXT,
+            env_id=env_id,
+            seeds=list(seeds),
+            seeds_run=[sorted(entry["seed"] for entry in mine), sorted(entry["seed"] for entry in default)],
+            agree=None,
+        )
+        if sorted(entry["seed"] for entry in mine) == sorted(seeds) == sorted(entry["seed"] for entry in default):
+            auc = comparison.welch_difference([e["auc"] for e in mine], [e["auc"] for e in default])
+            final = comparison.welch_difference(
+                [e["final_eval_return"] for e in mine], [e["final_eval_return"] for e in default]
+            )
+            above = float(np.mean([e["auc"] for e in mine])) > float(np.mean([e["auc"] for e in default]))
+            decision.update(
+                auc=auc,
+                final=final,
+                mean_auc_above_default=above,
+                agree=bool(above and auc["interval"][1] >= 0 and final["interval"][1] >= 0),
+            )
+        decisions[variant] = decision
+    return decisions
+
+
 def extra_series(runs: dict[str, dict[str, Any]]) -> dict[str, dict[str, list[dict[str, Any]]]]:
     """The variants' runs as extra curves of :func:`bench_iqn_vs_qrdqn.plot`: env id -> "IQN <variant>" -> runs."""
     series: dict[str, dict[str, list[dict[str, Any]]]] = {}
@@ -163,6 +204,7 @@ def write(path: Path, runs: dict[str, dict[str, Any]], reference: dict[str, dict
         confirmatory_seeds={name: list(seeds) for name, seeds in CONFIRMATORY_SEEDS.items()},
         summary=summarise(runs),
         comparisons=comparisons(runs, reference),
+        registered_decisions=registered_decisions(runs, reference),
         runs=dict(sorted(runs.items())),
     )
     atomic_write_json(path, results)
@@ -210,7 +252,7 @@ def main() -> None:
     if reference:
         figure = comparison.plot(reference, args.output.with_suffix(".png"), extra_series=extra_series(runs), bands=False)
         print(f"figure {figure}")
-    print(json.dumps(dict(summary=written["summary"], comparisons=written["comparisons"]), indent=1))
+    print(json.dumps({key: written[key] for key in ("summary", "comparisons", "registered_decisions")}, indent=1))
 
 
 if __name__ == "__main__":

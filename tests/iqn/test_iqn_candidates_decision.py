@@ -1,0 +1,53 @@
+"""The rule registered for making N = N' = 32 IQN's generic default (docs/iqn.md; ``registered_decisions`` of
+benchmarks/bench_iqn_candidates.py), on made-up runs: undecided until every seed has run, then the rule as written."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
+import bench_iqn_candidates as candidates  # noqa: E402
+
+
+def _variant_runs(aucs, finals, seeds=(0, 1, 2, 3, 4)):
+    return {
+        f"n32/Acrobot-v1/seed{seed}": dict(
+            settings=dict(variant="n32", base=dict(env_id="Acrobot-v1")), seed=seed, auc=auc, final_eval_return=final
+        )
+        for seed, auc, final in zip(seeds, aucs, finals)
+    }
+
+
+def _default_runs(aucs, finals):
+    return {
+        f"IQN/Acrobot-v1/seed{seed}": dict(
+            settings=dict(env_id="Acrobot-v1", algorithm="IQN"), seed=seed, auc=auc, final_eval_return=final
+        )
+        for seed, (auc, final) in enumerate(zip(aucs, finals))
+    }
+
+
+DEFAULT = _default_runs([-150, -140, -160, -145, -155], [-72, -70, -75, -74, -71])
+
+
+def test_undecided_until_every_seed_of_the_rule_has_run():
+    decision = candidates.registered_decisions(_variant_runs([-130] * 4, [-70] * 4, seeds=(0, 1, 2, 3)), DEFAULT)["n32"]
+    assert decision["agree"] is None and decision["seeds_run"] == [[0, 1, 2, 3], [0, 1, 2, 3, 4]]
+
+
+@pytest.mark.parametrize(
+    "aucs, finals, agree",
+    [
+        ([-130, -125, -135, -128, -132], [-71, -69, -74, -73, -70], True),  # higher AUC, level final
+        ([-151, -141, -161, -146, -156], [-71, -69, -74, -73, -70], False),  # mean AUC not above the default's
+        ([-130, -125, -135, -128, -132], [-90, -91, -92, -89, -93], False),  # final interval entirely below 0
+    ],
+)
+def test_the_rule_as_registered(aucs, finals, agree):
+    decision = candidates.registered_decisions(_variant_runs(aucs, finals), DEFAULT)["n32"]
+    assert decision["agree"] is agree
+    assert decision["mean_auc_above_default"] is (sum(aucs) / 5 > sum(r["auc"] for r in DEFAULT.values()) / 5)
+    assert "entirely below 0" in decision["rule"] and decision["seeds"] == [0, 1, 2, 3, 4]
