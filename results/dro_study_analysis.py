@@ -293,11 +293,19 @@ def markdown_tables(analysis: dict[str, Any]) -> str:
                 for m in metrics
             ]
             lines.append(f"| {method} | " + " | ".join(cells) + " |")
+    lines += qp_table(analysis["qp"], ARMS)
+    return "\n".join(lines) + "\n"
+
+
+def qp_table(qp: dict[str, dict[str, Any]], arms: tuple[str, ...] | list[str]) -> list[str]:
+    """Markdown lines of the QP diagnostics of ``qp`` (run id -> :func:`qp_diagnostics`) for the ``arms`` that have
+    runs: the mean over seeds of each run's mean over its dumps, all of training / second half; none without runs."""
     runs_by_arm: dict[str, list[dict[str, Any]]] = {}
-    for run_id, diagnostics in analysis["qp"].items():
+    for run_id, diagnostics in qp.items():
         runs_by_arm.setdefault(run_id.split("/")[0], []).append(diagnostics)
+    lines: list[str] = []
     if runs_by_arm:
-        arms = [arm for arm in ARMS if arm in runs_by_arm]
+        arms = [arm for arm in arms if arm in runs_by_arm]
         keys = sorted({key for runs in runs_by_arm.values() for run in runs for key in run if key.startswith("lambda_")})
         keys = [key for key in keys if key not in DIAGNOSTICS] + list(DIAGNOSTICS)
         lines += [
@@ -320,7 +328,7 @@ def markdown_tables(analysis: dict[str, Any]) -> str:
                 late = _number(sum(item["mean_second_half"] for item in found) / len(found), digits)
                 cells.append(f"{overall} / {late}")
             lines.append(f"| `{key}` | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+    return lines
 
 
 def main(argv: list[str] | None = None) -> int:

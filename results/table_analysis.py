@@ -273,7 +273,7 @@ def markdown_tables(analysis: dict[str, Any]) -> str:
             ]
             worst = ", ".join(f"{name} {count}" for name, count in found["worst_condition"].get(row, {}).items()) or "n/a"
             lines.append(f"| {row} | " + " | ".join(cells) + f" | {worst} |")
-        lines += _qp_table(found["qp"])
+        lines += helpers.qp_table(found["qp"], sorted({run_id.split("/")[0] for run_id in found["qp"]}))
         lines.append("")
     return "\n".join(lines) + "\n"
 
@@ -281,38 +281,6 @@ def markdown_tables(analysis: dict[str, Any]) -> str:
 def _metric_order(metric: str) -> tuple[int, str]:
     order = ["SR_worst", "SR", "SR[", "CR", "AT", "SR_clean", "SR_blanked", "SR_drop"]
     return next((index for index, prefix in enumerate(order) if metric.startswith(prefix)), len(order)), metric
-
-
-def _qp_table(qp: dict[str, dict[str, Any]]) -> list[str]:
-    by_method: dict[str, list[dict[str, Any]]] = {}
-    for run_id, diagnostics in qp.items():
-        by_method.setdefault(run_id.split("/")[0], []).append(diagnostics)
-    if not by_method:
-        return []
-    methods = sorted(by_method)
-    keys = sorted({key for runs in by_method.values() for run in runs for key in run if key.startswith("lambda_")})
-    keys = [key for key in keys if key not in helpers.DIAGNOSTICS] + list(helpers.DIAGNOSTICS)
-    lines = [
-        "",
-        "QP diagnostics: the mean over seeds of each run's mean over its dumps, all of training / second half.",
-        "",
-        "| diagnostic | " + " | ".join(methods) + " |",
-        "|---|" + "---|" * len(methods),
-    ]
-    for key in keys:
-        cells = []
-        for method in methods:
-            found = [run[key] for run in by_method[method] if key in run]
-            if not found:
-                cells.append("n/a")
-                continue
-            digits = 4 if key == "qp_eta" else 2
-            overall = helpers._number(sum(item["mean"] for item in found) / len(found), digits)
-            late = helpers._number(sum(item["mean_second_half"] for item in found) / len(found), digits)
-            cells.append(f"{overall} / {late}")
-        if any(cell != "n/a" for cell in cells):
-            lines.append(f"| `{key}` | " + " | ".join(cells) + " |")
-    return lines
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -2,7 +2,6 @@
 and the pre-registrations' commands (they name the studies, settings and arms that exist)."""
 
 import csv
-import importlib.util
 import json
 import re
 from pathlib import Path
@@ -16,11 +15,8 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
-def study_analysis():
-    spec = importlib.util.spec_from_file_location("dro_study_analysis", ROOT / "results" / "dro_study_analysis.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def study_analysis(results_script):
+    return results_script("dro_study_analysis")
 
 
 def write_run(runs: Path, method: str, seed: int, sr: dict[str, float], drop: float, lambdas: list[float] | None = None):

@@ -2,7 +2,6 @@
 Bonferroni family, the readings, the worst conditions and the refusal of an incomplete table."""
 
 import csv
-import importlib.util
 import json
 from pathlib import Path
 
@@ -15,11 +14,8 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
-def table_analysis():
-    spec = importlib.util.spec_from_file_location("table_analysis", ROOT / "results" / "table_analysis.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def table_analysis(results_script):
+    return results_script("table_analysis")
 
 
 def write_run(runs: Path, method: str, setting: NoiseSetting, seed: int, sr: dict[str, dict[str, float]], qp=False):
