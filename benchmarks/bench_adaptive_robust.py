@@ -15,7 +15,8 @@ re-running the same command resumes where it stopped:
    model's training environment) of greedy, adaptive and adaptive_robust, for the shipped IQN and DRIQN models and,
    with ``--seeds``, the final models of each ``--runs-dir`` (default: the IQN runs of Table 1 at 0.6). Per unit it
    keeps the per-episode successes, so the strategies are compared pair by pair (same scenario, same condition,
-   same noise); per method over its seeds it reports the mean, the Student-t interval and the paired difference
+   same noise); per method and noise setting over its seeds (a method folder of a sweep at two levels gives two
+   entries) it reports the mean SR and worst-condition SR, their Student-t intervals and the paired differences
    (sign-flip p-value). With ``--clean`` the shipped models
    are also evaluated on the same held-out scenarios with clean observations (label suffix ``@clean``), the control
    that says whether the robust rule costs anything where the paper's rule is not fooled.
@@ -197,19 +198,20 @@ def summarise(units: dict[str, dict[str, Any]], seed_labels: dict[str, list[str]
 
 
 def _over_seeds(units: dict[str, dict[str, Any]], complete: list[str]) -> dict[str, Any]:
-    """One method over its seeds: SR per seed, mean and Student-t interval per strategy, paired differences."""
+    """One method at one noise setting over its seeds: per strategy the SR and the worst-condition SR per seed, their
+    mean and Student-t interval; the paired differences of the strategies (``paired``: SR, ``paired_SR_worst``)."""
     from sb3_driqn.common.metrics import paired_difference, t_interval
 
-    sr = {s: {m: float(units[f"{m}|{s}"]["summary"]["SR"]) for m in complete} for s in STRATEGIES}
-    over: dict[str, Any] = {"seeds": complete, "SR": {}}
-    for s in STRATEGIES:
-        values = list(sr[s].values())
-        low, high = t_interval(values)
-        over["SR"][s] = {"per_seed": sr[s], "mean": float(np.mean(values)), "t95": [low, high]}
-    over["paired"] = {
-        f"{a} - {b}": paired_difference(sr[a], sr[b])
-        for a, b in (("adaptive_robust", "adaptive"), ("adaptive_robust", "greedy"), ("adaptive", "greedy"))
-    }
+    over: dict[str, Any] = {"seeds": complete}
+    pairs = (("adaptive_robust", "adaptive"), ("adaptive_robust", "greedy"), ("adaptive", "greedy"))
+    for metric, key in (("SR", "paired"), ("SR_worst", "paired_SR_worst")):
+        values_of = {s: {m: float(units[f"{m}|{s}"]["summary"][metric]) for m in complete} for s in STRATEGIES}
+        over[metric] = {}
+        for s in STRATEGIES:
+            values = list(values_of[s].values())
+            low, high = t_interval(values)
+            over[metric][s] = {"per_seed": values_of[s], "mean": float(np.mean(values)), "t95": [low, high]}
+        over[key] = {f"{a} - {b}": paired_difference(values_of[a], values_of[b]) for a, b in pairs}
     return over
 
 
@@ -277,9 +279,10 @@ def main(argv: list[str] | None = None) -> int:
         for runs_dir in args.runs_dir:
             for path in sorted(runs_dir.glob("*/seed_*/model.zip")):
                 record = json.loads((path.parent / "result.json").read_text())
-                label = f"{runs_dir.name}:{path.parent.parent.name}/{path.parent.name}"
+                setting = f"{runs_dir.name}:{path.parent.parent.name}"  # one method at one noise setting
+                label = f"{setting}/{path.parent.name}"
                 jobs.append((label, path, record["algo"], record["env_id"], record["env_kwargs"]))
-                seed_labels.setdefault(runs_dir.name, []).append(label)
+                seed_labels.setdefault(setting, []).append(label)
     for label, path, algo, env_id, env_kwargs in jobs:
         model = None
         for strategy in STRATEGIES:
