@@ -577,10 +577,11 @@ def write_report(
     :param interval: the interval of the means over seeds: ``"t"`` (Student-t 95%, the default) or
         ``"bootstrap"`` (percentile bootstrap, labelled as such: with few seeds it is not a 95% interval)
     :param comparisons: pairs of rows compared by their paired difference over seeds (rows without runs are left
-        out); default: :data:`DEFAULT_COMPARISONS` for Table 1, every other trained method's greedy row against
-        IQN's for a study or another table (:func:`default_comparisons`)
+        out); default: :func:`default_comparisons` (Tables 1 and 2: :data:`DEFAULT_COMPARISONS`; Table 3: DRIQN-W
+        against DRIQN; a study: every arm's greedy row against IQN's)
     :param table: the table the runs make (1, 2, 3) or a study (``"dro-rare-hard"``): its rows, columns and
-        comparisons; the paper's numbers are shown for Table 1 at a level the paper has
+        comparisons; the paper's numbers are shown for its tables at a setting the paper has (Table 1 at 0.6, 0.4
+        and 0.2, Table 2 at 0.5, Table 3 at 0.6)
     :param level: the noise level whose runs the page covers, for a directory with runs at several levels (one
         sweep of ``reproduce --levels 0.4 0.2``); ``None`` when the directory holds one noise setting
     :return: the page's path
