@@ -279,8 +279,10 @@ def markdown_tables(analysis: dict[str, Any]) -> str:
 
 
 def _metric_order(metric: str) -> tuple[int, str]:
+    """Columns in the order of the pre-registrations: primary, mean SR, per condition, the paper's, sonar reliance."""
     order = ["SR_worst", "SR", "SR[", "CR", "AT", "SR_clean", "SR_blanked", "SR_drop"]
-    return next((index for index, prefix in enumerate(order) if metric.startswith(prefix)), len(order)), metric
+    key = "SR[" if metric.startswith("SR[") else metric
+    return (order.index(key) if key in order else len(order)), metric
 
 
 def main(argv: list[str] | None = None) -> int:

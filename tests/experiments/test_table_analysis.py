@@ -153,3 +153,9 @@ def test_the_registered_comparisons_are_the_scripts(directory, registration, tab
     for first, second in table_analysis.PLANS[table]["primary"]:
         named = f"{table_analysis.label(first)} - {table_analysis.label(second)}" in primary
         assert named or (f"{first[0]} - {second[0]}" in primary and f"`{table_analysis.PRIMARY}`, {first[1]}" in primary)
+
+
+def test_columns_follow_the_registration_order(table_analysis):
+    metrics = ["SR_drop", "SR[poisson]", "AT", "SR", "SR_clean", "SR[gaussian]", "SR_worst", "SR_blanked", "CR"]
+    ordered = sorted(metrics, key=table_analysis._metric_order)
+    assert ordered == ["SR_worst", "SR", "SR[gaussian]", "SR[poisson]", "CR", "AT", "SR_clean", "SR_blanked", "SR_drop"]
