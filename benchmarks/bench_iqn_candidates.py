@@ -164,19 +164,15 @@ def registered_decisions(runs: dict[str, dict[str, Any]], reference: dict[str, d
     for variant, (env_id, seeds) in DEFAULT_RULES.items():
         mine = [entry for entry in grouped(runs).get(f"{variant}/{env_id}", []) if entry["seed"] in seeds]
         default = [entry for entry in comparison.runs_of(reference, "IQN", env_id) if entry["seed"] in seeds]
+        seeds_run = [sorted(entry["seed"] for entry in mine), sorted(entry["seed"] for entry in default)]
         decision: dict[str, Any] = dict(
-            rule=DEFAULT_RULE_TEXT,
-            env_id=env_id,
-            seeds=list(seeds),
-            seeds_run=[sorted(entry["seed"] for entry in mine), sorted(entry["seed"] for entry in default)],
-            agree=None,
+            rule=DEFAULT_RULE_TEXT, env_id=env_id, seeds=list(seeds), seeds_run=seeds_run, agree=None
         )
-        if sorted(entry["seed"] for entry in mine) == sorted(seeds) == sorted(entry["seed"] for entry in default):
-            auc = comparison.welch_difference([e["auc"] for e in mine], [e["auc"] for e in default])
-            final = comparison.welch_difference(
-                [e["final_eval_return"] for e in mine], [e["final_eval_return"] for e in default]
-            )
-            above = float(np.mean([e["auc"] for e in mine])) > float(np.mean([e["auc"] for e in default]))
+        if seeds_run[0] == sorted(seeds) == seeds_run[1]:
+            aucs = [[entry["auc"] for entry in side] for side in (mine, default)]
+            auc = comparison.welch_difference(*aucs)
+            final = comparison.welch_difference(*([entry["final_eval_return"] for entry in side] for side in (mine, default)))
+            above = float(np.mean(aucs[0])) > float(np.mean(aucs[1]))
             decision.update(
                 auc=auc,
                 final=final,

@@ -339,20 +339,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--allow-incomplete", action="store_true", help="analyse what exists (not the analysis)")
     args = parser.parse_args(argv)
 
-    from sb3_driqn.common.io import atomic_write_json
-
     try:
         analysis = analyze(args.results, args.study, args.seeds, args.allow_incomplete)
     except ValueError as error:
         print(f"dro_study_analysis: error: {error}", file=sys.stderr)
         return 2
-    from sb3_driqn.common.io import atomic_write_text
-
     stem = "analysis" if analysis["complete"] else "analysis_incomplete"
-    atomic_write_json(args.results / f"{stem}.json", analysis)
-    atomic_write_text(args.results / f"{stem}.md", markdown_tables(analysis))
-    print("\n".join(sentences(analysis)))
+    write_analysis(args.results / stem, analysis, markdown_tables(analysis), sentences(analysis))
     return 0
+
+
+def write_analysis(stem: Path, analysis: dict[str, Any], markdown: str, lines: list[str]) -> None:
+    """Write ``<stem>.json`` (the analysis) and ``<stem>.md`` (its tables), atomically, and print the sentences."""
+    from sb3_driqn.common.io import atomic_write_json, atomic_write_text
+
+    atomic_write_json(stem.with_name(stem.name + ".json"), analysis)
+    atomic_write_text(stem.with_name(stem.name + ".md"), markdown)
+    print("\n".join(lines))
 
 
 if __name__ == "__main__":

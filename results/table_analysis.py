@@ -294,17 +294,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--allow-incomplete", action="store_true", help="analyse what exists (not the analysis)")
     args = parser.parse_args(argv)
 
-    from sb3_driqn.common.io import atomic_write_json, atomic_write_text
-
     try:
         analysis = analyze(args.results, args.table, args.levels, args.seeds, args.allow_incomplete)
     except ValueError as error:
         print(f"table_analysis: error: {error}", file=sys.stderr)
         return 2
     stem = f"analysis-table{args.table}" + ("" if analysis["complete"] else "-incomplete")
-    atomic_write_json(args.results / f"{stem}.json", analysis)
-    atomic_write_text(args.results / f"{stem}.md", markdown_tables(analysis))
-    print("\n".join(sentences(analysis)))
+    helpers.write_analysis(args.results / stem, analysis, markdown_tables(analysis), sentences(analysis))
     return 0
 
 
