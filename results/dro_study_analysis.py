@@ -239,9 +239,9 @@ def _interval(comparison: dict[str, Any] | None) -> str:
 
 def _number(value: float, digits: int = 2) -> str:
     """``value`` as the project's reports write numbers (a real minus, no "−0.00"); "n/a" when missing."""
-    from sb3_driqn.common.metrics import _signed
+    from sb3_driqn.common.metrics import format_signed
 
-    return "n/a" if value is None or not math.isfinite(value) else _signed(value, digits)
+    return "n/a" if value is None or not math.isfinite(value) else format_signed(value, digits)
 
 
 def markdown_tables(analysis: dict[str, Any]) -> str:

@@ -42,6 +42,7 @@ __all__ = [
     "exponential_moving_average",
     "format_metric",
     "format_paired_difference",
+    "format_signed",
     "higher_is_better",
     "is_missing",
     "metric_score",
@@ -420,7 +421,12 @@ def paired_difference(
     }
 
 
-def _signed(value: float, digits: int) -> str:
+def format_signed(value: float, digits: int = 2) -> str:
+    """``value`` with ``digits`` decimals as the reports write numbers: a real minus sign, and never "−0.00".
+
+    :param value: the number
+    :param digits: decimals
+    """
     text = f"{value:.{digits}f}"
     if float(text) == 0.0:
         text = f"{0.0:.{digits}f}"  # no "-0.00"
@@ -435,11 +441,11 @@ def format_paired_difference(first: str, second: str, comparison: Mapping[str, A
     :param comparison: the result of :func:`paired_difference`
     :param digits: decimals of the difference and its interval
     """
-    mean = _signed(comparison["mean"], digits)
+    mean = format_signed(comparison["mean"], digits)
     if is_missing(comparison["low"]):
         interval = "[interval undefined with one pair]"
     else:
-        interval = f"[{_signed(comparison['low'], digits)}, {_signed(comparison['high'], digits)}]"
+        interval = f"[{format_signed(comparison['low'], digits)}, {format_signed(comparison['high'], digits)}]"
     p_value = float(comparison["p_value"])
     p_text = f"{p_value:.2f}" if p_value >= 0.095 else f"{p_value:.3f}"
     n = int(comparison["n"])

@@ -203,6 +203,15 @@ def test_sign_flip_p_value_is_exact_for_small_n():
     assert 0.0 < sampled < 0.01, "20 pairs are sampled, not enumerated"
 
 
+def test_format_signed_writes_a_real_minus_and_no_negative_zero():
+    from sb3_driqn.common.metrics import format_signed
+
+    assert format_signed(-0.256) == "\u22120.26"
+    assert format_signed(0.256, 1) == "0.3"
+    assert format_signed(-0.001) == "0.00", "a value that rounds to zero loses its sign"
+    assert format_signed(-12.0, 0) == "\u221212"
+
+
 def test_paired_difference_pairs_by_seed_and_writes_the_sentence():
     from sb3_driqn.common.metrics import format_paired_difference, paired_difference
 
