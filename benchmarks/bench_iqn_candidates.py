@@ -21,6 +21,10 @@ final return and of the AUC), over all seeds, and for a variant with a registere
 variant the generic default (``DEFAULT_RULES``: n32 on Acrobot-v1, seeds 0-4): ``agree`` is true or false once every
 seed of the rule has run for the variant and the default IQN, ``None`` before.
 
+The variants and their registered test were run against the default of the time, N = N' = 8. The rule agreed, so
+N = N' = 32 is the default now (``docs/iqn.md``): the stored entries keep the settings they ran with, and the
+``n32`` variant is what ``IQN("MlpPolicy", env)`` builds today.
+
 Usage: ``python benchmarks/bench_iqn_candidates.py --variants cosine_he [--envs CartPole-v1] [--seeds 0 1 2 3 4]
 [--output FILE] [--reference benchmarks/results/iqn_vs_qrdqn.json] [--checkpoints]``; ``--summary-only`` (no
 ``--variants`` needed) rewrites the summary, the comparisons and the figure from the stored runs. Processes may share

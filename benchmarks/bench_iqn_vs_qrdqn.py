@@ -3,8 +3,10 @@
 Each environment gets rl-baselines3-zoo's tuned QR-DQN hyperparameters (``hyperparams/qrdqn.yml``), the same numbers
 for both algorithms, including ``net_arch=[256, 256]``: for QR-DQN obs -> 256 -> 256 -> quantiles, for IQN's
 ``MlpPolicy`` obs -> 256 (the state embedding phi) -> x psi(tau) -> 256 -> quantiles, the same depth and widths.
-QR-DQN keeps its zoo ``n_quantiles`` (10 on CartPole, 25 on Acrobot); IQN keeps its own N = N' = 8, K = 32 and every
-other IQN default (``IQN("MlpPolicy", env)``), so the benchmark also checks those defaults. Every ``eval_freq``
+QR-DQN keeps its zoo ``n_quantiles`` (10 on CartPole, 25 on Acrobot); IQN keeps its own N, N', K and every other IQN
+default (``IQN("MlpPolicy", env)``), so the benchmark also checks those defaults. Each entry stores the defaults it
+ran with: the IQN rows of ``benchmarks/results/iqn_vs_qrdqn.json`` were made at N = N' = 8, the default until issue
+14's test made it 32 (``bench_iqn_candidates.py``'s ``n32`` rows), so a rerun now reruns them at 32. Every ``eval_freq``
 environment steps a run is evaluated on 10 deterministic episodes of a separate environment (seed 10,000 + seed).
 
 Reported per (algorithm, environment): the final evaluation (the one at the last step) and the area under the

@@ -121,8 +121,10 @@ class IQN(OffPolicyAlgorithm):
         like ``(5, "step")`` or ``(2, "episode")``.
     :param gradient_steps: How many gradient steps to do after each rollout. ``-1`` means as many gradient steps
         as steps done in the environment during the rollout.
-    :param n_quantiles: number N of sampled fractions of the online network in the loss
-    :param n_target_quantiles: number N' of sampled fractions of the target network in the loss
+    :param n_quantiles: number N of sampled fractions of the online network in the loss. The default 32 won a
+        registered test against the paper's 8 on CartPole-v1 and Acrobot-v1 (``docs/iqn.md``, issue 14), at about
+        twice the cost of a gradient step; the packaged navigation files keep the paper's 8
+    :param n_target_quantiles: number N' of sampled fractions of the target network in the loss (default 32, as N)
     :param n_policy_quantiles: number K of fractions averaged to pick actions (and the next action of the target)
     :param n_cosines: number of cosine features embedding a fraction
     :param huber_kappa: threshold kappa of the quantile Huber loss (0: plain quantile regression loss)
@@ -184,8 +186,8 @@ class IQN(OffPolicyAlgorithm):
         gamma: float = 0.99,
         train_freq: int | tuple[int, str] = 4,
         gradient_steps: int = 1,
-        n_quantiles: int = 8,
-        n_target_quantiles: int = 8,
+        n_quantiles: int = 32,
+        n_target_quantiles: int = 32,
         n_policy_quantiles: int = 32,
         n_cosines: int = 64,
         huber_kappa: float = 1.0,

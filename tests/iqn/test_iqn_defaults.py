@@ -37,6 +37,13 @@ def test_defaults_are_dqn_defaults():
     assert _defaults(IQN)["max_grad_norm"] == 10  # the navigation agent's 0.5 lives in the hyperparameter files
 
 
+@pytest.mark.parametrize("cls", [IQN, DRIQN])
+def test_generic_fraction_counts_are_the_registered_winner(cls):
+    """N = N' = 32 for generic tasks (won the registered CartPole and Acrobot test of docs/iqn.md), K = 32."""
+    model = cls("MlpPolicy", "CartPole-v1", buffer_size=100, device="cpu")
+    assert (model.n_quantiles, model.n_target_quantiles, model.n_policy_quantiles, model.n_cosines) == (32, 32, 32, 64)
+
+
 @pytest.mark.parametrize("algo", ["iqn", "driqn"])
 def test_navigation_files_still_build_the_original_agent(algo):
     arguments = model_arguments(load_hyperparams(algo, "usv_nav/MarineNavNoisy-v0"), {"buffer_size": 100})
