@@ -32,6 +32,11 @@ def double_or_fail(unit, run_dir):
         os._exit(3)  # the worker process disappears without reporting anything
     if config.get("interrupt"):
         raise KeyboardInterrupt
+    first_attempt = not (run_dir / "ran_before").exists()
+    (run_dir / "ran_before").touch()
+    # "in_flight_sleep": long on the first attempt, so that the run is still in flight however slowly the pool
+    # notices another worker's death (a fixed short sleep could end first on a loaded machine)
+    time.sleep(config.get("in_flight_sleep", 0.0) if first_attempt else 0.0)
     time.sleep(config.get("sleep", 0.0))
     return {"value": 2 * config["x"], "pid": os.getpid()}
 
@@ -146,9 +151,9 @@ def attempts(run_dir):
 
 @pytest.mark.slow  # three or four process pools, each spawning workers that import torch
 def test_runs_in_flight_with_a_dying_worker_are_run_again_once(tmp_path):
-    # seed_1 is running (for 2 s) when seed_0's worker dies: the pool fails both; seed_1 runs again.
+    # seed_1 is running when seed_0's worker dies: the pool fails both; seed_1 runs again.
     started = str(tmp_path / "m/setting/seed_1/trace.txt")
-    units = make_units(3, {0: {"die": True, "die_once_started": started}, 1: {"sleep": 1.0}})
+    units = make_units(3, {0: {"die": True, "die_once_started": started}, 1: {"in_flight_sleep": 60.0}})
     summary = run_sweep(units, double_or_fail, tmp_path, workers=2, progress=False)
     statuses = {o.run_id: o.status for o in summary.outcomes}
     assert statuses == {"m/setting/seed_0": "failed", "m/setting/seed_1": "done", "m/setting/seed_2": "done"}
@@ -163,7 +168,7 @@ def test_runs_in_flight_with_a_dying_worker_are_run_again_once(tmp_path):
 def test_when_the_dead_worker_cannot_be_told_each_run_in_flight_runs_again_alone(tmp_path):
     # seed_0 ends with SIGTERM, as the pool ends the other workers: each of the two is run again on its own
     started = str(tmp_path / "m/setting/seed_1/trace.txt")
-    units = make_units(2, {0: {"die": "sigterm", "die_once_started": started}, 1: {"sleep": 1.0}})
+    units = make_units(2, {0: {"die": "sigterm", "die_once_started": started}, 1: {"in_flight_sleep": 60.0}})
     summary = run_sweep(units, double_or_fail, tmp_path, workers=2, progress=False)
     assert [o.status for o in summary.outcomes] == ["failed", "done"]
     assert "died without a result: killed by SIGTERM" in (tmp_path / "m/setting/seed_0/error.txt").read_text()
