@@ -374,6 +374,18 @@ def welch_difference(first: list[float], second: list[float], confidence: float 
     )
 
 
+def _series_label(algorithm: str, mine: list[dict[str, Any]]) -> str:
+    """The legend of an algorithm's curve; IQN's names the N and N' its runs had (the default changed in issue 14)."""
+    counts = {
+        (r["settings"].get("defaults", {}).get("n_quantiles"), r["settings"].get("defaults", {}).get("n_target_quantiles"))
+        for r in mine
+    }
+    if algorithm != "IQN" or len(counts) != 1 or None in next(iter(counts)):
+        return algorithm
+    n, n_target = next(iter(counts))
+    return f"IQN, N = {n}, N' = {n_target}"
+
+
 def plot(
     runs: dict[str, dict[str, Any]],
     path: Path,
@@ -392,7 +404,10 @@ def plot(
     envs = [env_id for env_id in ZOO_QRDQN if any(r["settings"]["env_id"] == env_id for r in runs.values())]
     figure, axes = plt.subplots(1, max(len(envs), 1), figsize=(5.5 * max(len(envs), 1), 4), squeeze=False)
     for axis, env_id in zip(axes[0], envs):
-        series = {algorithm: runs_of(runs, algorithm, env_id) for algorithm in ALGORITHMS}
+        series = {
+            _series_label(algorithm, runs_of(runs, algorithm, env_id)): runs_of(runs, algorithm, env_id)
+            for algorithm in ALGORITHMS
+        }
         series.update(extra_series.get(env_id, {}))
         for (label, mine), colour in zip(series.items(), ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple")):
             if not mine:

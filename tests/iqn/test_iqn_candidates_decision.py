@@ -51,3 +51,13 @@ def test_the_rule_as_registered(aucs, finals, agree):
     assert decision["agree"] is agree
     assert decision["mean_auc_above_default"] is (sum(aucs) / 5 > sum(r["auc"] for r in DEFAULT.values()) / 5)
     assert "entirely below 0" in decision["rule"] and decision["seeds"] == [0, 1, 2, 3, 4]
+
+
+def test_the_figure_names_the_fractions_of_the_iqn_runs_it_draws():
+    """The default N changed in issue 14, so IQN's curve says which N and N' its stored runs had."""
+    comparison = candidates.comparison
+    runs = [dict(settings=dict(defaults=dict(n_quantiles="8", n_target_quantiles="8"))) for _ in range(3)]
+    assert comparison._series_label("IQN", runs) == "IQN, N = 8, N' = 8"
+    mixed = [*runs, dict(settings=dict(defaults=dict(n_quantiles="32", n_target_quantiles="32")))]
+    assert comparison._series_label("IQN", mixed) == "IQN", "runs of different N get no single label"
+    assert comparison._series_label("QRDQN", runs) == "QRDQN"
