@@ -6,8 +6,9 @@ for both algorithms, including ``net_arch=[256, 256]``: for QR-DQN obs -> 256 ->
 QR-DQN keeps its zoo ``n_quantiles`` (10 on CartPole, 25 on Acrobot); IQN keeps its own N, N', K and every other IQN
 default (``IQN("MlpPolicy", env)``), so the benchmark also checks those defaults. Each entry stores the defaults it
 ran with: the IQN rows of ``benchmarks/results/iqn_vs_qrdqn.json`` were made at N = N' = 8, the default until issue
-14's test made it 32 (``bench_iqn_candidates.py``'s ``n32`` rows), so a rerun now reruns them at 32. Every ``eval_freq``
-environment steps a run is evaluated on 10 deterministic episodes of a separate environment (seed 10,000 + seed).
+14's test made it 32 (``bench_iqn_candidates.py``'s ``n32`` rows), so a rerun now reruns them at 32. Every
+``eval_freq`` environment steps a run is evaluated on 10 deterministic episodes of a separate environment (seed
+10,000 + seed).
 
 Reported per (algorithm, environment): the final evaluation (the one at the last step) and the area under the
 learning curve (AUC: the mean of all evaluations, i.e. the area under the evaluation curve divided by its length),
@@ -376,14 +377,14 @@ def welch_difference(first: list[float], second: list[float], confidence: float 
 
 def _series_label(algorithm: str, mine: list[dict[str, Any]]) -> str:
     """The legend of an algorithm's curve; IQN's names the N and N' its runs had (the default changed in issue 14)."""
-    counts = {
+    fractions = {
         (r["settings"].get("defaults", {}).get("n_quantiles"), r["settings"].get("defaults", {}).get("n_target_quantiles"))
         for r in mine
     }
-    if algorithm != "IQN" or len(counts) != 1 or None in next(iter(counts)):
+    if algorithm != "IQN" or len(fractions) != 1:
         return algorithm
-    n, n_target = next(iter(counts))
-    return f"IQN, N = {n}, N' = {n_target}"
+    ((n, n_target),) = fractions
+    return algorithm if n is None or n_target is None else f"IQN, N = {n}, N' = {n_target}"
 
 
 def plot(
@@ -404,10 +405,10 @@ def plot(
     envs = [env_id for env_id in ZOO_QRDQN if any(r["settings"]["env_id"] == env_id for r in runs.values())]
     figure, axes = plt.subplots(1, max(len(envs), 1), figsize=(5.5 * max(len(envs), 1), 4), squeeze=False)
     for axis, env_id in zip(axes[0], envs):
-        series = {
-            _series_label(algorithm, runs_of(runs, algorithm, env_id)): runs_of(runs, algorithm, env_id)
-            for algorithm in ALGORITHMS
-        }
+        series = {}
+        for algorithm in ALGORITHMS:
+            mine = runs_of(runs, algorithm, env_id)
+            series[_series_label(algorithm, mine)] = mine
         series.update(extra_series.get(env_id, {}))
         for (label, mine), colour in zip(series.items(), ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple")):
             if not mine:
