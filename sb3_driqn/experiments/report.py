@@ -28,7 +28,7 @@ import os
 import platform
 import sys
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -251,15 +251,18 @@ def reevaluate_heldout(runs_dir: str | os.PathLike, n_envs: int | None = None, l
     return written
 
 
-def _best_heldout_records(runs_dir: Path, setting: NoiseSetting | None = None) -> dict[str, Any]:
+def _best_heldout_records(
+    runs_dir: Path, setting: NoiseSetting | None = None, methods: Collection[str] | None = None
+) -> dict[str, Any]:
     """Run records whose ``"best"`` entry holds the summaries of ``best_heldout_evaluation.json`` and whose
     ``"best_sonar"`` entry the sonar reliance of ``best_heldout_sonar_reliance.json`` (planners, which have no
     checkpoints: their held-out entries); empty when no trained run has the file. Only the runs of ``setting``
-    when one is given."""
+    and of ``methods`` when they are given."""
     from sb3_driqn.experiments.runner import _finished_runs, sonar_reliance_summary
 
+    runs = [run for run in _finished_runs(runs_dir, setting) if methods is None or run[2]["method"] in methods]
     records = {}
-    for run_dir, _, result in _finished_runs(runs_dir, setting):
+    for run_dir, _, result in runs:
         if (run_dir / BEST_HELDOUT_FILE).is_file():
             evaluations = json.loads((run_dir / BEST_HELDOUT_FILE).read_text())
             record = {**result, "best": {strategy: evaluation["summary"] for strategy, evaluation in evaluations.items()}}
@@ -268,7 +271,7 @@ def _best_heldout_records(runs_dir: Path, setting: NoiseSetting | None = None) -
                 record["best_sonar"] = {strategy: sonar_reliance_summary(evaluation) for strategy, evaluation in sonar.items()}
             records[str(run_dir.relative_to(runs_dir))] = record
     if records:
-        for run_dir, _, result in _finished_runs(runs_dir, setting):
+        for run_dir, _, result in runs:
             if not (run_dir / "best_model.zip").is_file() and result.get("heldout"):
                 record = {**result, "best": result["heldout"]}
                 if result.get("heldout_sonar"):
@@ -603,8 +606,16 @@ def write_report(
     if not records:
         raise ValueError(f"no finished runs under {runs_dir}; run `sb3-driqn reproduce` first")
     setting = _page_setting(records, runs_dir, level)
-    records = {run_id: record for run_id, record in records.items() if NoiseSetting.from_json(record["setting"]) == setting}
     spec = get_table(table)
+    # the table's methods alone: a directory can hold the runs of two tables (Table 3 beside Table 1 at 0.6)
+    methods = set(spec.methods)
+    records = {
+        run_id: record
+        for run_id, record in records.items()
+        if NoiseSetting.from_json(record["setting"]) == setting and record.get("method") in methods
+    }
+    if not records:
+        raise ValueError(f"no finished runs of {spec.caption_name}'s methods ({', '.join(sorted(methods))}) under {runs_dir}")
     if comparisons is None:
         comparisons = default_comparisons(spec)
     suite_tables = render_tables([table], runs_dir, source="final", setting=setting)[table]["markdown"]
@@ -615,12 +626,12 @@ def write_report(
 
     paper_rows = paper_rows_for(spec, setting, paper_results)
 
-    figures = write_figures(runs_dir, figures_dir, setting=setting)
+    figures = write_figures(runs_dir, figures_dir, setting=setting, methods=methods)
     # the QP weights over training: one figure per method of the DRIQN family (their logs have train/lambda_<g>)
     driqn_logs: dict[str, list[Path]] = {}
     for run_dir, _, result in _finished_runs(runs_dir, setting):
         method = result["method"]
-        if method in METHODS and METHODS[method].algo == "driqn" and (run_dir / "progress.csv").is_file():
+        if method in methods and METHODS[method].algo == "driqn" and (run_dir / "progress.csv").is_file():
             driqn_logs.setdefault(method, []).append(run_dir)  # the whole log, the segments of a resumed run included
     for method in (name for name in METHODS if name in driqn_logs):
         stem = "driqn" if method == "DRIQN" else method.lower().replace("-", "_")
@@ -657,7 +668,7 @@ def write_report(
     ]
     if heldout_tables is not None:
         lines += ["## Final models on the held-out suite", "", _GRID_NOTE, "", heldout_tables, ""]
-    best_records = _best_heldout_records(runs_dir, setting)
+    best_records = _best_heldout_records(runs_dir, setting, methods)
     if best_records:
         from sb3_driqn.experiments.runner import table_columns
         from sb3_driqn.experiments.tables import rows_from_summaries
@@ -699,6 +710,8 @@ def write_report(
 
     environment = environment_description()
     times, resumed = _run_times(runs_dir, setting)
+    times = {method: values for method, values in times.items() if method in methods}
+    resumed = {method: count for method, count in resumed.items() if method in methods}
     lines += ["## How the runs were made", ""]
     if command:
         lines += ["```", command, "```", ""]

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -1183,6 +1183,7 @@ def write_figures(
     scenario_index: int = 0,
     progress: bool = False,
     setting: NoiseSetting | None = None,
+    methods: Collection[str] | None = None,
 ) -> list[Path]:
     """Per noise setting: the learning-curve figure (SR, CR, FCR; mean and std over seeds of the EMA-smoothed
     curves) of the trained methods, and the trajectories of every method and strategy on one scenario of the
@@ -1193,6 +1194,8 @@ def write_figures(
     :param scenario_index: which scenario of the suite the trajectory figure shows
     :param progress: show a progress bar over the figures
     :param setting: the figures of this noise setting alone (default: of every setting with runs)
+    :param methods: the runs of these methods alone (default: of every method with runs), e.g. one table's
+        methods when the directory also holds another table's
     :return: the paths written
     """
     import json
@@ -1210,6 +1213,8 @@ def write_figures(
     results_dir, figures_dir = Path(results_dir), Path(figures_dir)
     by_setting: dict[NoiseSetting, list[tuple[Path, dict[str, Any], dict[str, Any]]]] = {}
     for run in _finished_runs(results_dir, setting):
+        if methods is not None and run[2]["method"] not in methods:
+            continue
         by_setting.setdefault(NoiseSetting.from_json(run[2]["setting"]), []).append(run)
     written: list[Path] = []
     for setting, runs in tqdm(

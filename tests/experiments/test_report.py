@@ -3,6 +3,7 @@
 import dataclasses
 import json
 import re
+import shutil
 
 import numpy as np
 import pytest
@@ -276,3 +277,46 @@ def test_tables_2_and_3_get_the_papers_numbers_under_our_row_labels_and_their_ow
     by_condition = text[text.index("## Success rate by noise condition") :]
     for condition in two.settings[0].conditions:
         assert condition in by_condition.split("\n## ")[0], condition
+
+
+def test_a_page_covers_its_tables_methods_alone_when_the_directory_holds_another_tables(sweep, tmp_path, monkeypatch):
+    """Table 3's runs go beside Table 1's at 0.6 (one directory): the Table 3 page (DRIQN, DRIQN-W) counts, plots and
+    times its own methods alone, and Table 1's page leaves DRIQN-W out; a directory without any of them is refused,
+    naming them."""
+    from sb3_driqn.experiments import plots
+
+    both = tmp_path / "both"
+    shutil.copytree(sweep / "runs", both / "runs")
+    preset = get_preset("quick").with_overrides(n_seeds=1, total_timesteps=400, eval_freq=200, n_eval_scenarios=2)
+    preset = dataclasses.replace(preset, n_heldout_scenarios=2, hyperparam_overrides={"driqn": dict(TINY)})
+    assert run_sweep(build_units([3], preset, methods=["DRIQN-W"]), execute_run, both / "runs", progress=False).complete
+
+    plotted = {}  # the methods (or rows) each figure was given
+    curves, trajectories = plots.plot_learning_curves, plots.plot_trajectories
+    monkeypatch.setattr(
+        plots, "plot_learning_curves", lambda runs, **kwargs: plotted.update(curves=sorted(runs)) or curves(runs, **kwargs)
+    )
+    monkeypatch.setattr(
+        plots,
+        "plot_trajectories",
+        lambda scenario, rows, **kwargs: plotted.update(rows=sorted(rows)) or trajectories(scenario, rows, **kwargs),
+    )
+    text = write_report(both, tmp_path / "table3.md", tmp_path / "figures", table=3).read_text()
+    assert "Runs: DRIQN 1, DRIQN-W 1." in text
+    assert plotted["curves"] == ["DRIQN", "DRIQN-W"]
+    assert plotted["rows"] == ["DRIQN-W-adaptive", "DRIQN-W-greedy", "DRIQN-adaptive", "DRIQN-greedy"]
+    times = text[text.index("## How the runs were made") :]
+    assert "| DRIQN | 1 | 0 |" in times and "| DRIQN-W | 1 | 0 |" in times
+    assert "| APF |" not in times and "| DQN |" not in times
+    figures = sorted(path.name for path in (tmp_path / "figures").glob("*.png"))
+    assert "driqn_w_group_weights_gaussian+poisson-0.6.png" in figures
+
+    table1 = write_report(both, tmp_path / "table1.md", tmp_path / "figures1").read_text()
+    assert "Runs: APF 1, DQN 2, DRIQN 1." in table1 and plotted["curves"] == ["DQN", "DRIQN"]
+    assert not any("driqn_w" in path.name for path in (tmp_path / "figures1").iterdir())
+
+    planners = tmp_path / "planners"
+    shutil.copytree(sweep / "runs/APF", planners / "runs/APF")
+    with pytest.raises(ValueError, match=r"no finished runs of Table 3's methods \(DRIQN, DRIQN-W\)"):
+        write_report(planners, tmp_path / "none.md", tmp_path / "figures_none", table=3)
+    assert not (tmp_path / "none.md").exists()
