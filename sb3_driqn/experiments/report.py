@@ -584,7 +584,8 @@ def write_report(
         against DRIQN; a study: every arm's greedy row against IQN's)
     :param table: the table the runs make (1, 2, 3) or a study (``"dro-rare-hard"``): its rows, columns and
         comparisons; the paper's numbers are shown for its tables at a setting the paper has (Table 1 at 0.6, 0.4
-        and 0.2, Table 2 at 0.5, Table 3 at 0.6)
+        and 0.2, Table 2 at 0.5, Table 3 at 0.6). The page covers the runs of the table's methods alone, so that a
+        directory may hold two tables' runs (Table 3's DRIQN-W beside Table 1 at 0.6)
     :param level: the noise level whose runs the page covers, for a directory with runs at several levels (one
         sweep of ``reproduce --levels 0.4 0.2``); ``None`` when the directory holds one noise setting
     :return: the page's path
