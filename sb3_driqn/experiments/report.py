@@ -260,7 +260,7 @@ def _best_heldout_records(
     and of ``methods`` when they are given."""
     from sb3_driqn.experiments.runner import _finished_runs, sonar_reliance_summary
 
-    runs = [run for run in _finished_runs(runs_dir, setting) if methods is None or run[2]["method"] in methods]
+    runs = _finished_runs(runs_dir, setting, methods)
     records = {}
     for run_dir, _, result in runs:
         if (run_dir / BEST_HELDOUT_FILE).is_file():
@@ -480,10 +480,12 @@ def environment_description() -> dict[str, Any]:
     }
 
 
-def _run_times(runs_dir: Path, setting: NoiseSetting | None = None) -> tuple[dict[str, list[float]], dict[str, int]]:
+def _run_times(
+    runs_dir: Path, setting: NoiseSetting | None = None, methods: Collection[str] | None = None
+) -> tuple[dict[str, list[float]], dict[str, int]]:
     """Wall time (s) of each finished run made in one go, by method (from the sweep's ``status.json``), and the number
     of runs per method that were resumed from a checkpoint (their ``status.json`` times only the last segment); only
-    the runs of ``setting`` when one is given."""
+    the runs of ``setting`` and of ``methods`` when they are given."""
     times: dict[str, list[float]] = {}
     resumed: dict[str, int] = {}
     for marker in sorted(runs_dir.rglob("done")):
@@ -493,6 +495,8 @@ def _run_times(runs_dir: Path, setting: NoiseSetting | None = None) -> tuple[dic
         except (OSError, ValueError):
             continue
         if "elapsed_s" not in status or "method" not in result:
+            continue
+        if methods is not None and result["method"] not in methods:
             continue
         if setting is not None and NoiseSetting.from_json(result["setting"]) != setting:
             continue
@@ -630,9 +634,9 @@ def write_report(
     figures = write_figures(runs_dir, figures_dir, setting=setting, methods=methods)
     # the QP weights over training: one figure per method of the DRIQN family (their logs have train/lambda_<g>)
     driqn_logs: dict[str, list[Path]] = {}
-    for run_dir, _, result in _finished_runs(runs_dir, setting):
+    for run_dir, _, result in _finished_runs(runs_dir, setting, methods):
         method = result["method"]
-        if method in methods and METHODS[method].algo == "driqn" and (run_dir / "progress.csv").is_file():
+        if METHODS[method].algo == "driqn" and (run_dir / "progress.csv").is_file():
             driqn_logs.setdefault(method, []).append(run_dir)  # the whole log, the segments of a resumed run included
     for method in (name for name in METHODS if name in driqn_logs):
         stem = "driqn" if method == "DRIQN" else method.lower().replace("-", "_")
@@ -710,9 +714,7 @@ def write_report(
             lines += [f"![{figure_path.stem}]({_figure_link(figure_path, page)})", ""]
 
     environment = environment_description()
-    times, resumed = _run_times(runs_dir, setting)
-    times = {method: values for method, values in times.items() if method in methods}
-    resumed = {method: count for method, count in resumed.items() if method in methods}
+    times, resumed = _run_times(runs_dir, setting, methods)
     lines += ["## How the runs were made", ""]
     if command:
         lines += ["```", command, "```", ""]

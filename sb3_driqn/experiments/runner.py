@@ -1156,10 +1156,10 @@ def reproduce(
 
 
 def _finished_runs(
-    results_dir: Path, setting: NoiseSetting | None = None
+    results_dir: Path, setting: NoiseSetting | None = None, methods: Collection[str] | None = None
 ) -> list[tuple[Path, dict[str, Any], dict[str, Any]]]:
-    """``(run directory, unit config, result)`` of every finished run under ``results_dir`` (of ``setting`` alone
-    when one is given)."""
+    """``(run directory, unit config, result)`` of every finished run under ``results_dir`` (of ``setting`` and of
+    ``methods`` alone when they are given)."""
     import json
 
     runs = []
@@ -1171,6 +1171,8 @@ def _finished_runs(
         except (OSError, ValueError):
             continue
         if isinstance(result, dict) and "method" in result and "setting" in result:
+            if methods is not None and result["method"] not in methods:
+                continue
             if setting is None or NoiseSetting.from_json(result["setting"]) == setting:
                 runs.append((run_dir, unit.get("config", {}), result))
     return runs
@@ -1212,9 +1214,7 @@ def write_figures(
 
     results_dir, figures_dir = Path(results_dir), Path(figures_dir)
     by_setting: dict[NoiseSetting, list[tuple[Path, dict[str, Any], dict[str, Any]]]] = {}
-    for run in _finished_runs(results_dir, setting):
-        if methods is not None and run[2]["method"] not in methods:
-            continue
+    for run in _finished_runs(results_dir, setting, methods):
         by_setting.setdefault(NoiseSetting.from_json(run[2]["setting"]), []).append(run)
     written: list[Path] = []
     for setting, runs in tqdm(
