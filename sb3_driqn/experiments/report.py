@@ -482,12 +482,14 @@ def environment_description() -> dict[str, Any]:
 
 def _run_times(
     runs_dir: Path, setting: NoiseSetting | None = None, methods: Collection[str] | None = None
-) -> tuple[dict[str, list[float]], dict[str, int]]:
-    """Wall time (s) of each finished run made in one go, by method (from the sweep's ``status.json``), and the number
-    of runs per method that were resumed from a checkpoint (their ``status.json`` times only the last segment); only
-    the runs of ``setting`` and of ``methods`` when they are given."""
+) -> tuple[dict[str, list[float]], dict[str, int], list[str]]:
+    """Wall time (s) of each finished run made in one go, by method (from the sweep's ``status.json``), the number
+    of runs per method that were resumed from a checkpoint (their ``status.json`` times only the last segment), and
+    the host names the runs were made on (sorted); only the runs of ``setting`` and of ``methods`` when they are
+    given."""
     times: dict[str, list[float]] = {}
     resumed: dict[str, int] = {}
+    hosts: set[str] = set()
     for marker in sorted(runs_dir.rglob("done")):
         try:
             status = json.loads((marker.parent / "status.json").read_text())
@@ -500,11 +502,13 @@ def _run_times(
             continue
         if setting is not None and NoiseSetting.from_json(result["setting"]) != setting:
             continue
+        if status.get("host"):
+            hosts.add(str(status["host"]))
         if result.get("resumed_from") is not None:
             resumed[result["method"]] = resumed.get(result["method"], 0) + 1
         else:
             times.setdefault(result["method"], []).append(float(status["elapsed_s"]))
-    return times, resumed
+    return times, resumed, sorted(hosts)
 
 
 def paper_rows_for(
@@ -714,7 +718,8 @@ def write_report(
             lines += [f"![{figure_path.stem}]({_figure_link(figure_path, page)})", ""]
 
     environment = environment_description()
-    times, resumed = _run_times(runs_dir, setting, methods)
+    times, resumed, hosts = _run_times(runs_dir, setting, methods)
+    host_names = ", ".join(f"`{host}`" for host in hosts) if hosts else "unknown (none recorded)"
     lines += ["## How the runs were made", ""]
     if command:
         lines += ["```", command, "```", ""]
@@ -733,7 +738,9 @@ def write_report(
         "final evaluations). A run resumed from a checkpoint records the time of its last segment only, so resumed runs "
         "are left out of the times.",
         "",
-        f"Machine: {environment['cpu']}, {environment['cpu_count']} CPUs, {environment['platform']}, "
+        f"Runs made on host {host_names} (a run records its host name alone, not the machine's description).",
+        "",
+        f"This page was written on: {environment['cpu']}, {environment['cpu_count']} CPUs, {environment['platform']}, "
         f"Python {environment['python']}.",
         "",
         "Versions: " + ", ".join(f"{package} {version}" for package, version in environment["versions"].items()) + ".",

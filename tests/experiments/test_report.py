@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import os
 import re
 import shutil
 
@@ -65,6 +66,7 @@ def test_the_page_has_both_suites_the_paper_the_intervals_and_the_figures(sweep,
         assert heading in text, heading
     assert text.index("## Discussion") < text.index("## Figures")
     assert "Runs: APF 1, DQN 2, DRIQN 1." in text and "sb3-driqn x" in text and "torch " in text
+    assert f"Runs made on host `{os.uname().nodename}` (" in text and "This page was written on: " in text
     results = load_results(sweep / "runs")
     srs = [results[f"DQN/gaussian+poisson-0.6/seed_{seed}"]["final"]["greedy"]["SR"] for seed in (0, 1)]
     row = next(line for line in text.splitlines() if line.startswith("| DQN-greedy |"))
@@ -201,18 +203,19 @@ def test_a_study_page_has_its_arms_their_comparisons_with_iqn_and_their_qp_weigh
     assert "--table dro-elsewhere: " in capsys.readouterr().err
 
 
-def test_resumed_runs_are_counted_but_left_out_of_the_run_times(tmp_path):
+def test_resumed_runs_are_counted_but_left_out_of_the_run_times_and_the_hosts_are_named(tmp_path):
     from sb3_driqn.experiments.report import _run_times
 
-    runs = (("a", "IQN", 800.0, None), ("b", "IQN", 200.0, 400_000), ("c", "DQN", 90.0, None))
-    for name, method, elapsed, resumed_from in runs:
+    runs = (("a", "IQN", 800.0, None, "vm"), ("b", "IQN", 200.0, 400_000, "node-2"), ("c", "DQN", 90.0, None, None))
+    for name, method, elapsed, resumed_from, host in runs:
         run = tmp_path / name
         run.mkdir()
-        (run / "status.json").write_text(json.dumps({"elapsed_s": elapsed}))
+        (run / "status.json").write_text(json.dumps({"elapsed_s": elapsed} | ({"host": host} if host else {})))
         (run / "result.json").write_text(json.dumps({"method": method, "resumed_from": resumed_from}))
         (run / "done").write_text("")
-    times, resumed = _run_times(tmp_path)
-    assert times == {"IQN": [800.0], "DQN": [90.0]} and resumed == {"IQN": 1}
+    times, resumed, hosts = _run_times(tmp_path)
+    assert times == {"IQN": [800.0], "DQN": [90.0]} and resumed == {"IQN": 1} and hosts == ["node-2", "vm"]
+    assert _run_times(tmp_path, methods=["DQN"])[2] == []
 
 
 def test_a_sweep_at_two_levels_gets_one_page_per_level(tmp_path, capsys):
