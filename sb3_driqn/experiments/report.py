@@ -743,7 +743,9 @@ def write_report(
         f"This page was written on: {environment['cpu']}, {environment['cpu_count']} CPUs, {environment['platform']}, "
         f"Python {environment['python']}.",
         "",
-        "Versions: " + ", ".join(f"{package} {version}" for package, version in environment["versions"].items()) + ".",
+        "Versions where the page was written: "
+        + ", ".join(f"{package} {version}" for package, version in environment["versions"].items())
+        + ".",
         "",
     ]
     atomic_write_text(page, "\n".join(lines))
