@@ -25,6 +25,8 @@ nav:
   - Groups without labels: grouping.md
   - Evaluation: evaluation.md
   - Results: results.md
+  - "Table 1 at 0.4": table1-level0.4.md
+  - "Table 1 at 0.2": table1-level0.2.md
   - "DRO study: gaussian + poisson 0.6": dro-study-gp0.6.md
   - "DRO study: rare, hard condition": dro-study-rare-hard.md
   - CLI reference: cli.md
