@@ -45,7 +45,7 @@ from sb3_driqn.common.metrics import (
     t_interval,
 )
 from sb3_driqn.experiments.presets import METHODS, STRATEGIES, NoiseSetting, get_method, get_table
-from sb3_driqn.experiments.sweep import load_results
+from sb3_driqn.experiments.sweep import cpu_model, load_results
 
 __all__ = [
     "BEST_HELDOUT_FILE",
@@ -463,18 +463,10 @@ def environment_description() -> dict[str, Any]:
             versions[package] = metadata.version(package)
         except metadata.PackageNotFoundError:
             versions[package] = "not installed"
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
     return {
         "python": sys.version.split()[0],
         "platform": platform.platform(),
-        "cpu": cpu,
+        "cpu": cpu_model(),
         "cpu_count": os.cpu_count(),
         "versions": versions,
     }
@@ -482,14 +474,14 @@ def environment_description() -> dict[str, Any]:
 
 def _run_times(
     runs_dir: Path, setting: NoiseSetting | None = None, methods: Collection[str] | None = None
-) -> tuple[dict[str, list[float]], dict[str, int], list[str]]:
+) -> tuple[dict[str, list[float]], dict[str, int], dict[str, int]]:
     """Wall time (s) of each finished run made in one go, by method (from the sweep's ``status.json``), the number
     of runs per method that were resumed from a checkpoint (their ``status.json`` times only the last segment), and
-    the host names the runs were made on (sorted); only the runs of ``setting`` and of ``methods`` when they are
-    given."""
+    the machines the runs were made on (``"host (CPU)"``, or the host alone where a run did not record its CPU, with
+    the number of runs: ``{machine: runs}``); only the runs of ``setting`` and of ``methods`` when they are given."""
     times: dict[str, list[float]] = {}
     resumed: dict[str, int] = {}
-    hosts: set[str] = set()
+    machines: dict[str, int] = {}
     for marker in sorted(runs_dir.rglob("done")):
         try:
             status = json.loads((marker.parent / "status.json").read_text())
@@ -502,13 +494,13 @@ def _run_times(
             continue
         if setting is not None and NoiseSetting.from_json(result["setting"]) != setting:
             continue
-        if status.get("host"):
-            hosts.add(str(status["host"]))
+        machine = f"{status.get('host', 'unknown host')}" + (f" ({status['cpu']})" if status.get("cpu") else "")
+        machines[machine] = machines.get(machine, 0) + 1
         if result.get("resumed_from") is not None:
             resumed[result["method"]] = resumed.get(result["method"], 0) + 1
         else:
             times.setdefault(result["method"], []).append(float(status["elapsed_s"]))
-    return times, resumed, sorted(hosts)
+    return times, resumed, dict(sorted(machines.items()))
 
 
 def paper_rows_for(
@@ -718,8 +710,8 @@ def write_report(
             lines += [f"![{figure_path.stem}]({_figure_link(figure_path, page)})", ""]
 
     environment = environment_description()
-    times, resumed, hosts = _run_times(runs_dir, setting, methods)
-    host_names = ", ".join(f"`{host}`" for host in hosts) if hosts else "unknown (none recorded)"
+    times, resumed, machines = _run_times(runs_dir, setting, methods)
+    made_on = "; ".join(f"{machine}: {count} run{'s' * (count != 1)}" for machine, count in machines.items())
     lines += ["## How the runs were made", ""]
     if command:
         lines += ["```", command, "```", ""]
@@ -738,7 +730,8 @@ def write_report(
         "final evaluations). A run resumed from a checkpoint records the time of its last segment only, so resumed runs "
         "are left out of the times.",
         "",
-        f"Runs made on host {host_names} (a run records its host name alone, not the machine's description).",
+        f"Runs made on: {made_on or 'no machine recorded'} (each run's host name, and its CPU where the run recorded"
+        " it; runs made before the CPU was recorded show the host alone, and two machines can share a host name).",
         "",
         f"This page was written on: {environment['cpu']}, {environment['cpu_count']} CPUs, {environment['platform']}, "
         f"Python {environment['python']}.",

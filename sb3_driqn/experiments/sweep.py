@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import json
 import os
+import platform
 import shutil
 import signal
 import sys
@@ -221,6 +222,18 @@ def _read_json(path: Path) -> Any:
         return json.load(handle)
 
 
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), else what :mod:`platform` says: recorded in each run's status, since
+    two machines can share a host name."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def _read_status(run_dir: Path) -> dict[str, Any]:
     try:
         status = _read_json(run_dir / STATUS_FILE)
@@ -286,7 +299,14 @@ def run_unit(run_function: RunFunction, unit: SweepUnit, run_dir: str | os.PathL
         old_error.replace(run_dir / f"error.attempt{previous.get('attempt', attempt - 1)}.txt")
     atomic_write_json(run_dir / UNIT_FILE, unit.to_json())
     started = time.time()
-    status = {"state": "running", "attempt": attempt, "started": started, "host": os.uname().nodename, "pid": os.getpid()}
+    status = {
+        "state": "running",
+        "attempt": attempt,
+        "started": started,
+        "host": os.uname().nodename,
+        "cpu": cpu_model(),
+        "pid": os.getpid(),
+    }
     atomic_write_json(run_dir / STATUS_FILE, status)
     try:
         result = run_function(unit, run_dir)

@@ -14,7 +14,7 @@ from sb3_driqn.cli import main as cli_main
 from sb3_driqn.experiments.presets import build_units, get_preset
 from sb3_driqn.experiments.report import BEST_HELDOUT_FILE, evaluate_best_checkpoints, sr_intervals, write_report
 from sb3_driqn.experiments.runner import execute_run
-from sb3_driqn.experiments.sweep import load_results, run_sweep
+from sb3_driqn.experiments.sweep import cpu_model, load_results, run_sweep
 from sb3_driqn.pretrained import available_models, export_best_models, load_pretrained, pretrained_path
 
 TINY = {"learning_starts": 100, "buffer_size": 2_000, "target_update_interval": 200}
@@ -66,7 +66,8 @@ def test_the_page_has_both_suites_the_paper_the_intervals_and_the_figures(sweep,
         assert heading in text, heading
     assert text.index("## Discussion") < text.index("## Figures")
     assert "Runs: APF 1, DQN 2, DRIQN 1." in text and "sb3-driqn x" in text and "torch " in text
-    assert f"Runs made on host `{os.uname().nodename}` (" in text and "This page was written on: " in text
+    machine = f"{os.uname().nodename} ({cpu_model()})"
+    assert f"Runs made on: {machine}: 4 runs (" in text and "This page was written on: " in text
     results = load_results(sweep / "runs")
     srs = [results[f"DQN/gaussian+poisson-0.6/seed_{seed}"]["final"]["greedy"]["SR"] for seed in (0, 1)]
     row = next(line for line in text.splitlines() if line.startswith("| DQN-greedy |"))
@@ -203,19 +204,24 @@ def test_a_study_page_has_its_arms_their_comparisons_with_iqn_and_their_qp_weigh
     assert "--table dro-elsewhere: " in capsys.readouterr().err
 
 
-def test_resumed_runs_are_counted_but_left_out_of_the_run_times_and_the_hosts_are_named(tmp_path):
+def test_resumed_runs_are_counted_but_left_out_of_the_run_times_and_the_machines_are_named(tmp_path):
     from sb3_driqn.experiments.report import _run_times
 
-    runs = (("a", "IQN", 800.0, None, "vm"), ("b", "IQN", 200.0, 400_000, "node-2"), ("c", "DQN", 90.0, None, None))
-    for name, method, elapsed, resumed_from, host in runs:
+    runs = (
+        ("a", "IQN", 800.0, None, {"host": "vm", "cpu": "AMD EPYC"}),
+        ("b", "IQN", 200.0, 400_000, {"host": "vm"}),
+        ("c", "DQN", 90.0, None, {"host": "vm", "cpu": "AMD EPYC"}),
+    )
+    for name, method, elapsed, resumed_from, machine in runs:
         run = tmp_path / name
         run.mkdir()
-        (run / "status.json").write_text(json.dumps({"elapsed_s": elapsed} | ({"host": host} if host else {})))
+        (run / "status.json").write_text(json.dumps({"elapsed_s": elapsed} | machine))
         (run / "result.json").write_text(json.dumps({"method": method, "resumed_from": resumed_from}))
         (run / "done").write_text("")
-    times, resumed, hosts = _run_times(tmp_path)
-    assert times == {"IQN": [800.0], "DQN": [90.0]} and resumed == {"IQN": 1} and hosts == ["node-2", "vm"]
-    assert _run_times(tmp_path, methods=["DQN"])[2] == []
+    times, resumed, machines = _run_times(tmp_path)
+    assert times == {"IQN": [800.0], "DQN": [90.0]} and resumed == {"IQN": 1}
+    assert machines == {"vm": 1, "vm (AMD EPYC)": 2}, "a run without a recorded CPU shows its host alone"
+    assert _run_times(tmp_path, methods=["DQN"])[2] == {"vm (AMD EPYC)": 1}
 
 
 def test_a_sweep_at_two_levels_gets_one_page_per_level(tmp_path, capsys):
