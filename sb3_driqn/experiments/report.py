@@ -479,22 +479,19 @@ def _run_times(
     of runs per method that were resumed from a checkpoint (their ``status.json`` times only the last segment), and
     the machines the runs were made on (``"host (CPU)"``, or the host alone where a run did not record its CPU, with
     the number of runs: ``{machine: runs}``); only the runs of ``setting`` and of ``methods`` when they are given."""
+    from sb3_driqn.experiments.runner import _finished_runs
+
     times: dict[str, list[float]] = {}
     resumed: dict[str, int] = {}
     machines: dict[str, int] = {}
-    for marker in sorted(runs_dir.rglob("done")):
+    for run_dir, _, result in _finished_runs(runs_dir, setting, methods):
         try:
-            status = json.loads((marker.parent / "status.json").read_text())
-            result = json.loads((marker.parent / "result.json").read_text())
+            status = json.loads((run_dir / "status.json").read_text())
         except (OSError, ValueError):
             continue
-        if "elapsed_s" not in status or "method" not in result:
+        if "elapsed_s" not in status:
             continue
-        if methods is not None and result["method"] not in methods:
-            continue
-        if setting is not None and NoiseSetting.from_json(result["setting"]) != setting:
-            continue
-        machine = f"{status.get('host', 'unknown host')}" + (f" ({status['cpu']})" if status.get("cpu") else "")
+        machine = str(status.get("host", "unknown host")) + (f" ({status['cpu']})" if status.get("cpu") else "")
         machines[machine] = machines.get(machine, 0) + 1
         if result.get("resumed_from") is not None:
             resumed[result["method"]] = resumed.get(result["method"], 0) + 1

@@ -216,7 +216,9 @@ def test_resumed_runs_are_counted_but_left_out_of_the_run_times_and_the_machines
         run = tmp_path / name
         run.mkdir()
         (run / "status.json").write_text(json.dumps({"elapsed_s": elapsed} | machine))
-        (run / "result.json").write_text(json.dumps({"method": method, "resumed_from": resumed_from}))
+        setting = {"conditions": ["gaussian", "poisson"], "level": 0.6}
+        (run / "result.json").write_text(json.dumps({"method": method, "setting": setting, "resumed_from": resumed_from}))
+        (run / "unit.json").write_text(json.dumps({"config": {}}))
         (run / "done").write_text("")
     times, resumed, machines = _run_times(tmp_path)
     assert times == {"IQN": [800.0], "DQN": [90.0]} and resumed == {"IQN": 1}
