@@ -480,6 +480,7 @@ def _run_on_process_pool(
         try:
             for unit in batch:
                 futures[executor.submit(run_unit, run_function, unit, output_dir / unit.run_id)] = (unit, time.time())
+            _wake_pool_manager(executor)
             processes = getattr(executor, "_processes", None)  # pid -> Process (private: exit codes, when it has them)
             remaining = set(futures)
             while remaining:
@@ -525,6 +526,23 @@ def _run_on_process_pool(
                 record(_record_lost_worker(unit, output_dir / unit.run_id, description, 0.0))
             not_started = []
         queue = retry + not_started  # (a batch from `alone` is taken only once the queue is empty)
+
+
+def _wake_pool_manager(executor: ProcessPoolExecutor) -> None:
+    """Make the pool's manager thread watch every worker it has now.
+
+    CPython's ``submit`` wakes the manager thread *before* it spawns the worker for the new task, so the manager can
+    start waiting without that worker's sentinel. A death of that worker is then noticed only at the manager's next
+    event, e.g. another run's result hours later (measured in the tests: a worker dead for 60 s, noticed when the
+    other run ended). Waking it once more after the last ``submit`` makes its next wait cover every worker. Private
+    attributes (as for the exit codes); without them nothing is done.
+    """
+    wakeup = getattr(executor, "_executor_manager_thread_wakeup", None)
+    lock = getattr(executor, "_shutdown_lock", None)
+    if wakeup is None or lock is None:
+        return
+    with lock:  # as in submit
+        wakeup.wakeup()
 
 
 def _died_by_itself(exit_code: int | None) -> bool:
