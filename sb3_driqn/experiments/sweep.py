@@ -501,10 +501,11 @@ def _run_on_process_pool(
                         record(_record_lost_worker(unit, output_dir / unit.run_id, description, time.time() - submitted))
             processes = dict(processes or {})
         except BaseException:
+            workers_now = dict(getattr(executor, "_processes", None) or {})  # shutdown() forgets them
             for future in futures:
                 future.cancel()
             executor.shutdown(wait=False, cancel_futures=True)
-            _terminate_pool_processes(executor)
+            _terminate_pool_processes(workers_now)
             raise
         executor.shutdown(wait=True)  # joins the workers: their exit codes are final now
         exit_codes = {pid: process.exitcode for pid, process in processes.items()}
@@ -563,9 +564,10 @@ def _describe_exit(exit_code: int | None) -> str:
     return f"exit code {exit_code}"
 
 
-def _terminate_pool_processes(executor: ProcessPoolExecutor) -> None:
-    """Stop the pool's worker processes (on Ctrl-C), which are ours: the runs they held stay unfinished."""
-    processes = getattr(executor, "_processes", None) or {}
+def _terminate_pool_processes(processes: Mapping[int, Any]) -> None:
+    """Stop the pool's worker processes (``pid -> Process``; on Ctrl-C), which are ours: the runs they held stay
+    unfinished. Taken from the pool before its ``shutdown``, which drops them: otherwise the workers go on with
+    their runs, and then with the queued ones, and the interpreter's exit waits for them."""
     for process in list(processes.values()):
         if process.is_alive():
             process.terminate()

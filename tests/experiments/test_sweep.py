@@ -214,6 +214,68 @@ def test_sigkilled_sweep_loses_only_the_run_in_progress(tmp_path):
     assert json.loads((out / "m/s/seed_2/status.json").read_text())["attempt"] == 2
 
 
+@pytest.mark.parametrize("whom", ["sweep", "group"])
+def test_ctrl_c_stops_the_workers_and_leaves_their_runs_unfinished(tmp_path, whom):
+    """SIGINT to the sweep process, or to its whole process group as a terminal's Ctrl-C sends it: the sweep stops
+    its workers and exits at once; the runs they held stay unfinished. (Once, the pool forgot its workers at
+    shutdown: they went on with their runs, and then with the next queued one, until each ended.)"""
+    out = tmp_path / "out"
+    script = tmp_path / "sweep_script.py"
+    script.write_text(
+        textwrap.dedent(
+            f"""
+            import os, time
+            from pathlib import Path
+            from sb3_driqn.experiments.sweep import SweepUnit, run_sweep
+
+            def long_run(unit, run_dir):
+                (Path(run_dir) / "pid").write_text(str(os.getpid()))
+                time.sleep(300)
+                return {{"value": unit.config["x"]}}
+
+            if __name__ == "__main__":
+                units = [SweepUnit(f"m/s/seed_{{i}}", {{"x": i}}) for i in range(3)]
+                run_sweep(units, long_run, {str(out)!r}, workers=2, progress=False)
+            """
+        )
+    )
+    process = subprocess.Popen(
+        [sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
+    )
+    pid_files = [out / f"m/s/seed_{i}/pid" for i in range(2)]
+    deadline = time.time() + 120
+    while not all(path.is_file() and path.read_text() for path in pid_files):
+        assert process.poll() is None and time.time() < deadline, process.communicate()
+        time.sleep(0.05)
+    workers = [int(path.read_text()) for path in pid_files]
+    if whom == "group":
+        os.killpg(process.pid, signal.SIGINT)
+    else:
+        process.send_signal(signal.SIGINT)
+    try:
+        _, stderr = process.communicate(timeout=60)  # the runs sleep 300 s: only stopping them ends it this soon
+    except subprocess.TimeoutExpired:
+        os.killpg(process.pid, signal.SIGKILL)
+        raise AssertionError("the interrupted sweep did not exit: its workers went on with their runs") from None
+    assert b"KeyboardInterrupt" in stderr, stderr
+    still_alive = []
+    for pid in workers:
+        for _ in range(100):  # reparented to init once the sweep exits, and reaped there
+            try:
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                break
+            time.sleep(0.05)
+        else:
+            still_alive.append(pid)
+            os.kill(pid, signal.SIGKILL)
+    assert not still_alive, f"worker processes {still_alive} outlived the interrupted sweep"
+    assert [unit_state(out / f"m/s/seed_{i}") for i in range(2)] == ["unfinished", "unfinished"]
+    assert unit_state(out / "m/s/seed_2") != "done"
+    stored = json.loads((out / "sweep.json").read_text())
+    assert stored["interrupted"] and stored["done"] == 0
+
+
 @pytest.mark.slow
 def test_ray_backend_runs_each_unit_as_a_task(tmp_path):
     ray = pytest.importorskip("ray")
