@@ -840,14 +840,22 @@ def _training_logger(output_dir: Path, verbose: int, tensorboard_log: str | None
     losses) to ``output_dir/progress.csv``, and to stdout if ``verbose``; ``None`` with ``tensorboard_log``, where
     SB3 configures its own. A resumed run moves the interrupted process's file (its rows up to the interruption,
     some of them past the checkpoint it resumes from) to ``progress-until-<steps>.csv``, ``<steps>`` being the
-    checkpoint's step count, since SB3's CSV writer starts its file anew."""
+    checkpoint's step count, since SB3's CSV writer starts its file anew. A run resumed from the same checkpoint
+    twice (its previous attempt stopped before the next checkpoint) already has that file, which holds its log up
+    to the checkpoint: it is kept, and the previous attempt's rows, all after the checkpoint and redone now, go to
+    ``progress-until-<steps>.retry<n>.csv``, which :func:`~sb3_driqn.experiments.plots.read_run_progress` skips."""
     from stable_baselines3.common.logger import configure
 
     if tensorboard_log is not None:
         return None
     progress = output_dir / PROGRESS_FILE
     if resumed_from is not None and progress.is_file():
-        os.replace(progress, output_dir / f"progress-until-{resumed_from}.csv")
+        target = output_dir / f"progress-until-{resumed_from}.csv"
+        retry = 0
+        while target.exists():  # never overwrite an earlier segment: it may be the only log of those steps
+            retry += 1
+            target = output_dir / f"progress-until-{resumed_from}.retry{retry}.csv"
+        os.replace(progress, target)
     return configure(str(output_dir), ["csv", "stdout"] if verbose else ["csv"])
 
 

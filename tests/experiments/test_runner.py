@@ -217,6 +217,29 @@ def test_a_run_that_kept_its_checkpoints_is_extended_exactly_from_its_end(tmp_pa
     assert end.num_timesteps == 320 and end.model.replay_buffer.pos == 320, "the replay buffer went on"
 
 
+def test_a_run_resumed_twice_from_one_checkpoint_keeps_its_earlier_log(tmp_path):
+    """Interrupted, resumed from the checkpoint at 200, interrupted again before the next one, resumed from 200
+    again: the log up to 200 must survive the second resume (it was once overwritten by the second attempt's)."""
+    from sb3_driqn.experiments.plots import read_run_progress
+    from sb3_driqn.experiments.runner import _training_logger
+
+    def write(rows):
+        lines = ["time/total_timesteps,train/loss", *(f"{step},{loss}" for step, loss in rows)]
+        (tmp_path / "progress.csv").write_text("\n".join(lines) + "\n")
+
+    write([(100, 1.0), (200, 2.0), (250, 9.0)])  # first attempt: logged past its checkpoint at 200
+    _training_logger(tmp_path, 0, None, resumed_from=200).close()
+    write([(210, 8.0), (240, 8.0)])  # second attempt: interrupted before the next checkpoint
+    _training_logger(tmp_path, 0, None, resumed_from=200).close()
+    write([(210, 3.0), (300, 4.0)])  # third attempt, to the end
+
+    assert (tmp_path / "progress-until-200.csv").read_text().startswith("time/total_timesteps,train/loss\n100,")
+    assert (tmp_path / "progress-until-200.retry1.csv").read_text().endswith("240,8.0\n")  # kept, not read
+    log = read_run_progress(tmp_path)
+    assert log["time/total_timesteps"].tolist() == [100, 200, 210, 300]
+    assert log["train/loss"].tolist() == [1.0, 2.0, 3.0, 4.0]
+
+
 def test_the_training_environment_is_read_beside_a_model_file(tmp_path):
     from sb3_driqn.experiments.runner import model_file, trained_environment
 
