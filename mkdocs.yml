@@ -27,6 +27,7 @@ nav:
   - Results: results.md
   - "Table 1 at 0.4": table1-level0.4.md
   - "Table 1 at 0.2": table1-level0.2.md
+  - "Table 2: four noise types": table2.md
   - "Table 3: DRIQN-W": table3.md
   - "DRO study: gaussian + poisson 0.6": dro-study-gp0.6.md
   - "DRO study: rare, hard condition": dro-study-rare-hard.md
