@@ -175,6 +175,14 @@ def test_when_the_dead_worker_cannot_be_told_each_run_in_flight_runs_again_alone
     assert attempts(tmp_path / "m/setting/seed_0") == 2 and attempts(tmp_path / "m/setting/seed_1") == 2
 
 
+def wait_while_running(process, ready, timeout):
+    """Poll ``ready()`` until it holds; fail (with the process's output) if the process ends or ``timeout`` s pass."""
+    deadline = time.time() + timeout
+    while not ready():
+        assert process.poll() is None and time.time() < deadline, process.communicate()
+        time.sleep(0.05)
+
+
 def test_sigkilled_sweep_loses_only_the_run_in_progress(tmp_path):
     """A real crash: the sweep process is SIGKILLed in the middle of a run; the same command then resumes."""
     out = tmp_path / "out"
@@ -199,10 +207,7 @@ def test_sigkilled_sweep_loses_only_the_run_in_progress(tmp_path):
         )
     )
     process = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    deadline = time.time() + 60
-    while not (tmp_path / "in_run_2").exists():
-        assert process.poll() is None and time.time() < deadline, process.communicate()
-        time.sleep(0.05)
+    wait_while_running(process, lambda: (tmp_path / "in_run_2").exists(), timeout=60)
     process.send_signal(signal.SIGKILL)
     process.wait()
     assert [unit_state(out / f"m/s/seed_{i}") for i in range(4)] == ["done", "done", "unfinished", "new"]
@@ -243,10 +248,7 @@ def test_ctrl_c_stops_the_workers_and_leaves_their_runs_unfinished(tmp_path, who
         [sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
     )
     pid_files = [out / f"m/s/seed_{i}/pid" for i in range(2)]
-    deadline = time.time() + 120
-    while not all(path.is_file() and path.read_text() for path in pid_files):
-        assert process.poll() is None and time.time() < deadline, process.communicate()
-        time.sleep(0.05)
+    wait_while_running(process, lambda: all(path.is_file() and path.read_text() for path in pid_files), timeout=120)
     workers = [int(path.read_text()) for path in pid_files]
     if whom == "group":
         os.killpg(process.pid, signal.SIGINT)
