@@ -100,7 +100,7 @@ BUFFERS = [
 
 
 @pytest.mark.parametrize("algo, buffer_class, dict_observations, kwargs", BUFFERS)
-def test_terminal_and_truncated_transitions_are_stored_and_sampled_as_they_happened(algo, buffer_class, dict_observations, kwargs):
+def test_terminal_and_truncated_transitions_are_sampled_as_they_happened(algo, buffer_class, dict_observations, kwargs):
     model = collect(algo, buffer_class, dict_observations, **kwargs)
     buffer = model.replay_buffer
     if algo is DRIQN:
