@@ -161,7 +161,8 @@ def guarded_gradient_check(
     """Clip the gradients (``max_grad_norm``) and decide whether the optimizer may step.
 
     Call it after the gradients are in ``.grad`` and before ``optimizer.step()``; step only when it returns True.
-    With finite values it does exactly what ``clip_grad_norm_(parameters, max_grad_norm)`` did before.
+    With finite values it does exactly what ``clip_grad_norm_(parameters, max_grad_norm)`` did before. The total
+    gradient norm before clipping is left in ``model._last_gradient_norm`` (a 0-d tensor).
 
     :param model: the model whose counters are updated
     :param parameters: the parameters whose gradients are checked (and clipped)
@@ -177,6 +178,8 @@ def guarded_gradient_check(
         total_norm = th.nn.utils.clip_grad_norm_(parameters, max_grad_norm, foreach=_foreach_supported(parameters))
     else:
         total_norm = _total_norm(parameters)
+    # the norm before clipping, for the train/grad_norm diagnostic (a tensor: no synchronisation here)
+    model._last_gradient_norm = total_norm.detach()
     finite = bool(th.isfinite(total_norm))
     if finite and isinstance(loss, th.Tensor):
         finite = bool(th.isfinite(loss.detach()).all())

@@ -404,7 +404,7 @@ class DRIQN(IQN):
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
 
-        losses, dro_losses, quantile_means, quantile_stds, solve_times = [], [], [], [], []
+        losses, dro_losses, quantile_means, quantile_stds, solve_times, gradient_norms = [], [], [], [], [], []
         losses_by_group: dict[int, list[float]] = defaultdict(list)
         status = ""
         diagnostics = self._diagnostics
@@ -419,6 +419,7 @@ class DRIQN(IQN):
             if not stepped:
                 continue
             losses.append(loss)
+            gradient_norms.append(float(self._last_gradient_norm))
             dro_losses.append(float(result.weights @ np.nan_to_num(group_losses)))
             for group, group_loss in zip(group_ids, group_losses):
                 losses_by_group[group].append(float(group_loss))
@@ -432,6 +433,8 @@ class DRIQN(IQN):
         if losses:
             self.logger.record("train/loss", np.mean(losses))
             self.logger.record("train/dro_loss", np.mean(dro_losses))
+            # the total gradient norm before clipping, of the substituted gradient that max_grad_norm clips
+            self.logger.record("train/grad_norm", np.mean(gradient_norms))
             self.logger.record("train/quantile_mean", np.mean(quantile_means))
             self.logger.record("train/quantile_std", np.mean(quantile_stds))
         # lambda and the QP diagnostics: means over every step since the last dump (the same steps for every

@@ -427,7 +427,7 @@ class IQN(OffPolicyAlgorithm):
         # Update learning rate according to schedule
         self._update_learning_rate(self.policy.optimizer)
 
-        losses, current_quantiles = [], []
+        losses, current_quantiles, gradient_norms = [], [], []
         parameters = list(self.policy.parameters())
         for _ in range(gradient_steps):
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
@@ -442,6 +442,7 @@ class IQN(OffPolicyAlgorithm):
 
             losses.append(loss.detach())
             current_quantiles.append(self._last_current_quantiles)
+            gradient_norms.append(self._last_gradient_norm)
 
         # Increase update counter
         self._n_updates += gradient_steps
@@ -452,6 +453,8 @@ class IQN(OffPolicyAlgorithm):
             return
         quantiles = th.stack(current_quantiles)  # (gradient_steps, batch, N)
         self.logger.record("train/loss", th.stack(losses).mean().item())
+        # the total gradient norm before clipping (max_grad_norm clips it)
+        self.logger.record("train/grad_norm", th.stack(gradient_norms).mean().item())
         self.logger.record("train/quantile_mean", quantiles.mean().item())
         # spread: standard deviation over the N fractions, averaged over samples and steps
         self.logger.record("train/quantile_std", quantiles.std(dim=2).mean().item() if quantiles.shape[2] > 1 else 0.0)
@@ -602,7 +605,12 @@ class IQN(OffPolicyAlgorithm):
         }
 
     def _excluded_save_params(self) -> list[str]:
-        return super()._excluded_save_params() + ["quantile_net", "quantile_net_target", "_last_current_quantiles"]  # noqa: RUF005
+        return super()._excluded_save_params() + [
+            "quantile_net",
+            "quantile_net_target",
+            "_last_current_quantiles",
+            "_last_gradient_norm",
+        ]  # noqa: RUF005
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts = ["policy", "policy.optimizer"]
