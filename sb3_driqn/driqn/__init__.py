@@ -1,6 +1,14 @@
 """DRIQN: distributionally robust IQN (gradient substitution from the dual QP over noise groups)."""
 
-from sb3_driqn.driqn.driqn import BODY_LOSSES, DRIQN, NO_SUBSTITUTION, SUBSTITUTIONS, default_body_learning_rate
+from sb3_driqn.driqn.driqn import (
+    BODY_LOSSES,
+    DRIQN,
+    NO_SUBSTITUTION,
+    PAPER_BODY_DECAY,
+    SAME_AS_LEARNING_RATE,
+    SUBSTITUTIONS,
+    default_body_learning_rate,
+)
 from sb3_driqn.driqn.substitution import (
     assign_flat_gradient,
     capture_layer_io,
@@ -12,6 +20,8 @@ __all__ = [
     "BODY_LOSSES",
     "DRIQN",
     "NO_SUBSTITUTION",
+    "PAPER_BODY_DECAY",
+    "SAME_AS_LEARNING_RATE",
     "SUBSTITUTIONS",
     "assign_flat_gradient",
     "capture_layer_io",

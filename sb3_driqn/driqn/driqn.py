@@ -61,8 +61,14 @@ BODY_LOSSES = ("weighted", "mean")
 AUTO_ETA = "auto"
 #: ``group_batch_size`` value that splits ``batch_size`` over the groups.
 GROUP_BATCH_SPLIT = "split"
-#: ``body_learning_rate`` value that makes the body follow the output layer's ``learning_rate`` schedule.
+#: ``body_learning_rate`` value that makes the body follow the output layer's ``learning_rate`` schedule (the
+#: default: ``DRIQN(learning_rate=x)`` trains the whole network at ``x``, as ``QRDQN(learning_rate=x)`` does).
 SAME_AS_LEARNING_RATE = "learning_rate"
+#: ``body_learning_rate`` value for the paper's schedule of the body: linear from 1e-4 to 1e-6 over training
+#: (:func:`default_body_learning_rate`); the navigation hyperparameter files set it. ``None`` means the same, for
+#: models saved before 0.2.0, whose default it was.
+PAPER_BODY_DECAY = "paper_decay"
+BODY_LEARNING_RATE_NAMES = (SAME_AS_LEARNING_RATE, PAPER_BODY_DECAY)
 
 
 #: The arguments that make DRIQN the ``driqn-qp-only`` control: IQN's body learning rate and IQN's number of
@@ -183,9 +189,11 @@ class DRIQN(IQN):
     :param body_loss: gradient of the layers below the output layer: ``"weighted"`` (of ``sum_j lambda_j f_j``)
         or ``"mean"`` (of the plain mean loss over all sampled transitions); unused with ``"whole_network"``
     :param body_grad_scale: shrink factor (>= 0) applied to the body's gradient; unused with ``"whole_network"``
-    :param body_learning_rate: learning rate of every parameter outside the output layer: a float, a schedule
-        of the progress remaining (1 -> 0), ``"learning_rate"`` (the same schedule as ``learning_rate``), or
-        ``None`` for the paper's linear decay from 1e-4 to 1e-6 over training
+    :param body_learning_rate: learning rate of every parameter outside the output layer: ``"learning_rate"``
+        (the default: the same schedule as ``learning_rate``, so that ``learning_rate`` sets the whole network's
+        rate), a float, a schedule of the progress remaining (1 -> 0), or ``"paper_decay"`` for the paper's linear
+        decay from 1e-4 to 1e-6 over training (the navigation hyperparameter files use it; ``None`` means the same,
+        as it did before 0.2.0)
     :param learning_rate: learning rate of the output layer (float or schedule)
     :param replay_buffer_class: a :class:`~sb3_driqn.common.buffers.GroupedReplayBuffer` (sub)class; ``None``
         uses GroupedReplayBuffer (:class:`~sb3_driqn.common.buffers.GroupedDictReplayBuffer` for a ``Dict``
@@ -217,7 +225,7 @@ class DRIQN(IQN):
         substitution: str = "output_layer",
         body_loss: str = "weighted",
         body_grad_scale: float = 1.0,
-        body_learning_rate: float | Schedule | str | None = None,
+        body_learning_rate: float | Schedule | str | None = SAME_AS_LEARNING_RATE,
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         n_steps: int = 1,
@@ -269,10 +277,10 @@ class DRIQN(IQN):
             raise ValueError(f"body_loss={body_loss!r} is not supported; choose one of {BODY_LOSSES}")
         if not (isinstance(body_grad_scale, int | float) and np.isfinite(body_grad_scale) and body_grad_scale >= 0):
             raise ValueError(f"body_grad_scale={body_grad_scale!r} must be a finite number >= 0")
-        if isinstance(body_learning_rate, str) and body_learning_rate != SAME_AS_LEARNING_RATE:
+        if isinstance(body_learning_rate, str) and body_learning_rate not in BODY_LEARNING_RATE_NAMES:
             raise ValueError(
-                f"body_learning_rate={body_learning_rate!r}: use a float, a schedule, None (linear 1e-4 -> 1e-6) "
-                f"or {SAME_AS_LEARNING_RATE!r}"
+                f"body_learning_rate={body_learning_rate!r}: use a float, a schedule, {SAME_AS_LEARNING_RATE!r} (the "
+                f"body follows learning_rate) or {PAPER_BODY_DECAY!r} (linear 1e-4 -> 1e-6, the paper's)"
             )
         if (
             body_learning_rate is not None
@@ -346,7 +354,7 @@ class DRIQN(IQN):
                 f"the policy {type(self.policy).__name__} must expose `output_layer` (an nn.Linear) for the gradient "
                 f"substitution; got {type(output_layer).__name__}"
             )
-        if self.body_learning_rate is None:
+        if self.body_learning_rate is None or self.body_learning_rate == PAPER_BODY_DECAY:
             self.body_lr_schedule = FloatSchedule(default_body_learning_rate())
         elif self.body_learning_rate == SAME_AS_LEARNING_RATE:
             self.body_lr_schedule = self._current_lr_schedule

@@ -106,8 +106,8 @@ def _evaluate(key: str, text: str) -> Any:
 
 
 def _schedule(key: str, value: Any) -> Any:
-    if key == "body_learning_rate" and value == "learning_rate":
-        return value  # DRIQN's own spelling: the body follows the learning_rate schedule
+    if key == "body_learning_rate" and value in ("learning_rate", "paper_decay"):
+        return value  # DRIQN's own names: the body follows the learning_rate schedule, or the paper's decay
     if isinstance(value, str):
         kind, _, initial = value.partition("_")
         if kind != "lin":

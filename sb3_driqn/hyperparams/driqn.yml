@@ -6,8 +6,10 @@
 # Navigation entries: IQN's original hyperparameters (METHOD.md section 3; see iqn.yml) plus DRIQN's
 # (METHOD.md section 4): a replay buffer partitioned by info["noise_group"], one mini-batch of batch_size
 # transitions per group, the simplex QP solved exactly (eta = 1; closed form for J = 2; qp_backend: 'cvxpy', the
-# paper's tool, gives the same answer to ~1e-7), output-layer gradient substitution, the other layers trained on the lambda-weighted loss with their learning rate decaying
-# linearly from 1e-4 to 1e-6 (DRIQN's default body_learning_rate), 1.5e6 steps (paper protocol).
+# paper's tool, gives the same answer to ~1e-7), output-layer gradient substitution, the other layers trained on
+# the lambda-weighted loss with their learning rate decaying linearly from 1e-4 to 1e-6 (body_learning_rate
+# 'paper_decay'; DRIQN's own default since 0.2.0 is 'learning_rate', the whole network at learning_rate),
+# 1.5e6 steps (paper protocol).
 #
 # DRIQN-W (whole-network substitution, the paper's Table 3 ablation) is this file with one override:
 #   python -m sb3_driqn.zoo train --algo driqn --env usv_nav/MarineNavNoisy-v0 -params "substitution:'whole_network'"
@@ -40,6 +42,7 @@ usv_nav/MarineNavNoisy-v0: &navigation
   substitution: 'output_layer'
   body_loss: 'weighted'
   body_grad_scale: 1.0
+  body_learning_rate: 'paper_decay'
   replay_buffer_class: 'GroupedReplayBuffer'
   # eps=1e-8: the original code's Adam (IQN's default became 0.01 / batch_size in issue 14)
   policy_kwargs: "dict(net_arch=[64, 64], optimizer_kwargs=dict(eps=1e-8))"
@@ -56,8 +59,8 @@ usv_nav/MarineNavNoisy-FourTypes0.5-v0: *fixed_noise
 # Setting 2 of the DRO study (issue 16): the same hyperparameters; the id fixes the noise.
 usv_nav/MarineNavNoisy-RareHard-v0: *fixed_noise
 
-# CartPole has no noise groups: every transition is in group 0 (J = 1), where DRIQN reduces to IQN apart from
-# the decaying learning rate of the body. IQN's CartPole values (rl-baselines3-zoo's QR-DQN ones).
+# CartPole has no noise groups: every transition is in group 0 (J = 1), where DRIQN with its default
+# body_learning_rate ('learning_rate') reduces to IQN. IQN's CartPole values (rl-baselines3-zoo's QR-DQN ones).
 CartPole-v1:
   n_timesteps: !!float 5e4
   policy: 'MlpPolicy'

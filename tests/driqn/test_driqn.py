@@ -140,13 +140,13 @@ def test_with_one_group_driqn_equals_iqn_exactly():
     arguments = dict(learning_starts=50, batch_size=8, train_freq=1, target_update_interval=100, seed=3, **SMALL)
     iqn = IQN("MlpPolicy", GroupedCartPole(1), **arguments)
     iqn.learn(200)
-    driqn = DRIQN("MlpPolicy", GroupedCartPole(1), body_learning_rate="learning_rate", **arguments)
+    driqn = DRIQN("MlpPolicy", GroupedCartPole(1), **arguments)  # the default body rate follows learning_rate
     driqn.learn(200)
     assert driqn._n_updates == iqn._n_updates == 150
     for iqn_parameter, driqn_parameter in zip(iqn.policy.parameters(), driqn.policy.parameters()):
         assert th.equal(iqn_parameter, driqn_parameter)
-    # ... and differs as soon as the body has its own schedule
-    driqn = DRIQN("MlpPolicy", GroupedCartPole(1), **arguments)
+    # ... and differs as soon as the body has its own schedule (the paper's decay)
+    driqn = DRIQN("MlpPolicy", GroupedCartPole(1), body_learning_rate="paper_decay", **arguments)
     driqn.learn(200)
     assert not all(th.equal(a, b) for a, b in zip(iqn.policy.parameters(), driqn.policy.parameters()))
 
@@ -159,9 +159,15 @@ def test_learning_rate_groups_follow_their_schedules():
     assert {id(p) for p in output["params"]} == {id(p) for p in model.policy.output_layer.parameters()}
     assert len(body["params"]) + len(output["params"]) == len(list(model.quantile_net.parameters()))
     model.learn(200)
-    progress = model._current_progress_remaining
-    assert output["lr"] == pytest.approx(3e-4)
-    assert body["lr"] == pytest.approx(1e-6 + (1e-4 - 1e-6) * progress, rel=1e-6)
+    # the default: learning_rate sets the whole network's rate, as in QR-DQN
+    assert output["lr"] == pytest.approx(3e-4) and body["lr"] == pytest.approx(3e-4)
+    for paper in ("paper_decay", None):  # None: the default of models saved before 0.2.0
+        decayed = make_model(learning_starts=20, learning_rate=3e-4, body_learning_rate=paper)
+        decayed.learn(200)
+        progress = decayed._current_progress_remaining
+        body, output = decayed.policy.optimizer.param_groups
+        assert output["lr"] == pytest.approx(3e-4)
+        assert body["lr"] == pytest.approx(1e-6 + (1e-4 - 1e-6) * progress, rel=1e-6)
     constant = make_model(learning_starts=20, body_learning_rate=5e-5)
     constant.learn(100)
     assert constant.policy.optimizer.param_groups[0]["lr"] == pytest.approx(5e-5)
@@ -260,7 +266,7 @@ def test_default_buffer_and_argument_validation():
         make_model(qp_eta=0)
     with pytest.raises(ValueError, match="group_batch_size=0"):
         make_model(group_batch_size=0)
-    with pytest.raises(ValueError, match="body_learning_rate='fast'"):
+    with pytest.raises(ValueError, match="body_learning_rate=.fast.: use a float, a schedule, .learning_rate."):
         make_model(body_learning_rate="fast")
     with pytest.raises(ValueError, match="n_steps=3"):
         make_model(n_steps=3)
@@ -336,3 +342,25 @@ def test_non_finite_groups_are_dropped_and_all_non_finite_steps_are_skipped():
         _, _, _, result, stepped = model._gradient_step(8)
     assert not stepped and result.status == "no_valid_groups" and model.n_skipped_steps == 1
     assert all(th.equal(a, b) for a, b in zip(before, model.policy.parameters()))
+
+
+def test_a_model_saved_with_the_old_default_keeps_the_paper_decay_after_loading(tmp_path):
+    """Before 0.2.0 ``body_learning_rate=None`` was the default and meant the paper's decay: a saved model (and
+    its checkpoints) must resume with it, while a new model's default follows ``learning_rate``."""
+    old = make_model(learning_starts=20, learning_rate=3e-4, body_learning_rate=None)
+    old.learn(100)
+    old.save(tmp_path / "old.zip")
+    loaded = DRIQN.load(tmp_path / "old.zip", env=GroupedCartPole(3))
+    assert loaded.body_learning_rate is None
+    loaded.learn(100, reset_num_timesteps=False)
+    body, output = loaded.policy.optimizer.param_groups
+    assert body["lr"] == pytest.approx(1e-6 + (1e-4 - 1e-6) * loaded._current_progress_remaining, rel=1e-6)
+    assert output["lr"] == pytest.approx(3e-4)
+
+
+def test_the_navigation_entries_keep_the_paper_decay_and_cartpole_follows_learning_rate():
+    from sb3_driqn.hyperparams import load_hyperparams, model_arguments
+
+    navigation = model_arguments(load_hyperparams("driqn", "usv_nav/MarineNavNoisy-Level0.6-v0")).kwargs
+    assert navigation["body_learning_rate"] == "paper_decay"
+    assert "body_learning_rate" not in model_arguments(load_hyperparams("driqn", "CartPole-v1")).kwargs

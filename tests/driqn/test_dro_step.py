@@ -209,7 +209,10 @@ def test_the_control_is_the_same_everywhere():
     for env_id in ("usv_nav/MarineNavNoisy-v0", "CartPole-v1"):
         control, driqn = load_hyperparams("driqn-qp-only", env_id), load_hyperparams("driqn", env_id)
         assert {key: control[key] for key in QP_ONLY_CONTROL} == QP_ONLY_CONTROL
-        assert {key: value for key, value in control.items() if key not in QP_ONLY_CONTROL} == driqn
+        def without_control(entry):
+            return {key: value for key, value in entry.items() if key not in QP_ONLY_CONTROL}
+
+        assert without_control(control) == without_control(driqn)
 
 
 def test_no_substitution_takes_the_mean_loss_gradient_of_the_balanced_batch():

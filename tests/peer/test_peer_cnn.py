@@ -1,9 +1,8 @@
 """sb3-contrib's tests/test_cnn.py (its QRDQN cases) for IQN and DRIQN.
 
-Adaptations: QRDQN's ``policy_kwargs["n_quantiles"]`` is IQN's ``n_quantiles``; in
-``test_feature_extractor_target_net`` DRIQN gets ``body_learning_rate="learning_rate"``, because the test stops
-learning by replacing ``model.lr_schedule`` and DRIQN's body has its own schedule by default (the paper's
-1e-4 -> 1e-6); ``test_driqn_default_body_schedule_is_its_own`` checks that default.
+Adaptations: QRDQN's ``policy_kwargs["n_quantiles"]`` is IQN's ``n_quantiles``. ``test_feature_extractor_target_net``
+stops learning by replacing ``model.lr_schedule``, which DRIQN's body follows by default (since 0.2.0);
+``test_driqn_paper_decay_body_schedule_is_its_own`` checks that the paper's body schedule does not.
 """
 
 import os
@@ -81,9 +80,6 @@ def test_feature_extractor_target_net(model_class):
         policy_kwargs=dict(features_extractor_kwargs=dict(features_dim=8)),
         **EXTRA[model_class],
     )
-    if model_class is DRIQN:
-        kwargs["body_learning_rate"] = "learning_rate"
-
     model = model_class("CnnPolicy", env, seed=0, **kwargs)
     patch_qrdqn_names_(model)
 
@@ -126,8 +122,8 @@ def test_feature_extractor_target_net(model_class):
     params_should_match(original_param, model.critic.parameters())
 
 
-def test_driqn_default_body_schedule_is_its_own():
-    """DRIQN's default body schedule does not follow ``model.lr_schedule``: with the output layer at learning rate
+def test_driqn_paper_decay_body_schedule_is_its_own():
+    """DRIQN's paper body schedule does not follow ``model.lr_schedule``: with the output layer at learning rate
     0 the body still moves, and the output layer does not."""
     env = FakeImageEnv(screen_height=40, screen_width=40, n_channels=1, discrete=True)
     model = DRIQN(
@@ -139,6 +135,7 @@ def test_driqn_default_body_schedule_is_its_own():
         n_quantiles=10,
         policy_kwargs=dict(features_extractor_kwargs=dict(features_dim=8)),
         qp_backend="exact",
+        body_learning_rate="paper_decay",
     ).learn(110)
     output_before = deepcopy(list(model.policy.output_layer.parameters()))
     body_before = deepcopy(model._body_parameters())

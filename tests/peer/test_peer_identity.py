@@ -17,11 +17,9 @@ DIM = 4
 
 @pytest.mark.parametrize("model_class", MODEL_LIST)
 def test_discrete(model_class):
-    """sb3-contrib's arguments (QRDQN: policy_kwargs n_quantiles=25 is IQN's n_quantiles).
-
-    DRIQN gets ``body_learning_rate="learning_rate"`` as in ``test_discrete_sb3``: with its default body rate
-    (1e-4 -> 1e-6, 10 times below this test's) DRIQN scored 75.35, 75.4 and 100 (seeds 0, 1, 2), and with the
-    network of before issue 14 (one layer more) 100, 74.15 and 73.8; with the test's rate everywhere 100 on all three.
+    """sb3-contrib's arguments (QRDQN: policy_kwargs n_quantiles=25 is IQN's n_quantiles), unchanged for DRIQN: since
+    0.2.0 its body follows ``learning_rate`` by default, as QR-DQN's whole network does. (With the paper's body decay
+    1e-4 -> 1e-6, 10 times below this test's rate, DRIQN scored 75.35, 75.4 and 100 on seeds 0, 1, 2.)
     """
     env = IdentityEnv(DIM)
     vec_env = DummyVecEnv([lambda: env])
@@ -33,8 +31,6 @@ def test_discrete(model_class):
         train_freq=2,
         batch_size=256,
     )
-    if model_class is DRIQN:
-        kwargs["body_learning_rate"] = "learning_rate"
     model = model_class("MlpPolicy", vec_env, learning_rate=1e-3, gamma=0.4, seed=0, **kwargs, **EXTRA[model_class])
     model.learn(1500)
 
@@ -45,15 +41,13 @@ def test_discrete(model_class):
 
 @pytest.mark.parametrize("model_class", MODEL_LIST)
 def test_discrete_sb3(model_class):
-    """Stable-Baselines3's arguments (DQN: only learning_starts=0 besides the shared ones).
-
-    DRIQN gets ``body_learning_rate="learning_rate"``: the test sets the learning rate of the whole network, and
-    DRIQN's default body rate (1e-4 -> 1e-6) is 20 times below this one; with it DRIQN scored 76.2, 48.65 and 75.15
-    (seeds 3, 0, 1) where IQN and DRIQN with the test's rate everywhere scored 100 (measured on this test's setting).
+    """Stable-Baselines3's arguments (DQN: only learning_starts=0 besides the shared ones). The test sets the
+    learning rate of the whole network, which DRIQN's default body rate follows (with the paper's decay 1e-4 -> 1e-6,
+    20 times below this rate, DRIQN scored 76.2, 48.65 and 75.15 on seeds 3, 0, 1, where it now scores as IQN).
     """
     env = IdentityEnv(DIM)
     env_ = DummyVecEnv([lambda: env])
-    kwargs = dict(EXTRA[model_class], body_learning_rate="learning_rate") if model_class is DRIQN else {}
+    kwargs = EXTRA[model_class]
     model = model_class("MlpPolicy", env_, gamma=0.4, learning_rate=0.002, seed=3, learning_starts=0, **kwargs)
     model.learn(1200)
 
