@@ -209,6 +209,7 @@ def test_the_control_is_the_same_everywhere():
     for env_id in ("usv_nav/MarineNavNoisy-v0", "CartPole-v1"):
         control, driqn = load_hyperparams("driqn-qp-only", env_id), load_hyperparams("driqn", env_id)
         assert {key: control[key] for key in QP_ONLY_CONTROL} == QP_ONLY_CONTROL
+
         def without_control(entry):
             return {key: value for key, value in entry.items() if key not in QP_ONLY_CONTROL}
 
