@@ -269,6 +269,13 @@ class IQN(OffPolicyAlgorithm):
             raise ValueError(f"huber_kappa={huber_kappa!r} must be >= 0 (0: plain quantile regression loss)")
         # Work on a copy: the caller's dict is not ours to change.
         self.policy_kwargs = dict(self.policy_kwargs)
+        for name in ("n_quantiles", "n_target_quantiles"):
+            if name in self.policy_kwargs:  # QR-DQN takes n_quantiles in policy_kwargs; IQN's loss, not its policy, uses it
+                raise ValueError(
+                    f"policy_kwargs[{name!r}]: {name} is an argument of {type(self).__name__} itself, not of its policy "
+                    f"(QR-DQN's n_quantiles lives in policy_kwargs); pass {type(self).__name__}(..., {name}="
+                    f"{self.policy_kwargs[name]!r})"
+                )
         for name, value in (("n_cosines", n_cosines), ("n_policy_quantiles", n_policy_quantiles)):
             if name in self.policy_kwargs and self.policy_kwargs[name] != value:
                 raise ValueError(

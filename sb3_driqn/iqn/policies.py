@@ -232,6 +232,13 @@ class IQNPolicy(BasePolicy):
     ):
         if net_arch is None:
             net_arch = _default_net_arch(features_extractor_class)
+        if not isinstance(net_arch, list | tuple) or not all(
+            isinstance(width, int | np.integer) and not isinstance(width, bool) and width > 0 for width in net_arch
+        ):
+            raise ValueError(
+                f"net_arch={net_arch!r} must be a list of layer widths, e.g. [64, 64]: IQN has one network (no "
+                "separate pi/vf or qf heads as in actor-critic policies)"
+            )
         layers_after_product = list(net_arch)
         if issubclass(features_extractor_class, StateEmbeddingExtractor):
             # The embedding is the first layer of net_arch: obs -> net_arch[0] -> x psi(tau) -> net_arch[1:] -> output,
