@@ -52,13 +52,18 @@ class LayerRecord:
 
 @contextmanager
 def capture_layer_io(layer: nn.Module) -> Iterator[LayerRecord]:
-    """Record the input and the output of every forward call of ``layer`` inside the ``with`` block.
+    """Record the input and the output of every differentiable forward call of ``layer`` inside the ``with`` block.
+
+    Calls under ``torch.no_grad()`` (the online network choosing the target's next action, for instance) are not
+    recorded: only a call whose output carries gradient can be substituted.
 
     :param layer: the module to watch (e.g. ``policy.output_layer``)
     """
     record = LayerRecord()
 
     def hook(module: nn.Module, inputs: tuple[th.Tensor, ...], output: th.Tensor) -> None:
+        if not th.is_grad_enabled():
+            return
         record.inputs.append(inputs[0])
         record.outputs.append(output)
 

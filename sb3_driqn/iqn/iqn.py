@@ -25,7 +25,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayB
 from stable_baselines3.common.utils import LinearSchedule, get_parameters_by_name, polyak_update
 
 from sb3_driqn.common.guards import DEFAULT_MAX_CONSECUTIVE_NONFINITE, check_max_consecutive_nonfinite, guarded_gradient_check
-from sb3_driqn.common.risk import adaptive_cvar, check_cvar, check_strategy, robust_adaptive_cvar
+from sb3_driqn.common.risk import adaptive_cvar, check_cvar, check_strategy, evenly_spaced_fractions, robust_adaptive_cvar
 from sb3_driqn.iqn.policies import (
     CnnPolicy,
     ImplicitQuantileNetwork,
@@ -35,7 +35,10 @@ from sb3_driqn.iqn.policies import (
     NavigationPolicy,
 )
 
-__all__ = ["IQN", "default_adam_eps", "quantile_huber_loss"]
+__all__ = ["IQN", "NEXT_ACTIONS", "default_adam_eps", "quantile_huber_loss"]
+
+#: How the target picks the next action (``IQN(next_action=...)``).
+NEXT_ACTIONS = ("target", "online", "evenly_spaced")
 
 SelfIQN = TypeVar("SelfIQN", bound="IQN")
 
@@ -128,6 +131,14 @@ class IQN(OffPolicyAlgorithm):
     :param n_policy_quantiles: number K of fractions averaged to pick actions (and the next action of the target)
     :param n_cosines: number of cosine features embedding a fraction
     :param huber_kappa: threshold kappa of the quantile Huber loss (0: plain quantile regression loss)
+    :param next_action: how the target picks the next action a*: ``"target"`` (the argmax of the target network's
+        mean over K random fractions, as the paper and Dopamine do), ``"online"`` (the online network's, over its
+        own K random fractions: double Q-learning, Dopamine's ``double_dqn``) or ``"evenly_spaced"`` (the target
+        network's, over the K evenly spaced fractions that ``predict`` acts on); the quantiles of a* always come
+        from the target network
+    :param advantage_learning: alpha in [0, 1) of the advantage-learning operator (Bellemare et al. 2016): the
+        target is lowered by ``alpha * (max_b Q(s, b) - Q(s, a))``, the target network's action gap of the taken
+        action at the current state (means over the K evenly spaced fractions); 0 is IQN's target
     :param strategy: default risk strategy of ``predict``: "greedy" (CVaR level 1) or "adaptive" (level from the
         nearest sonar reflection, Lin et al. 2023)
     :param cvar: default fixed CVaR level in (0, 1] of ``predict``; ``None`` uses ``strategy``
@@ -191,6 +202,8 @@ class IQN(OffPolicyAlgorithm):
         n_policy_quantiles: int = 32,
         n_cosines: int = 64,
         huber_kappa: float = 1.0,
+        next_action: str = "target",
+        advantage_learning: float = 0.0,
         strategy: str = "greedy",
         cvar: float | None = None,
         sonar_slice: slice | None = None,
@@ -267,6 +280,12 @@ class IQN(OffPolicyAlgorithm):
                 raise ValueError(f"{name}={value!r} must be a positive integer")
         if not huber_kappa >= 0:
             raise ValueError(f"huber_kappa={huber_kappa!r} must be >= 0 (0: plain quantile regression loss)")
+        if next_action not in NEXT_ACTIONS:
+            raise ValueError(f"next_action={next_action!r}; allowed: {', '.join(repr(name) for name in NEXT_ACTIONS)}")
+        if isinstance(advantage_learning, bool) or not (
+            isinstance(advantage_learning, int | float | np.floating) and 0 <= advantage_learning < 1
+        ):
+            raise ValueError(f"advantage_learning={advantage_learning!r} must be a number in [0, 1) (0: IQN's target)")
         # Work on a copy: the caller's dict is not ours to change.
         self.policy_kwargs = dict(self.policy_kwargs)
         for name in ("n_quantiles", "n_target_quantiles"):
@@ -288,6 +307,8 @@ class IQN(OffPolicyAlgorithm):
         self.n_policy_quantiles = int(n_policy_quantiles)
         self.n_cosines = int(n_cosines)
         self.huber_kappa = float(huber_kappa)
+        self.next_action = next_action
+        self.advantage_learning = float(advantage_learning)
         self.strategy = check_strategy(strategy)
         self.cvar = None if cvar is None else float(check_cvar(cvar))
         self.sonar_slice = sonar_slice if sonar_slice is not None else self._environment_attribute_sonar_slice()
@@ -412,14 +433,28 @@ class IQN(OffPolicyAlgorithm):
             next_features = self.quantile_net_target.extract_features(
                 replay_data.next_observations, self.quantile_net_target.features_extractor
             )
-            # One pass of the target network for both sets of fractions: (batch, K + N', n_actions)
-            next_quantiles = self.quantile_net_target.quantiles_from_features(next_features, next_fractions)
-            # a* = argmax_a of the mean over the K fractions
-            next_actions = next_quantiles[:, :n_policy_quantiles].mean(dim=1).argmax(dim=1)  # (batch,)
+            if self.next_action == "target":
+                # One pass of the target network for both sets of fractions: (batch, K + N', n_actions)
+                next_quantiles = self.quantile_net_target.quantiles_from_features(next_features, next_fractions)
+                # a* = argmax_a of the mean over the K fractions
+                next_actions = next_quantiles[:, :n_policy_quantiles].mean(dim=1).argmax(dim=1)  # (batch,)
+                next_quantiles = next_quantiles[:, n_policy_quantiles:]  # (batch, N', n_actions)
+            else:
+                next_quantiles = self.quantile_net_target.quantiles_from_features(
+                    next_features, next_fractions[:, n_policy_quantiles:]
+                )
+                next_actions = self._next_actions(replay_data.next_observations, next_features, next_fractions)
             next_actions = next_actions.view(batch_size, 1, 1).expand(batch_size, n_target_quantiles, 1)
-            next_quantiles = next_quantiles[:, n_policy_quantiles:].gather(dim=2, index=next_actions).squeeze(dim=2)
+            next_quantiles = next_quantiles.gather(dim=2, index=next_actions).squeeze(dim=2)
             # TD target, (batch, N'); dones exclude timeouts (handled by the replay buffer)
             target_quantiles = replay_data.rewards + (1 - replay_data.dones) * discounts * next_quantiles
+            if self.advantage_learning > 0:
+                # advantage learning: T_AL Z(s, a) = T Z(s, a) - alpha (V(s) - Q(s, a)), with the target network
+                values = self.quantile_net_target.q_values(replay_data.observations)  # (batch, n_actions)
+                taken = values.gather(dim=1, index=replay_data.actions.long().view(batch_size, 1))  # (batch, 1)
+                target_quantiles = target_quantiles - self.advantage_learning * (
+                    values.max(dim=1, keepdim=True).values - taken
+                )
 
         current_quantiles = self.quantile_net(replay_data.observations, current_fractions)  # (batch, N, n_actions)
         actions = replay_data.actions.long().view(batch_size, 1, 1).expand(batch_size, n_quantiles, 1)
@@ -427,6 +462,19 @@ class IQN(OffPolicyAlgorithm):
         self._last_current_quantiles = current_quantiles.detach()
 
         return quantile_huber_loss(current_quantiles, target_quantiles, current_fractions, self.huber_kappa, reduction)
+
+    def _next_actions(self, next_observations: Any, next_features: th.Tensor, next_fractions: th.Tensor) -> th.Tensor:
+        """a* for ``next_action="online"`` (the online network at the K random fractions of ``next_fractions``) or
+        ``"evenly_spaced"`` (the target network at the K evenly spaced fractions), shape (batch,)."""
+        batch_size, n_policy_quantiles = next_features.shape[0], self.n_policy_quantiles
+        if self.next_action == "online":
+            network = self.quantile_net
+            features = network.extract_features(next_observations, network.features_extractor)
+            fractions = next_fractions[:, :n_policy_quantiles]
+        else:
+            network, features = self.quantile_net_target, next_features
+            fractions = evenly_spaced_fractions(n_policy_quantiles, batch_size, device=self.device)
+        return network.quantiles_from_features(features, fractions).mean(dim=1).argmax(dim=1)
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         # Switch to train mode (this affects batch norm / dropout)

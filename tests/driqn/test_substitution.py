@@ -95,3 +95,8 @@ def test_capture_layer_io_records_calls_and_removes_its_hook():
         record.single()
     network(th.zeros(1, 3))
     assert len(record.outputs) == 2  # hook gone after the block
+    with capture_layer_io(output_layer) as record:
+        with th.no_grad():  # e.g. the online network choosing the target's next action (double Q)
+            network(th.zeros(4, 3))
+        network(th.zeros(2, 3))
+    assert record.single()[1].shape[0] == 2  # only the differentiable call
