@@ -10,7 +10,10 @@ from gymnasium import spaces
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
-__all__ = ["CosineEmbedding", "NavigationFeaturesExtractor", "StateEmbeddingExtractor"]
+__all__ = ["FRAME_COMBINATIONS", "CosineEmbedding", "NavigationFeaturesExtractor", "StateEmbeddingExtractor"]
+
+#: How :class:`NavigationFeaturesExtractor` combines the features of the frames of an observation history.
+FRAME_COMBINATIONS = ("concat", "mean")
 
 
 class CosineEmbedding(nn.Module):
@@ -87,6 +90,12 @@ class NavigationFeaturesExtractor(BaseFeaturesExtractor):
     :param sonar_features: output size of the sonar encoder
     :param activation_fn: activation applied to each encoder's output, or ``None`` for purely linear encoders
         (the default; this matches the pretrained weights, see ``docs/iqn.md``)
+    :param n_frames: how many observations each input holds side by side, oldest first (the layout of
+        :class:`usv_nav.history.FrameHistory` and of SB3's ``VecFrameStack``); the slices above address one frame,
+        and the same encoders (shared weights) encode every frame
+    :param frame_combination: how the frames' features are combined: ``"concat"`` (side by side: ``n_frames``
+        times 208 features) or ``"mean"`` (their average: 208 features; with linear encoders, the encoding of the
+        frames' average, so the noise averages out but the motion between frames is lost)
     """
 
     def __init__(
@@ -99,13 +108,24 @@ class NavigationFeaturesExtractor(BaseFeaturesExtractor):
         goal_features: int = 16,
         sonar_features: int = 176,
         activation_fn: type[nn.Module] | None = None,
+        n_frames: int = 1,
+        frame_combination: str = "concat",
     ):
         if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
             raise ValueError(
                 f"NavigationFeaturesExtractor needs a flat Box observation space, got {observation_space!r}; "
                 "use it with the usv_nav environments (26 values: velocity, goal, sonar points)"
             )
-        obs_dim = int(observation_space.shape[0])
+        if isinstance(n_frames, bool) or not isinstance(n_frames, int) or n_frames < 1:
+            raise ValueError(f"n_frames={n_frames!r} must be a positive integer (1: one observation per input)")
+        if frame_combination not in FRAME_COMBINATIONS:
+            raise ValueError(f"frame_combination={frame_combination!r}; allowed: {FRAME_COMBINATIONS}")
+        if observation_space.shape[0] % n_frames:
+            raise ValueError(
+                f"n_frames={n_frames} does not divide the observation's {observation_space.shape[0]} values: give the "
+                "number of frames the environment stacks (frame_stack), e.g. 4 for 4 x 26 values"
+            )
+        obs_dim = int(observation_space.shape[0]) // n_frames  # one frame
         if sonar_slice is None:
             sonar_slice = slice(goal_slice.stop, obs_dim)
         sizes = {}
@@ -114,7 +134,12 @@ class NavigationFeaturesExtractor(BaseFeaturesExtractor):
             if size == 0:
                 raise ValueError(f"{name}={channel!r} selects no value of an observation of size {obs_dim}")
             sizes[name] = size
-        super().__init__(observation_space, features_dim=velocity_features + goal_features + sonar_features)
+        frame_features = velocity_features + goal_features + sonar_features
+        combined = frame_features * n_frames if frame_combination == "concat" else frame_features
+        super().__init__(observation_space, features_dim=combined)
+        self.n_frames = n_frames
+        self.frame_size = obs_dim
+        self.frame_combination = frame_combination
         self.velocity_slice = velocity_slice
         self.goal_slice = goal_slice
         self.sonar_slice = sonar_slice
@@ -124,12 +149,20 @@ class NavigationFeaturesExtractor(BaseFeaturesExtractor):
         self.activation = activation_fn() if activation_fn is not None else nn.Identity()
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
+        if self.n_frames > 1:  # (batch, k * d) -> (batch * k, d): every frame through the same encoders
+            frames = observations.reshape(observations.shape[0] * self.n_frames, self.frame_size)
+        else:
+            frames = observations
         features = th.cat(
             (
-                self.velocity_encoder(observations[:, self.velocity_slice]),
-                self.goal_encoder(observations[:, self.goal_slice]),
-                self.sonar_encoder(observations[:, self.sonar_slice]),
+                self.velocity_encoder(frames[:, self.velocity_slice]),
+                self.goal_encoder(frames[:, self.goal_slice]),
+                self.sonar_encoder(frames[:, self.sonar_slice]),
             ),
             dim=1,
         )
-        return self.activation(features)
+        features = self.activation(features)
+        if self.n_frames == 1:
+            return features
+        features = features.reshape(observations.shape[0], self.n_frames, -1)  # (batch, k, 208), oldest first
+        return features.reshape(observations.shape[0], -1) if self.frame_combination == "concat" else features.mean(dim=1)
