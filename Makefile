@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed
 # An index to take torch from (empty: pip's configured index), e.g. https://download.pytorch.org/whl/cpu
 TORCH_INDEX ?=
 
-.PHONY: venv demo test lint docs screenshots bench clean
+.PHONY: venv demo test wheel-check lint docs screenshots bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -27,6 +27,23 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -n 2 -q
+
+# The wheel as a user gets it: built from this checkout, installed with its dependencies in a fresh venv, and the
+# CLI and the shipped models used from a folder outside the repository (so nothing resolves to the checkout).
+WHEEL_CHECK := build/wheel-check
+wheel-check: $(STAMP)
+	rm -rf $(WHEEL_CHECK)
+	$(PY) -m build --no-isolation --wheel --outdir $(WHEEL_CHECK)/dist .
+	$(PYTHON) -m venv $(WHEEL_CHECK)/venv
+	$(WHEEL_CHECK)/venv/bin/python -m pip install --quiet --upgrade pip
+	$(WHEEL_CHECK)/venv/bin/python -m pip install --quiet torch==2.13.0 $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX) --retries 1 --timeout 30)
+	$(WHEEL_CHECK)/venv/bin/python -m pip install --quiet $(WHEEL_CHECK)/dist/*.whl
+	venv=$$(cd $(WHEEL_CHECK)/venv && pwd) && outside=$$(mktemp -d) && cd $$outside && \
+		$$venv/bin/python -c "import sb3_driqn, usv_nav; assert all(m.__file__.startswith('$$venv/') for m in (sb3_driqn, usv_nav)), (sb3_driqn.__file__, usv_nav.__file__)" && \
+		$$venv/bin/sb3-driqn evaluate --pretrained iqn --eval-scenarios 2 --strategy greedy --no-progress && \
+		$$venv/bin/sb3-driqn train --algo iqn --env CartPole-v1 --timesteps 1024 --hyperparams learning_starts:256 --output $$outside/run && \
+		test -f $$outside/run/model.zip && rm -rf $$outside
+	@echo "wheel-check: the wheel installs in a fresh venv and its CLI runs outside the repository"
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check sb3_driqn envs tests benchmarks examples
