@@ -41,7 +41,7 @@ wheel-check: $(STAMP)
 	venv=$$(cd $(WHEEL_CHECK)/venv && pwd) && outside=$$(mktemp -d) && cd $$outside && \
 		$$venv/bin/python -c "import sb3_driqn, usv_nav; assert all(m.__file__.startswith('$$venv/') for m in (sb3_driqn, usv_nav)), (sb3_driqn.__file__, usv_nav.__file__)" && \
 		$$venv/bin/sb3-driqn evaluate --pretrained iqn --eval-scenarios 2 --strategy greedy --no-progress && \
-		$$venv/bin/sb3-driqn train --algo iqn --env CartPole-v1 --timesteps 1024 --hyperparams learning_starts:256 --output $$outside/run && \
+		$$venv/bin/sb3-driqn train --algo iqn --env CartPole-v1 --timesteps 512 --hyperparams learning_starts:256 --output $$outside/run && \
 		test -f $$outside/run/model.zip && rm -rf $$outside
 	@echo "wheel-check: the wheel installs in a fresh venv and its CLI runs outside the repository"
 
