@@ -6,7 +6,7 @@ What this shows, in the order a user writes it:
    episode (gaussian or poisson) and reports it as ``info["noise_group"]``;
 2. the model: ``DRIQN("NavigationPolicy", env, ...)`` with the original navigation hyperparameters (the
    packaged ``sb3_driqn/hyperparams/driqn.yml`` holds the same values);
-3. the evaluation: :class:`~sb3_driqn.common.callbacks.NavigationEvalCallback` evaluates greedy and adaptive
+3. the evaluation: :class:`~sb3_driqn.navigation.callbacks.NavigationEvalCallback` evaluates greedy and adaptive
    action selection on a fixed 15-scenario suite every ``--eval-freq`` steps and writes ``evaluations.npz``;
 4. the figures: the learning curves of that history and the trajectories of the final model on one scenario.
 
@@ -34,9 +34,9 @@ import usv_nav  # noqa: E402  (registers the usv_nav/... ids)
 from stable_baselines3.common.monitor import Monitor  # noqa: E402
 
 from sb3_driqn import DRIQN  # noqa: E402
-from sb3_driqn.common.callbacks import NavigationEvalCallback  # noqa: E402
-from sb3_driqn.common.evaluation import evaluate_navigation  # noqa: E402
 from sb3_driqn.experiments.plots import plot_learning_curves, plot_trajectories, save_figure  # noqa: E402
+from sb3_driqn.navigation.callbacks import NavigationEvalCallback  # noqa: E402
+from sb3_driqn.navigation.evaluation import evaluate_navigation  # noqa: E402
 
 
 def main(argv: Sequence[str] | None = None) -> None:

@@ -58,7 +58,7 @@ DIAGNOSTICS = (
 
 def per_seed(records: dict[str, dict], method: str, source: str, strategy: str, metric: str) -> dict[int, float]:
     """``{seed: value}`` of one entry of one evaluation of ``method``'s runs (missing entries left out)."""
-    from sb3_driqn.common.metrics import is_missing, summary_value
+    from sb3_driqn.navigation.metrics import is_missing, summary_value
 
     values = {}
     for record in records.values():
@@ -81,7 +81,7 @@ def weighted_sr(records: dict[str, dict], method: str, strategy: str, setting: A
 
 
 def _mean_interval(values: dict[int, float]) -> dict[str, Any]:
-    from sb3_driqn.common.metrics import t_interval
+    from sb3_driqn.experiments.stats import t_interval
 
     sample = list(values.values())
     low, high = t_interval(sample, CONFIDENCE) if len(sample) >= 2 else (math.nan, math.nan)
@@ -96,7 +96,7 @@ def _mean_interval(values: dict[int, float]) -> dict[str, Any]:
 
 def compare(first: dict[int, float], baseline: dict[int, float], confidence: float = CONFIDENCE) -> dict[str, Any] | None:
     """The paired comparison ``first - baseline`` over their common seeds (``None`` with fewer than 2)."""
-    from sb3_driqn.common.metrics import paired_difference
+    from sb3_driqn.experiments.stats import paired_difference
 
     if len(set(first) & set(baseline)) < 2:
         return None
@@ -209,7 +209,7 @@ def analyze(results_dir: Path, study: str, n_seeds: int = 5, allow_incomplete: b
 
 def sentences(analysis: dict[str, Any]) -> list[str]:
     """The primary results as sentences (differences over paired seeds)."""
-    from sb3_driqn.common.metrics import format_paired_difference
+    from sb3_driqn.experiments.stats import format_paired_difference
 
     lines = [f"{analysis['study']}: {analysis['label']}; seeds per arm: {analysis['seeds']}"]
     for arm, primary in analysis["primary"].items():
@@ -239,7 +239,7 @@ def _interval(comparison: dict[str, Any] | None) -> str:
 
 def _number(value: float, digits: int = 2) -> str:
     """``value`` as the project's reports write numbers (a real minus, no "−0.00"); "n/a" when missing."""
-    from sb3_driqn.common.metrics import format_signed
+    from sb3_driqn.experiments.stats import format_signed
 
     return "n/a" if value is None or not math.isfinite(value) else format_signed(value, digits)
 

@@ -100,8 +100,8 @@ def main(argv: list[str] | None = None) -> int:
     runs = args.results / "runs"
     if not runs.is_dir():
         parser.error(f"{runs} is not a directory")
-    from sb3_driqn.common.metrics import paired_difference
     from sb3_driqn.experiments.report import BEST_HELDOUT_FILE
+    from sb3_driqn.experiments.stats import paired_difference
     from sb3_driqn.experiments.sweep import load_results
 
     records = {run_id: record for run_id, record in load_results(runs).items() if record}

@@ -193,7 +193,7 @@ def analyze(
 
 def sentences(analysis: dict[str, Any]) -> list[str]:
     """The primary results as sentences, with their registered reading."""
-    from sb3_driqn.common.metrics import format_paired_difference
+    from sb3_driqn.experiments.stats import format_paired_difference
 
     lines = []
     for found in analysis["settings"].values():

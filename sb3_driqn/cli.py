@@ -300,8 +300,8 @@ def _results_runs_dir(results: Path) -> Path:
 
 
 def _metrics_table(summaries: dict[str, dict[str, Any]], name: str, by_condition: bool = False) -> str:
-    from sb3_driqn.common.metrics import METRIC_NAMES, WORST_SR, condition_sr_column, summary_value
     from sb3_driqn.experiments.tables import results_table
+    from sb3_driqn.navigation.metrics import METRIC_NAMES, WORST_SR, condition_sr_column, summary_value
 
     # on the grid (every scenario under every condition) the SR per condition and the worst-condition SR follow the
     # SR column; with one condition per scenario they would only compare different scenarios
@@ -473,9 +473,11 @@ def _evaluate(args: argparse.Namespace) -> int:
     import usv_nav
     from tqdm.auto import tqdm
 
-    from sb3_driqn.common.evaluation import evaluate_navigation
     from sb3_driqn.experiments.presets import get_preset
     from sb3_driqn.experiments.runner import load_model, make_env_factory
+    from sb3_driqn.navigation.evaluation import evaluate_navigation
+    from sb3_driqn.navigation.strategies import PLANNER_LABELS, default_strategies
+    from sb3_driqn.navigation.suites import evaluation_suite
 
     if args.output is not None:
         _writable_directory(args.output.parent if str(args.output.parent) else Path("."))
@@ -483,7 +485,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     if args.planner is not None:
         from usv_nav.planners import make_planner
 
-        policy, name = make_planner(args.planner), {"apf": "APF", "bug": "BA"}[args.planner]
+        policy, name = make_planner(args.planner), PLANNER_LABELS[args.planner]
     elif args.pretrained is not None:
         from sb3_driqn.pretrained import available_models, load_pretrained
 
@@ -508,10 +510,7 @@ def _evaluate(args: argparse.Namespace) -> int:
             trained_on = found[0], found[1], str(found[2])
     env_id, env_kwargs, environment_note = _evaluation_environment(args, trained_on)
     supports_cvar = getattr(policy, "supports_cvar", False)
-    if args.strategy in (None, "both"):
-        strategies = ["greedy", "adaptive"] if supports_cvar else ["greedy"]
-    else:
-        strategies = [args.strategy]
+    strategies = default_strategies(policy, None if args.strategy in (None, "both") else [args.strategy])
     if not supports_cvar and (strategies != ["greedy"] or args.cvar is not None):
         raise CommandError(f"{name} has no risk-aware action selection: use --strategy greedy and no --cvar")
     env_factory = make_env_factory(env_id, env_kwargs)
@@ -521,7 +520,7 @@ def _evaluate(args: argparse.Namespace) -> int:
             raise CommandError(f"scenario file {args.scenario_file} does not exist")
         scenarios = usv_nav.load_scenarios(args.scenario_file)
     else:
-        scenarios = usv_nav.make_eval_suite(args.eval_scenarios, seed=suite_seed)
+        scenarios = evaluation_suite(args.eval_scenarios, seed=suite_seed)
 
     evaluations = {}
     for strategy in tqdm(strategies, desc="evaluate", unit="strategy", disable=args.no_progress, file=sys.stderr):

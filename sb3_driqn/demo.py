@@ -49,9 +49,9 @@ def run_demo(level: float | None = None, n_scenarios: int = 15, progress: bool =
     from tqdm.auto import tqdm
     from usv_nav.planners import make_planner
 
-    from sb3_driqn.common.evaluation import evaluate_navigation
     from sb3_driqn.experiments.presets import get_preset
     from sb3_driqn.experiments.runner import make_env_factory
+    from sb3_driqn.navigation.evaluation import evaluate_navigation
     from sb3_driqn.pretrained import available_models, load_pretrained
 
     if isinstance(n_scenarios, bool) or not isinstance(n_scenarios, int) or n_scenarios < 1:
@@ -86,8 +86,8 @@ def run_demo(level: float | None = None, n_scenarios: int = 15, progress: bool =
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the demo; returns 0 on success, 2 for a bad argument."""
     args = build_parser().parse_args(argv)
-    from sb3_driqn.common.metrics import WORST_SR, condition_sr_column, summary_value
     from sb3_driqn.experiments.tables import paper_table1_column, results_table, table_legend
+    from sb3_driqn.navigation.metrics import WORST_SR, condition_sr_column, summary_value
 
     started = time.time()
     try:

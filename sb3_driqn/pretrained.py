@@ -10,7 +10,7 @@
     sb3-driqn evaluate --pretrained driqn --strategy both   # on the 15-scenario suite, with the model's noise
 
 The files live in ``sb3_driqn/models/``: one zip per model, saved by SB3's ``save`` (the best checkpoint of a
-training run, as chosen by :class:`~sb3_driqn.common.callbacks.NavigationEvalCallback`), and ``models.json``,
+training run, as chosen by :class:`~sb3_driqn.navigation.callbacks.NavigationEvalCallback`), and ``models.json``,
 the manifest: per model its file and SHA-256, the environment and noise it was trained under, its
 hyperparameters, the sweep command and run it comes from, and its scores (on the suite that chose it, and on a
 held-out suite it never saw). :func:`export_best_models` writes that folder from a results directory of

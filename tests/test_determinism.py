@@ -15,7 +15,7 @@ import usv_nav
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_driqn import DRIQN, IQN
-from sb3_driqn.common.callbacks import NavigationEvalCallback
+from sb3_driqn.navigation.callbacks import NavigationEvalCallback
 
 TOTAL, EVAL_FREQ = 200, 50
 SMALL = dict(

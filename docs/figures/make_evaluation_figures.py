@@ -32,8 +32,8 @@ def trajectories() -> None:
 def planners() -> None:
     from usv_nav.planners import APFPlanner, BugPlanner
 
-    from sb3_driqn.common.evaluation import evaluate_navigation
     from sb3_driqn.common.io import atomic_write_json
+    from sb3_driqn.navigation.evaluation import evaluate_navigation
 
     scenarios = list(json.loads((REFERENCE / "random200_scenarios.json").read_text()).values())
     original = json.loads((REFERENCE / "summary_random200.json").read_text())
@@ -70,8 +70,8 @@ def learning_curves(timesteps: int = 20_000, seeds: tuple[int, ...] = (0, 1, 2))
     from usv_nav.scenario import make_eval_suite
 
     from sb3_driqn import IQN
-    from sb3_driqn.common.callbacks import NavigationEvalCallback
     from sb3_driqn.experiments.plots import plot_learning_curves, save_figure
+    from sb3_driqn.navigation.callbacks import NavigationEvalCallback
 
     torch.set_num_threads(1)
     scenarios = make_eval_suite(5, seed=0)

@@ -23,7 +23,8 @@ versions and the same number of torch threads, bit for bit: see ``docs/checkpoin
     model state that ``model.save`` leaves out but that training reads: DRIQN's QP solver (its previous weights
     warm-start the next solve and are its fallback).
 ``evaluations.npz``, ``evaluation_state.json``
-    the evaluation history of the :class:`~sb3_driqn.common.callbacks.NavigationEvalCallback` (when there is one).
+    the state of the run's callbacks that keep one (:class:`CheckpointState`): the evaluation history of the
+    :class:`~sb3_driqn.navigation.callbacks.NavigationEvalCallback` (when there is one).
 ``checkpoint.json``
     the manifest: format version, algorithm, counters, why it was written, and the size and SHA-256 of every file;
     written last.
@@ -50,16 +51,16 @@ import re
 import shutil
 import time
 import warnings
-import weakref
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EventCallback
 
+from sb3_driqn.common.guards import attach_final_saver, attached_final_saver, detach_final_saver
 from sb3_driqn.common.io import atomic_write_text
 
 __all__ = [
@@ -83,8 +84,6 @@ REPLAY_BUFFER_FILE = "replay_buffer.pkl"
 ENV_FILE = "env.pkl"
 RNG_FILE = "rng.pkl"
 STATE_FILE = "state.pkl"
-EVALUATIONS_FILE = "evaluations.npz"
-EVALUATION_STATE_FILE = "evaluation_state.json"
 CHECKPOINT_PREFIX = "checkpoint_"
 _INCOMPLETE_PREFIX = ".incomplete-"
 _CHECKPOINT_NAME = re.compile(r"^checkpoint_(\d+)(?:_([a-z_]+))?$")
@@ -92,9 +91,23 @@ _CHECKPOINT_NAME = re.compile(r"^checkpoint_(\d+)(?:_([a-z_]+))?$")
 #: Attributes that ``model.save`` excludes but that training reads; saved in ``state.pkl`` and put back on load.
 RESTORED_ATTRIBUTES = ("qp_solver",)
 
-# The checkpoint callback attached to a model during ``learn``: the numerical guards write their final checkpoint
-# through it. A weak mapping, so that nothing of it ends up in ``model.save``'s data.
-_ATTACHED_CALLBACKS: weakref.WeakKeyDictionary[Any, TrainingCheckpointCallback] = weakref.WeakKeyDictionary()
+
+@runtime_checkable
+class CheckpointState(Protocol):
+    """A callback whose state goes into the training checkpoints and comes back on resume (the state hook).
+
+    :class:`~sb3_driqn.navigation.callbacks.NavigationEvalCallback` keeps its evaluation history so; any callback
+    with these three methods is found among ``learn``'s callbacks, and this module knows nothing else of it.
+    """
+
+    def save_checkpoint_state(self, directory: Path) -> dict[str, Any] | None:
+        """Write the state's files into the checkpoint ``directory``; return the manifest's ``"evaluation"`` entry."""
+
+    def checkpoint_state_files(self) -> tuple[str, ...]:
+        """The names of the files :meth:`save_checkpoint_state` writes (checked by SHA-256 like the others)."""
+
+    def restore_checkpoint_state(self, directory: Path) -> None:
+        """Continue from the state saved in the checkpoint ``directory`` at the next ``learn``."""
 
 
 class CheckpointError(ValueError):
@@ -248,16 +261,6 @@ def _find_callbacks(callback: Any, kind: type) -> Iterator[Any]:
         yield from _find_callbacks(getattr(callback, "callback_on_new_best", None), kind)
 
 
-def _evaluation_callback_state(eval_callback: Any) -> dict[str, Any]:
-    return {
-        "log_path": None if eval_callback.log_path is None else str(eval_callback.log_path),
-        "n_evaluations": len(eval_callback.history) if eval_callback.history is not None else 0,
-        "timesteps": list(eval_callback.history.timesteps) if eval_callback.history is not None else [],
-        "best_key": list(eval_callback.best_key),
-        "eval_freq": eval_callback.eval_freq,
-    }
-
-
 def _clean_incomplete(save_path: Path) -> None:
     """Remove temporary directories left by writers that died (never those of a live process)."""
     for entry in save_path.glob(f"{_INCOMPLETE_PREFIX}*"):
@@ -283,7 +286,7 @@ def save_checkpoint(
 
     :param model: an SB3 off-policy model (IQN, DRIQN, DQN, ...) with its training environment set
     :param save_path: the directory of the run's checkpoints (created if needed)
-    :param eval_callback: a :class:`~sb3_driqn.common.callbacks.NavigationEvalCallback` whose history is saved too
+    :param eval_callback: a :class:`~sb3_driqn.navigation.callbacks.NavigationEvalCallback` whose history is saved too
     :param save_replay_buffer: include the replay buffer (without it, a resumed run refills an empty buffer)
     :param save_env: include the pickled training environment (without it, a resumed run resets new envs)
     :param keep_last: how many periodic checkpoints to keep (older ones are deleted once the new one is complete);
@@ -308,7 +311,7 @@ def save_checkpoint(
     shutil.rmtree(temporary, ignore_errors=True)
     temporary.mkdir()
     try:
-        files = _write_checkpoint_files(model, temporary, eval_callback, save_replay_buffer, save_env)
+        files, callback_state = _write_checkpoint_files(model, temporary, eval_callback, save_replay_buffer, save_env)
         manifest = {
             "format_version": CHECKPOINT_FORMAT_VERSION,
             "algorithm": f"{type(model).__module__}.{type(model).__qualname__}",
@@ -320,7 +323,7 @@ def save_checkpoint(
             "exact_resume": reason in ("periodic", "final"),
             "has_replay_buffer": REPLAY_BUFFER_FILE in files,
             "has_env": ENV_FILE in files,
-            "evaluation": _evaluation_callback_state(eval_callback) if eval_callback is not None else None,
+            "evaluation": callback_state,
             "settings": dict(settings or {}),
             "versions": _versions(),
             "files": files,
@@ -381,7 +384,7 @@ def _versions() -> dict[str, str]:
 
 def _write_checkpoint_files(
     model: Any, directory: Path, eval_callback: Any, save_replay_buffer: bool, save_env: bool
-) -> dict[str, dict[str, Any]]:
+) -> tuple[dict[str, dict[str, Any]], dict[str, Any] | None]:
     model.save(directory / MODEL_FILE)
     written = [MODEL_FILE]
     if save_replay_buffer and getattr(model, "replay_buffer", None) is not None:
@@ -403,16 +406,16 @@ def _write_checkpoint_files(
     state = {name: getattr(model, name) for name in RESTORED_ATTRIBUTES if hasattr(model, name)}
     _write_pickle(directory / STATE_FILE, state, use_cloudpickle=True)
     written.append(STATE_FILE)
-    if eval_callback is not None and eval_callback.history is not None:
-        eval_callback.history.save(directory / EVALUATIONS_FILE)
-        (directory / EVALUATION_STATE_FILE).write_text(json.dumps(_evaluation_callback_state(eval_callback)) + "\n")
-        written += [EVALUATIONS_FILE, EVALUATION_STATE_FILE]
+    callback_state = None
+    if eval_callback is not None:
+        callback_state = eval_callback.save_checkpoint_state(directory)
+        written += list(eval_callback.checkpoint_state_files())
     files = {}
     for name in written:
         path = directory / name
         _fsync_file(path)
         files[name] = {"size": path.stat().st_size, "sha256": _sha256(path)}
-    return files
+    return files, callback_state
 
 
 # ----------------------------------------------------------------------------------------------------------------------
@@ -426,7 +429,7 @@ class TrainingCheckpointCallback(BaseCallback):
     A checkpoint is taken at the start of the first rollout at or after each multiple of ``save_freq`` (total
     steps over all envs), where the gradient steps of the previous rollout are done and the next environment step
     has not started: resuming from it continues SB3's training loop at exactly that point. The evaluation history
-    of a :class:`~sb3_driqn.common.callbacks.NavigationEvalCallback` (``eval_callback``, or the first one found
+    of a :class:`~sb3_driqn.navigation.callbacks.NavigationEvalCallback` (``eval_callback``, or the first one found
     among the callbacks given to ``learn``) goes into the checkpoint too. See :func:`save_checkpoint` for the files.
 
     :param save_freq: steps between checkpoints (> 0)
@@ -483,13 +486,11 @@ class TrainingCheckpointCallback(BaseCallback):
         self.save_path.mkdir(parents=True, exist_ok=True)
         self._next_save = (self.model.num_timesteps // self.save_freq + 1) * self.save_freq
         self._at_rollout_boundary = True
-        _ATTACHED_CALLBACKS[self.model] = self
+        attach_final_saver(self.model, self)
 
     def _on_training_start(self) -> None:
         if self.eval_callback is None:
-            from sb3_driqn.common.callbacks import NavigationEvalCallback
-
-            found = list(_find_callbacks(self.locals.get("callback"), NavigationEvalCallback))
+            found = list(_find_callbacks(self.locals.get("callback"), CheckpointState))
             self.eval_callback = found[0] if found else None
 
     def _on_rollout_start(self) -> None:
@@ -507,8 +508,7 @@ class TrainingCheckpointCallback(BaseCallback):
         self._at_rollout_boundary = True
 
     def _on_training_end(self) -> None:
-        if _ATTACHED_CALLBACKS.get(self.model) is self:
-            del _ATTACHED_CALLBACKS[self.model]
+        detach_final_saver(self.model, self)
         if not self.save_on_training_end:
             return
         if not self._at_rollout_boundary:
@@ -547,7 +547,8 @@ class TrainingCheckpointCallback(BaseCallback):
 
 def attached_checkpoint_callback(model: Any) -> TrainingCheckpointCallback | None:
     """The :class:`TrainingCheckpointCallback` of the ``learn`` call running on ``model`` (``None`` if there is none)."""
-    return _ATTACHED_CALLBACKS.get(model)
+    saver = attached_final_saver(model)
+    return saver if isinstance(saver, TrainingCheckpointCallback) else None
 
 
 # ----------------------------------------------------------------------------------------------------------------------
@@ -641,14 +642,18 @@ class Checkpoint:
     :param path: its directory
     :param manifest: the contents of ``checkpoint.json``
     :param model: the model, with environment, replay buffer and random states restored
-    :param evaluations: the evaluation history (``None`` when the run had no navigation evaluation callback)
+    :param settings: the checkpoint callback's settings (``resume_training`` keeps saving alike)
     """
 
     path: Path
     manifest: dict[str, Any]
     model: Any
-    evaluations: Any = None
     settings: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def has_callback_state(self) -> bool:
+        """Whether a callback's state (:class:`CheckpointState`: the evaluation history) was saved with it."""
+        return self.manifest.get("evaluation") is not None
 
     @property
     def num_timesteps(self) -> int:
@@ -700,12 +705,7 @@ def load_checkpoint(
         setattr(model, name, value)
     if restore_rng:
         restore_rng_state(model, _read_pickle(directory / RNG_FILE))
-    evaluations = None
-    if (directory / EVALUATIONS_FILE).is_file():
-        from sb3_driqn.common.callbacks import load_evaluations
-
-        evaluations = load_evaluations(directory / EVALUATIONS_FILE)
-    return Checkpoint(directory, manifest, model, evaluations, dict(manifest.get("settings") or {}))
+    return Checkpoint(directory, manifest, model, dict(manifest.get("settings") or {}))
 
 
 # ----------------------------------------------------------------------------------------------------------------------
@@ -731,7 +731,7 @@ def resume_training(
 
     ``total_timesteps`` is the run's total (as given to the first ``learn``), not the steps still to do, so the
     schedules (learning rate, exploration, DRIQN's body learning rate) continue exactly as in an uninterrupted run.
-    Every :class:`~sb3_driqn.common.callbacks.NavigationEvalCallback` in ``callback`` continues the checkpoint's
+    Every :class:`~sb3_driqn.navigation.callbacks.NavigationEvalCallback` in ``callback`` continues the checkpoint's
     evaluation history (evaluations made after the checkpoint by the interrupted process are dropped and redone).
     Unless ``callback`` has a :class:`TrainingCheckpointCallback`, one is added that goes on saving into the same
     directory with the stored settings.
@@ -749,19 +749,15 @@ def resume_training(
     :param logger: an SB3 ``Logger`` for the continued training (default: the one SB3 configures)
     :return: the trained model
     """
-    from sb3_driqn.common.callbacks import NavigationEvalCallback
-
     if isinstance(total_timesteps, bool) or not isinstance(total_timesteps, int | np.integer) or total_timesteps < 1:
         raise ValueError(f"total_timesteps={total_timesteps!r} must be a positive integer (the run's total steps)")
     checkpoint = load_checkpoint(checkpoint_dir, env=env, device=device, verify=verify)
     model = checkpoint.model
     callbacks = list(callback) if isinstance(callback, list | tuple) else ([] if callback is None else [callback])
-    eval_callbacks = list(_find_callbacks(callbacks, NavigationEvalCallback))
+    eval_callbacks = list(_find_callbacks(callbacks, CheckpointState))
     for eval_callback in eval_callbacks:
-        eval_callback.resume = True
-        if checkpoint.evaluations is not None:
-            eval_callback.restore_history(checkpoint.evaluations)
-    if checkpoint.evaluations is not None and not eval_callbacks:
+        eval_callback.restore_checkpoint_state(checkpoint.path)
+    if checkpoint.has_callback_state and not eval_callbacks:
         warnings.warn(
             f"checkpoint {checkpoint.path} holds an evaluation history, but no NavigationEvalCallback was given: "
             "pass the same evaluation callback as the first run to continue it",

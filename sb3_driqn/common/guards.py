@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+import weakref
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -28,6 +29,9 @@ __all__ = [
     "DEFAULT_MAX_CONSECUTIVE_NONFINITE",
     "EMERGENCY_DIR_VARIABLE",
     "NonFiniteTrainingError",
+    "attach_final_saver",
+    "attached_final_saver",
+    "detach_final_saver",
     "check_max_consecutive_nonfinite",
     "emergency_save_path",
     "guarded_gradient_check",
@@ -39,6 +43,28 @@ __all__ = [
 DEFAULT_MAX_CONSECUTIVE_NONFINITE = 10
 #: Environment variable naming the folder of emergency saves (default: the system's temporary folder).
 EMERGENCY_DIR_VARIABLE = "SB3_DRIQN_EMERGENCY_DIR"
+
+# The object that writes the final checkpoint of the ``learn`` call running on a model (the run's
+# TrainingCheckpointCallback attaches itself): the guards save through it without knowing the checkpoint module. A weak
+# mapping, so that nothing of it ends up in ``model.save``'s data.
+_FINAL_SAVERS: weakref.WeakKeyDictionary[Any, Any] = weakref.WeakKeyDictionary()
+
+
+def attach_final_saver(model: Any, saver: Any) -> None:
+    """Make ``saver`` (with ``save(reason) -> Path`` and ``last_checkpoint``) write the final checkpoint of
+    ``model`` when training stops on non-finite steps, until :func:`detach_final_saver`."""
+    _FINAL_SAVERS[model] = saver
+
+
+def detach_final_saver(model: Any, saver: Any) -> None:
+    """Undo :func:`attach_final_saver` (only if ``saver`` is still the attached one)."""
+    if _FINAL_SAVERS.get(model) is saver:
+        del _FINAL_SAVERS[model]
+
+
+def attached_final_saver(model: Any) -> Any:
+    """The saver attached to ``model`` (``None`` when its ``learn`` has no checkpoint callback)."""
+    return _FINAL_SAVERS.get(model)
 
 
 class NonFiniteTrainingError(FloatingPointError):
@@ -89,9 +115,7 @@ def record_finite_step(model: Any) -> None:
 
 
 def _final_checkpoint(model: Any) -> tuple[Path | None, str]:
-    from sb3_driqn.common.checkpoint import attached_checkpoint_callback
-
-    callback = attached_checkpoint_callback(model)
+    callback = attached_final_saver(model)
     try:
         if callback is not None:
             path = callback.save("nonfinite")

@@ -1,7 +1,7 @@
 """Figures of the paper: learning curves (SR, CR, FCR vs steps) and trajectory comparisons on a scenario.
 
 - :func:`plot_learning_curves`: per method and strategy, each seed's curve smoothed by an exponential moving
-  average (:func:`~sb3_driqn.common.metrics.exponential_moving_average`, span 25 evaluations by default), then
+  average (:func:`~sb3_driqn.navigation.metrics.exponential_moving_average`, span 25 evaluations by default), then
   the mean over seeds with a +-1 standard deviation band, over the raw evaluations (mean over seeds) drawn as
   faint points; one panel per metric, and a caption that says so (the smoothed curve lags and flattens the raw
   values: a late peak shows lower than the table's final value).
@@ -12,8 +12,8 @@
   :func:`compare_trajectories` runs the methods first.
 - :func:`save_figure` writes PNG and PDF atomically.
 
-The histories come from :class:`~sb3_driqn.common.callbacks.NavigationEvalCallback` (``evaluations.npz``, read
-with :func:`~sb3_driqn.common.callbacks.load_evaluations`).
+The histories come from :class:`~sb3_driqn.navigation.callbacks.NavigationEvalCallback` (``evaluations.npz``, read
+with :func:`~sb3_driqn.navigation.callbacks.load_evaluations`).
 """
 
 from __future__ import annotations
@@ -29,11 +29,15 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
+from usv_nav.planners import make_planner
 
-from sb3_driqn.common.callbacks import EvaluationHistory, load_evaluations
-from sb3_driqn.common.evaluation import NavigationEvaluation, evaluate_navigation
 from sb3_driqn.common.io import atomic_output_path
-from sb3_driqn.common.metrics import METRIC_NAMES, exponential_moving_average
+from sb3_driqn.experiments.stats import exponential_moving_average
+from sb3_driqn.navigation.callbacks import EvaluationHistory, load_evaluations
+from sb3_driqn.navigation.evaluation import NavigationEvaluation, evaluate_navigation
+from sb3_driqn.navigation.metrics import METRIC_NAMES
+from sb3_driqn.navigation.strategies import PLANNER_LABELS
+from sb3_driqn.navigation.suites import evaluation_suite
 
 __all__ = [
     "METRIC_LABELS",
@@ -478,7 +482,7 @@ def compare_trajectories(
     :param policies: ``{label: policy}`` (planners, SB3 models, IQN/DRIQN)
     :param scenario: the scenario
     :param env_kwargs: environment arguments
-    :param noise: noise options (see :func:`~sb3_driqn.common.evaluation.noise_kwargs`)
+    :param noise: noise options (see :func:`~sb3_driqn.navigation.evaluation.noise_kwargs`)
     :param seed: the evaluation seed
     :param strategies: ``{label: strategy}`` for IQN-family policies (default greedy)
     :param path: if given, save PNG and PDF there
@@ -510,12 +514,9 @@ def compare_trajectories(
 def _documentation_figure(folder: Path, scenario_index: int = 3) -> list[Path]:
     """The docs figure: APF and Bug on one scenario of the default suite, without noise and under gaussian noise
     of variance 0.6."""
-    from usv_nav.planners import APFPlanner, BugPlanner
-    from usv_nav.scenario import make_eval_suite
-
-    scenario = make_eval_suite(15, seed=0)[scenario_index]
+    scenario = evaluation_suite(15, seed=0)[scenario_index]
     figure, axes = plt.subplots(1, 2, figsize=(11, 5.5))
-    planners = {"APF": APFPlanner(), "BA": BugPlanner()}
+    planners = {label: make_planner(name) for name, label in PLANNER_LABELS.items()}
     compare_trajectories(planners, scenario, seed=0, ax=axes[0], title="no noise")
     # A one-scenario suite gets noise group 0 of the list: gaussian.
     compare_trajectories(

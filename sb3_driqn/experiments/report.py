@@ -7,8 +7,8 @@ writes one markdown page:
 - the table in the paper's layout (mean +- sample std over seeds) of the final models on the evaluation suite, and
   on the held-out suite (every scenario under every noise condition, with the SR per condition and the
   worst-condition SR), and of the best checkpoints there; the paper's Table 1 column at the same level;
-- SR per row with its Student-t 95% interval over seeds (:func:`~sb3_driqn.common.metrics.t_interval`; the
-  percentile bootstrap :func:`~sb3_driqn.common.metrics.bootstrap_ci` is an option), for both suites, with the
+- SR per row with its Student-t 95% interval over seeds (:func:`~sb3_driqn.navigation.metrics.t_interval`; the
+  percentile bootstrap :func:`~sb3_driqn.navigation.metrics.bootstrap_ci` is an option), for both suites, with the
   worst-condition SR and the sonar-reliance drop, beside the paper's SR;
 - the SR per noise condition and the sonar reliance (clean vs sonar blanked) of every row on the held-out suite;
 - paired comparisons of rows over seeds (:func:`paired_comparison`: the difference with its t-interval and the
@@ -36,16 +36,10 @@ from typing import Any
 import numpy as np
 
 from sb3_driqn.common.io import atomic_write_text
-from sb3_driqn.common.metrics import (
-    bootstrap_ci,
-    format_paired_difference,
-    is_missing,
-    paired_difference,
-    summary_value,
-    t_interval,
-)
 from sb3_driqn.experiments.presets import METHODS, STRATEGIES, NoiseSetting, get_method, get_table
+from sb3_driqn.experiments.stats import bootstrap_ci, format_paired_difference, paired_difference, t_interval
 from sb3_driqn.experiments.sweep import cpu_model, load_results
+from sb3_driqn.navigation.metrics import is_missing, summary_value
 
 __all__ = [
     "BEST_HELDOUT_FILE",
@@ -95,7 +89,7 @@ def is_current_heldout_file(path: Path) -> bool:
 def evaluate_best_checkpoints(runs_dir: str | os.PathLike, n_envs: int | None = None, progress: bool = False) -> list[Path]:
     """Evaluate every finished run's best checkpoint on its held-out suite (each strategy), once.
 
-    The best checkpoint is the one :class:`~sb3_driqn.common.callbacks.NavigationEvalCallback` kept for the highest
+    The best checkpoint is the one :class:`~sb3_driqn.navigation.callbacks.NavigationEvalCallback` kept for the highest
     score on the evaluation suite, so it is selected without the held-out suite; its held-out score is what a
     user of that checkpoint can expect. Writes ``best_heldout_evaluation.json`` (every held-out scenario under every
     noise condition; summaries and episodes without trajectories) and ``best_heldout_sonar_reliance.json`` (clean
@@ -284,8 +278,8 @@ def sr_by_condition(runs_dir: str | os.PathLike, table: int | str = 1) -> dict[s
     """Per Table 1 row: the SR of each noise condition on the held-out suite, one value per seed (from the
     episodes of ``heldout_evaluation.json``). Equal SRs mean the groups are equally hard, and leave the DRO
     step little to trade between them."""
-    from sb3_driqn.common.metrics import summarize_by_noise_group
     from sb3_driqn.experiments.runner import HELDOUT_EVALUATION_FILE, PLANNERS, _finished_runs
+    from sb3_driqn.navigation.metrics import summarize_by_noise_group
 
     spec = get_table(table)
     found: dict[str, dict[str, list[float]]] = {}
@@ -353,8 +347,8 @@ def sr_intervals(
     :param results: the run records
     :param source: which evaluation (see :func:`values_by_seed`)
     :param confidence: the confidence level
-    :param interval: ``"t"``: the Student-t interval (:func:`~sb3_driqn.common.metrics.t_interval`; undefined, NaN,
-        for one run), or ``"bootstrap"``: the percentile bootstrap (:func:`~sb3_driqn.common.metrics.bootstrap_ci`;
+    :param interval: ``"t"``: the Student-t interval (:func:`~sb3_driqn.navigation.metrics.t_interval`; undefined, NaN,
+        for one run), or ``"bootstrap"``: the percentile bootstrap (:func:`~sb3_driqn.navigation.metrics.bootstrap_ci`;
         too narrow for few seeds: about 83% coverage for 5, so never a 95% CI)
     :param metric: the summary entry
     :param table: whose rows (Table 1 by default)
@@ -388,7 +382,7 @@ def paired_comparison(
 ) -> dict[str, Any]:
     """The paired comparison of two Table 1 rows over seeds: the difference ``first - second`` of ``metric`` per seed,
     its mean, Student-t interval and exact sign-flip permutation p-value
-    (:func:`~sb3_driqn.common.metrics.paired_difference`); seeds are paired by number.
+    (:func:`~sb3_driqn.navigation.metrics.paired_difference`); seeds are paired by number.
 
     :raises ValueError: a row without values, or two rows without a common seed
     """
@@ -819,7 +813,7 @@ def _condition_section(records, best_records, setting, has_heldout, table=1) -> 
     """SR per noise condition and the worst-condition SR on the held-out grid, final models and best checkpoints."""
     if not has_heldout:
         return []
-    from sb3_driqn.common.metrics import condition_sr_column
+    from sb3_driqn.navigation.metrics import condition_sr_column
 
     columns = [condition_sr_column(condition) for condition in setting.conditions] + ["SR_worst"]
     sources = [("final models", records, "heldout")] + ([("best checkpoints", best_records, "best")] if best_records else [])

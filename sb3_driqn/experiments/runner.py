@@ -1,7 +1,7 @@
 """Run the experiments: train one method (or evaluate one planner) and write its files; collect runs into tables.
 
 :func:`train_and_evaluate` is one training run as ``sb3-driqn train`` does it: build the environment and the
-model from the packaged hyperparameter files, train with :class:`~sb3_driqn.common.callbacks.NavigationEvalCallback`
+model from the packaged hyperparameter files, train with :class:`~sb3_driqn.navigation.callbacks.NavigationEvalCallback`
 (an evaluation on the fixed suite every ``eval_freq`` steps, for each strategy), save the model and a final
 evaluation (with trajectories). :func:`execute_run` runs one :class:`~sb3_driqn.experiments.sweep.SweepUnit`
 of :func:`~sb3_driqn.experiments.presets.build_units` in its directory, and is the run function of the
@@ -267,7 +267,7 @@ def _final_evaluation(
     condition), keeping trajectories unless told not to."""
     import usv_nav
 
-    from sb3_driqn.common.evaluation import evaluate_navigation
+    from sb3_driqn.navigation.evaluation import evaluate_navigation
 
     scenarios = usv_nav.make_eval_suite(n_eval_scenarios, seed=eval_suite_seed)
     return {
@@ -295,7 +295,7 @@ def sonar_reliance_env_factory(env_id: str, env_kwargs: Mapping[str, Any] | None
     import gymnasium as gym
     from usv_nav.noise import BASE_ENV_ID
 
-    from sb3_driqn.common.evaluation import SONAR_RELIANCE_NOISE
+    from sb3_driqn.navigation.evaluation import SONAR_RELIANCE_NOISE
 
     check_env_id(env_id)
     kwargs = dict(env_kwargs or {})
@@ -322,7 +322,7 @@ def heldout_sonar_reliance(
     n_envs: int | None = None,
 ) -> dict[str, Any]:
     """The sonar-reliance diagnostic on the held-out suite, per strategy: every scenario with clean observations and
-    with the sonar blanked (:func:`~sb3_driqn.common.evaluation.sonar_reliance`); the evaluations."""
+    with the sonar blanked (:func:`~sb3_driqn.navigation.evaluation.sonar_reliance`); the evaluations."""
     return _final_evaluation(
         policy,
         strategies,
@@ -484,7 +484,7 @@ def train_and_evaluate(
 
     On a navigation environment the evaluations run on the fixed suite (``n_eval_scenarios`` scenarios from
     ``eval_suite_seed``, with the environment's noise) through
-    :class:`~sb3_driqn.common.callbacks.NavigationEvalCallback`; on other environments (CartPole) no
+    :class:`~sb3_driqn.navigation.callbacks.NavigationEvalCallback`; on other environments (CartPole) no
     navigation evaluation is made.
 
     :param algo: ``"dqn"``, ``"iqn"`` or ``"driqn"``
@@ -625,7 +625,7 @@ def train_and_evaluate(
         # a checkpoint at the end only when it is kept (to continue the finished run exactly); model.zip is written then
         callbacks.append(TrainingCheckpointCallback(checkpoint_freq, checkpoint_dir, save_on_training_end=keep_checkpoints))
     if extend:
-        from sb3_driqn.common.callbacks import NavigationEvalCallback
+        from sb3_driqn.navigation.callbacks import NavigationEvalCallback
 
         for callback in callbacks:
             if isinstance(callback, NavigationEvalCallback):  # continue evaluations.npz
@@ -871,7 +871,7 @@ def _navigation_callback(
 ) -> Any:
     import usv_nav
 
-    from sb3_driqn.common.callbacks import NavigationEvalCallback
+    from sb3_driqn.navigation.callbacks import NavigationEvalCallback
 
     return NavigationEvalCallback(
         scenarios=usv_nav.make_eval_suite(n_eval_scenarios, seed=eval_suite_seed),
@@ -1009,7 +1009,7 @@ _TABLE_SUBJECTS = {3: "DRIQN-W"}
 def table_columns(spec: TableSpec, source: str = "final") -> tuple[str, ...]:
     """The columns of a table: the paper's (``spec.columns``); on the held-out suite, whose grid puts every scenario
     under every condition, the SR under each condition and the worst-condition SR follow the SR column."""
-    from sb3_driqn.common.metrics import WORST_SR, condition_sr_column
+    from sb3_driqn.navigation.metrics import WORST_SR, condition_sr_column
 
     if source != "heldout" or "SR" not in spec.columns:
         return tuple(spec.columns)

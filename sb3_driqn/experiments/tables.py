@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from sb3_driqn.common.io import atomic_write_text
-from sb3_driqn.common.metrics import METRIC_NAMES, WORST_SR, aggregate_summaries, higher_is_better, is_missing
+from sb3_driqn.navigation.metrics import METRIC_NAMES, WORST_SR, aggregate_summaries, higher_is_better, is_missing
 
 __all__ = [
     "COLUMN_TITLES",
@@ -253,7 +253,7 @@ def rows_from_summaries(
     runs: Mapping[str, Mapping[str | None, Sequence[Mapping[str, Any]] | Mapping[str, Any]]],
     columns: Sequence[str] = METRIC_NAMES,
 ) -> tuple[dict[str, dict[str, Any]], list[str] | None]:
-    """Table rows (mean and std over runs) from per-run summaries of :func:`~sb3_driqn.common.metrics.summarize_episodes`.
+    """Table rows (mean and std over runs) from per-run summaries of :func:`~sb3_driqn.navigation.metrics.summarize_episodes`.
 
     :param runs: ``{row name: {level: [summary per seed] or one summary}}``; use the level key ``None`` for a
         table without levels

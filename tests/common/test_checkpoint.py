@@ -18,7 +18,6 @@ import numpy as np
 import pytest
 import torch as th
 
-from sb3_driqn.common.callbacks import load_evaluations
 from sb3_driqn.common.checkpoint import (
     CheckpointError,
     TrainingCheckpointCallback,
@@ -28,6 +27,7 @@ from sb3_driqn.common.checkpoint import (
     resume_training,
     save_checkpoint,
 )
+from sb3_driqn.navigation.callbacks import load_evaluations
 
 TOTAL, HALF, EVAL_FREQ = 320, 160, 40
 KILL_AT = HALF + EVAL_FREQ + 4  # one evaluation after the checkpoint is on disk when the process dies
@@ -41,7 +41,7 @@ RECIPE = textwrap.dedent(
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from sb3_driqn import DRIQN, IQN
-    from sb3_driqn.common.callbacks import NavigationEvalCallback
+    from sb3_driqn.navigation.callbacks import NavigationEvalCallback
 
     th.set_num_threads(1)
     TOTAL, HALF, EVAL_FREQ = {TOTAL}, {HALF}, {EVAL_FREQ}
@@ -306,7 +306,7 @@ def test_resume_without_the_evaluation_callback_warns_and_a_finished_run_returns
         resumed = resume_training(tmp_path / "checkpoints", EVAL_FREQ)
     assert resumed.num_timesteps == EVAL_FREQ
     checkpoint = load_checkpoint(tmp_path / "checkpoints")
-    assert checkpoint.evaluations.timesteps == [EVAL_FREQ]
+    assert load_evaluations(checkpoint.path / "evaluations.npz").timesteps == [EVAL_FREQ]
     assert checkpoint.manifest["evaluation"]["log_path"] == str(Path(tmp_path / "eval"))
 
 

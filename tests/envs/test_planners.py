@@ -164,7 +164,7 @@ def test_planners_reproduce_the_recorded_outcomes_of_the_original_simulator(lin2
     """Outcome, length and energy of every one of the 30 eval_config scenarios, run in our simulator."""
     from usv_nav.env import MarineNavEnv
 
-    from sb3_driqn.common.metrics import normalize_outcome
+    from sb3_driqn.navigation.metrics import normalize_outcome
 
     scenarios, outcomes = original_outcomes(lin2023)
     planner = APFPlanner() if planner_name == "APF" else BugPlanner()
@@ -189,7 +189,7 @@ def test_planners_reproduce_the_recorded_outcomes_of_the_original_simulator(lin2
 @pytest.mark.parametrize("planner_name", ["APF", "BA"])
 def test_planners_reproduce_the_original_outcomes_on_200_random_scenarios(lin2023, planner_name):
     """Every outcome, the total steps, average time and energy of the original code on random200_scenarios.json."""
-    from sb3_driqn.common.evaluation import evaluate_navigation
+    from sb3_driqn.navigation.evaluation import evaluate_navigation
 
     scenarios = list(json.loads((lin2023 / "random200_scenarios.json").read_text()).values())
     recorded = json.loads((lin2023 / "summary_random200.json").read_text())[f"{planner_name}|0.0"]

@@ -1,5 +1,5 @@
-"""Run directories written before the restructuring of issue 32 (sb3-driqn 0.6, commit 6f4c0f2) still load, and
-resume to the numbers that code gave (``tests/fixtures/run-0.6-driqn/README.md`` says how the run was made)."""
+"""Run directories written before the restructuring of issue 32 (commit 6f4c0f2) still load, and
+resume to the numbers that code gave (``tests/fixtures/run-before-issue32/README.md`` says how the run was made)."""
 
 import shutil
 from pathlib import Path
@@ -7,9 +7,9 @@ from pathlib import Path
 import pytest
 
 from sb3_driqn.experiments.runner import load_model, plan_resume, resume_run
-from sb3_driqn.common.callbacks import load_evaluations
+from sb3_driqn.navigation.callbacks import load_evaluations
 
-FIXTURE = Path(__file__).resolve().parents[1] / "fixtures" / "run-0.6-driqn"
+FIXTURE = Path(__file__).resolve().parents[1] / "fixtures" / "run-before-issue32"
 
 
 @pytest.fixture
@@ -19,14 +19,14 @@ def old_run(tmp_path):
     return run
 
 
-def test_a_model_and_evaluation_history_of_0_6_load(old_run):
+def test_a_model_and_evaluation_history_made_before_issue_32_load(old_run):
     model = load_model(old_run / "model.zip")
     assert type(model).__name__ == "DRIQN" and model.num_timesteps == 200
     history = load_evaluations(old_run / "evaluations.npz")
     assert history.timesteps == [100, 200] and history.strategies == ["greedy"]
 
 
-def test_a_run_of_0_6_resumes_from_its_checkpoint_to_the_same_numbers(old_run):
+def test_a_run_made_before_issue_32_resumes_from_its_checkpoint_to_the_same_numbers(old_run):
     plan = plan_resume(old_run, total_timesteps=300)
     assert (plan.mode, plan.from_timesteps) == ("checkpoint", 200)
     record = resume_run(old_run, total_timesteps=300)
@@ -35,7 +35,7 @@ def test_a_run_of_0_6_resumes_from_its_checkpoint_to_the_same_numbers(old_run):
     assert load_evaluations(old_run / "evaluations.npz").timesteps == [100, 200, 300]
 
 
-def test_a_finished_run_of_0_6_extends_from_its_model(old_run):
+def test_a_finished_run_made_before_issue_32_extends_from_its_model(old_run):
     shutil.rmtree(old_run / "checkpoints")
     assert plan_resume(old_run, total_timesteps=300).mode == "model"
     record = resume_run(old_run, total_timesteps=300)

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from sb3_driqn.common.metrics import paired_difference
 from sb3_driqn.experiments.presets import DRO_STUDY_METHODS, RARE_HARD, STUDIES
+from sb3_driqn.experiments.stats import paired_difference
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -6,9 +6,6 @@ import pytest
 from usv_nav.planners import APFPlanner, BugPlanner
 from usv_nav.scenario import make_eval_suite
 
-from sb3_driqn.common.callbacks import EvaluationHistory
-from sb3_driqn.common.evaluation import NavigationEvaluation
-from sb3_driqn.common.metrics import EpisodeRecord, summarize_episodes
 from sb3_driqn.experiments.plots import (
     compare_trajectories,
     learning_curve,
@@ -18,6 +15,9 @@ from sb3_driqn.experiments.plots import (
     read_run_progress,
     save_figure,
 )
+from sb3_driqn.navigation.callbacks import EvaluationHistory
+from sb3_driqn.navigation.evaluation import NavigationEvaluation
+from sb3_driqn.navigation.metrics import EpisodeRecord, summarize_episodes
 
 
 @pytest.fixture(autouse=True)

@@ -121,8 +121,8 @@ def test_paired_comparison_of_two_rows_over_seeds():
 
 
 def test_sr_by_condition_splits_the_held_out_episodes_by_their_noise(sweep):
-    from sb3_driqn.common.metrics import summarize_episodes
     from sb3_driqn.experiments.report import sr_by_condition
+    from sb3_driqn.navigation.metrics import summarize_episodes
 
     found = sr_by_condition(sweep / "runs")
     assert list(found) == ["APF", "DQN-greedy", "DRIQN-greedy", "DRIQN-adaptive"]

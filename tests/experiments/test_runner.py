@@ -7,7 +7,6 @@ import zipfile
 import numpy as np
 import pytest
 
-from sb3_driqn.common.callbacks import load_evaluations
 from sb3_driqn.experiments.presets import NoiseSetting, build_units, get_preset, get_table
 from sb3_driqn.experiments.runner import (
     collect_table,
@@ -19,6 +18,7 @@ from sb3_driqn.experiments.runner import (
     write_figures,
 )
 from sb3_driqn.experiments.sweep import load_results, run_sweep
+from sb3_driqn.navigation.callbacks import load_evaluations
 
 TINY = {"learning_starts": 100, "buffer_size": 2_000, "target_update_interval": 200}
 

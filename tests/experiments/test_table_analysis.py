@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from sb3_driqn.common.metrics import paired_difference
 from sb3_driqn.experiments.presets import FOUR_CONDITIONS, MAIN_CONDITIONS, NoiseSetting
+from sb3_driqn.experiments.stats import paired_difference
 
 ROOT = Path(__file__).resolve().parents[2]
 

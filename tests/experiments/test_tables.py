@@ -2,7 +2,6 @@
 
 import pytest
 
-from sb3_driqn.common.metrics import summarize_episodes
 from sb3_driqn.experiments.tables import (
     best_and_runner_up,
     improvement_row,
@@ -12,6 +11,7 @@ from sb3_driqn.experiments.tables import (
     save_results_table,
     split_row_name,
 )
+from sb3_driqn.navigation.metrics import summarize_episodes
 
 # The Improvement row printed in the paper's Table 1 (TR at 0.4 is printed "--": DRIQN ties IQN at 0.04).
 PAPER_IMPROVEMENT = {
@@ -116,8 +116,8 @@ def test_table_without_levels_and_bad_input(shared_reference):
 
 
 def test_plain_text_table_for_terminals_and_the_condition_columns():
-    from sb3_driqn.common.metrics import EpisodeRecord
     from sb3_driqn.experiments.tables import table_legend
+    from sb3_driqn.navigation.metrics import EpisodeRecord
 
     def summary(gaussian, poisson):
         episodes = [

@@ -9,7 +9,7 @@ from usv_nav.env import MarineNavEnv
 from usv_nav.planners import APFPlanner, BugPlanner
 from usv_nav.scenario import make_eval_suite
 
-from sb3_driqn.common.evaluation import (
+from sb3_driqn.navigation.evaluation import (
     assign_noise_groups,
     evaluate_navigation,
     noise_kwargs,
@@ -17,7 +17,7 @@ from sb3_driqn.common.evaluation import (
     resolve_strategy,
     scenario_seed,
 )
-from sb3_driqn.common.metrics import discounted_return, summarize_episodes
+from sb3_driqn.navigation.metrics import discounted_return, summarize_episodes
 
 NOISE = {"conditions": ["gaussian", "poisson"], "level": 0.6}
 
@@ -126,7 +126,7 @@ def test_two_policies_get_identical_noise_on_each_pair_whatever_n_envs(suite):
 
 
 def test_sonar_reliance_blanks_every_beam(suite):
-    from sb3_driqn.common.evaluation import sonar_reliance
+    from sb3_driqn.navigation.evaluation import sonar_reliance
 
     policy = RecordingPolicy()
     reliance, evaluation = sonar_reliance(policy, suite, seed=1, max_episode_steps=2, n_envs=1)  # observations in order

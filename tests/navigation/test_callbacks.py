@@ -11,7 +11,7 @@ from stable_baselines3.common.logger import configure
 from usv_nav.env import MarineNavEnv
 from usv_nav.scenario import make_eval_suite
 
-from sb3_driqn.common.callbacks import EvaluationFileError, EvaluationHistory, NavigationEvalCallback, load_evaluations
+from sb3_driqn.navigation.callbacks import EvaluationFileError, EvaluationHistory, NavigationEvalCallback, load_evaluations
 
 EVAL_STEPS = 25  # short evaluation episodes keep the tests fast
 

@@ -5,11 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from sb3_driqn.common.metrics import (
+from sb3_driqn.experiments.stats import exponential_moving_average
+from sb3_driqn.navigation.metrics import (
     EpisodeRecord,
     aggregate_summaries,
     discounted_return,
-    exponential_moving_average,
     format_metric,
     metric_score,
     normalize_outcome,
@@ -125,7 +125,7 @@ def test_exponential_moving_average():
 
 
 def test_bootstrap_ci_is_the_percentile_interval_of_resampled_means():
-    from sb3_driqn.common.metrics import bootstrap_ci
+    from sb3_driqn.experiments.stats import bootstrap_ci
 
     values = [0.47, 0.87, 0.87, 0.73, 0.67]
     low, high = bootstrap_ci(values, n_resamples=20_000, seed=3)
@@ -141,7 +141,7 @@ def test_bootstrap_ci_is_the_percentile_interval_of_resampled_means():
 
 
 def test_bootstrap_ci_of_equal_values_is_that_value_and_bad_input_is_refused():
-    from sb3_driqn.common.metrics import bootstrap_ci
+    from sb3_driqn.experiments.stats import bootstrap_ci
 
     assert bootstrap_ci([1.0, 1.0, 1.0]) == (1.0, 1.0)
     assert bootstrap_ci([0.3]) == (0.3, 0.3)
@@ -172,7 +172,7 @@ def test_summary_has_the_sr_per_condition_and_the_worst_condition():
 def test_t_interval_matches_scipy_student_t():
     from scipy import stats
 
-    from sb3_driqn.common.metrics import t_interval
+    from sb3_driqn.experiments.stats import t_interval
 
     values = [0.10, 0.53, 0.57, 0.36, 0.53]
     for confidence in (0.95, 0.8):
@@ -190,7 +190,7 @@ def test_t_interval_matches_scipy_student_t():
 def test_sign_flip_p_value_is_exact_for_small_n():
     import itertools
 
-    from sb3_driqn.common.metrics import sign_flip_p_value
+    from sb3_driqn.experiments.stats import sign_flip_p_value
 
     differences = np.array([-0.38, -0.30, -0.13, -0.24, 0.05])
     observed = abs(differences.mean())
@@ -204,7 +204,7 @@ def test_sign_flip_p_value_is_exact_for_small_n():
 
 
 def test_format_signed_writes_a_real_minus_and_no_negative_zero():
-    from sb3_driqn.common.metrics import format_signed
+    from sb3_driqn.experiments.stats import format_signed
 
     assert format_signed(-0.256) == "\u22120.26"
     assert format_signed(0.256, 1) == "0.3"
@@ -213,7 +213,7 @@ def test_format_signed_writes_a_real_minus_and_no_negative_zero():
 
 
 def test_paired_difference_pairs_by_seed_and_writes_the_sentence():
-    from sb3_driqn.common.metrics import format_paired_difference, paired_difference
+    from sb3_driqn.experiments.stats import format_paired_difference, paired_difference
 
     driqn = {0: 0.10, 1: 0.53, 2: 0.57, 3: 0.36, 4: 0.53, 9: 0.99}
     iqn = {4: 0.70, 3: 0.60, 2: 0.70, 1: 0.80, 0: 0.48}

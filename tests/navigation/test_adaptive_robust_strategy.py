@@ -7,9 +7,9 @@ from usv_nav.env import MarineNavEnv
 from usv_nav.scenario import make_eval_suite
 
 from sb3_driqn import IQN
-from sb3_driqn.common.callbacks import NavigationEvalCallback
-from sb3_driqn.common.evaluation import evaluate_navigation
 from sb3_driqn.common.risk import adaptive_cvar, robust_adaptive_cvar
+from sb3_driqn.navigation.callbacks import NavigationEvalCallback
+from sb3_driqn.navigation.evaluation import evaluate_navigation
 
 
 @pytest.fixture(scope="module")

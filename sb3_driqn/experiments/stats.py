@@ -1,0 +1,239 @@
+"""Statistics over seeds, the one home of them in this package: Student-t intervals, the exact sign-flip test,
+paired comparisons of two rows, the percentile bootstrap and the smoothing of learning curves.
+
+Over seeds the interval of a mean is the Student-t interval (:func:`t_interval`); two rows are compared by the paired
+difference over seeds with its t-interval and an exact sign-flip permutation test (:func:`paired_difference`,
+:func:`format_paired_difference`). :func:`bootstrap_ci` (percentile bootstrap) is kept as a named option; with 5
+seeds it covers about 83%, not 95%, so it is never called a 95% CI. Learning curves use the bias-corrected
+exponential moving average (:func:`exponential_moving_average`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from sb3_driqn.navigation.metrics import is_missing
+
+__all__ = [
+    "EXACT_PERMUTATION_MAX_N",
+    "bootstrap_ci",
+    "exponential_moving_average",
+    "format_paired_difference",
+    "format_signed",
+    "paired_difference",
+    "sign_flip_p_value",
+    "t_interval",
+]
+
+
+def _finite_sample(values: Sequence[float] | np.ndarray, name: str = "values") -> np.ndarray:
+    sample = np.asarray(values, dtype=np.float64)
+    if sample.ndim != 1 or sample.size == 0:
+        raise ValueError(f"{name} must be a non-empty 1-D sequence (got shape {sample.shape})")
+    if not np.all(np.isfinite(sample)):
+        raise ValueError(f"{name} must be finite (got {sample.tolist()})")
+    return sample
+
+
+def _check_confidence(confidence: float) -> float:
+    if isinstance(confidence, bool) or not isinstance(confidence, int | float | np.floating) or not 0.0 < confidence < 1.0:
+        raise ValueError(f"confidence={confidence!r} must be a number in (0, 1), e.g. 0.95")
+    return float(confidence)
+
+
+def t_interval(values: Sequence[float] | np.ndarray, confidence: float = 0.95) -> tuple[float, float]:
+    """Student-t confidence interval of the mean of ``values`` (e.g. one SR per seed).
+
+    ``mean -+ t_{(1 + confidence) / 2, n - 1} * s / sqrt(n)`` with the sample std ``s`` (``ddof=1``). It is the
+    interval of every table and page of this package. With one value it is undefined: ``(nan, nan)``.
+
+    :param values: the sample (finite numbers)
+    :param confidence: the confidence level in (0, 1)
+    :return: ``(low, high)``
+    """
+    from scipy.stats import t
+
+    sample = _finite_sample(values)
+    confidence = _check_confidence(confidence)
+    if sample.size < 2:
+        return math.nan, math.nan
+    mean = float(np.mean(sample))
+    half_width = (
+        float(t.ppf(0.5 + confidence / 2.0, df=sample.size - 1)) * float(np.std(sample, ddof=1)) / math.sqrt(sample.size)
+    )
+    return mean - half_width, mean + half_width
+
+
+#: Up to this many pairs the sign-flip test enumerates all 2^n sign vectors (exact, 2^16 x 16 floats); above, it samples.
+EXACT_PERMUTATION_MAX_N = 16
+
+
+def sign_flip_p_value(differences: Sequence[float] | np.ndarray, n_resamples: int = 100_000, seed: int = 0) -> float:
+    """Two-sided p-value of the paired sign-flip permutation test that the mean difference is 0.
+
+    Under the null hypothesis each paired difference is as likely to have either sign; the p-value is the fraction of
+    the ``2^n`` sign assignments whose mean difference is at least as far from 0 as the observed one (the observed
+    assignment included, so it is never 0). For ``n <= 16`` all assignments are enumerated and the p-value is exact;
+    for larger ``n`` it is estimated from ``n_resamples`` random assignments (``(1 + hits) / (1 + n_resamples)``).
+    With n pairs the smallest possible exact p-value is ``2 / 2^n`` (0.0625 for 5 seeds).
+
+    :param differences: the paired differences (e.g. SR of method A minus SR of method B, per seed)
+    :param n_resamples: random sign assignments when ``n > 16``
+    :param seed: seed of those
+    """
+    sample = _finite_sample(differences, "differences")
+    n = sample.size
+    observed = abs(float(np.mean(sample)))
+    tolerance = 1e-12 * max(1.0, float(np.max(np.abs(sample))))
+    if n <= EXACT_PERMUTATION_MAX_N:
+        codes = np.arange(2**n, dtype=np.int64)[:, None]
+        signs = 1.0 - 2.0 * ((codes >> np.arange(n, dtype=np.int64)) & 1)  # (2^n, n), every sign vector once
+        means = np.abs(signs @ sample) / n
+        return float(np.mean(means >= observed - tolerance))
+    if isinstance(n_resamples, bool) or not isinstance(n_resamples, int | np.integer) or n_resamples < 1:
+        raise ValueError(f"n_resamples={n_resamples!r} must be a positive integer")
+    rng = np.random.default_rng(seed)
+    hits = 0
+    for start in range(0, int(n_resamples), 10_000):  # in blocks, so memory stays small for many pairs
+        signs = rng.choice(np.array([-1.0, 1.0]), size=(min(10_000, int(n_resamples) - start), n))
+        hits += int(np.sum(np.abs(signs @ sample) / n >= observed - tolerance))
+    return (1 + hits) / (1 + int(n_resamples))
+
+
+def paired_difference(
+    first: Mapping[Any, float] | Sequence[float], second: Mapping[Any, float] | Sequence[float], confidence: float = 0.95
+) -> dict[str, Any]:
+    """The paired comparison of two rows over seeds: mean difference ``first - second``, its Student-t interval
+    (:func:`t_interval` of the per-seed differences) and the exact sign-flip permutation p-value
+    (:func:`sign_flip_p_value`).
+
+    :param first: values per seed, as ``{seed: value}`` (paired by seed; seeds missing from either side are left out)
+        or as a sequence aligned with ``second``
+    :param second: the same for the other row
+    :param confidence: the interval's confidence level
+    :return: ``{"n", "seeds" (or None for sequences), "differences", "mean", "low", "high", "p_value", "confidence"}``
+    """
+    if isinstance(first, Mapping) != isinstance(second, Mapping):
+        raise ValueError("first and second must both be {seed: value} mappings or both be sequences")
+    if isinstance(first, Mapping):
+        seeds = sorted(set(first) & set(second), key=str)
+        if not seeds:
+            raise ValueError(
+                f"first and second share no seed (first: {sorted(first, key=str)}, second: {sorted(second, key=str)})"
+            )
+        differences = np.array([float(first[seed]) - float(second[seed]) for seed in seeds])
+    else:
+        if len(first) != len(second):
+            raise ValueError(f"first has {len(first)} values and second {len(second)}; paired values must align")
+        seeds = None
+        differences = np.asarray(first, dtype=np.float64) - np.asarray(second, dtype=np.float64)
+    differences = _finite_sample(differences, "differences")
+    low, high = t_interval(differences, confidence)
+    return {
+        "n": int(differences.size),
+        "seeds": seeds,
+        "differences": differences.tolist(),
+        "mean": float(np.mean(differences)),
+        "low": low,
+        "high": high,
+        "p_value": sign_flip_p_value(differences),
+        "confidence": float(confidence),
+    }
+
+
+def format_signed(value: float, digits: int = 2) -> str:
+    """``value`` with ``digits`` decimals as the reports write numbers: a real minus sign, and never "−0.00".
+
+    :param value: the number
+    :param digits: decimals
+    """
+    text = f"{value:.{digits}f}"
+    if float(text) == 0.0:
+        text = f"{0.0:.{digits}f}"  # no "-0.00"
+    return text.replace("-", "\u2212")
+
+
+def format_paired_difference(first: str, second: str, comparison: Mapping[str, Any], digits: int = 2) -> str:
+    """The sentence of a paired comparison, e.g. ``"DRIQN − IQN: −0.25 [−0.50, 0.00], p = 0.06 (5 paired seeds)"``.
+
+    :param first: the name of the first row
+    :param second: the name of the second row
+    :param comparison: the result of :func:`paired_difference`
+    :param digits: decimals of the difference and its interval
+    """
+    mean = format_signed(comparison["mean"], digits)
+    if is_missing(comparison["low"]):
+        interval = "[interval undefined with one pair]"
+    else:
+        interval = f"[{format_signed(comparison['low'], digits)}, {format_signed(comparison['high'], digits)}]"
+    p_value = float(comparison["p_value"])
+    p_text = f"{p_value:.2f}" if p_value >= 0.095 else f"{p_value:.3f}"
+    n = int(comparison["n"])
+    return f"{first} \u2212 {second}: {mean} {interval}, p = {p_text} ({n} paired seed{'s' if n != 1 else ''})"
+
+
+def bootstrap_ci(
+    values: Sequence[float] | np.ndarray, confidence: float = 0.95, n_resamples: int = 10_000, seed: int = 0
+) -> tuple[float, float]:
+    """Percentile bootstrap interval of the mean of ``values`` (e.g. one SR per seed): a named option, not the default.
+
+    With few values it is too narrow: for 5 normal values a nominal 95% percentile interval covers the mean about
+    83% of the time, so it is never reported as a 95% CI; :func:`t_interval` is the default interval.
+
+    Uses :func:`scipy.stats.bootstrap` (percentile method: BCa is undefined when every resample mean is equal,
+    as for 5 seeds that all reached SR 1). One value gives ``(value, value)``.
+
+    :param values: the sample (finite numbers)
+    :param confidence: the confidence level in (0, 1)
+    :param n_resamples: bootstrap resamples
+    :param seed: seed of the resampling (the interval is reproducible)
+    :return: ``(low, high)``
+    """
+    from scipy.stats import bootstrap
+
+    sample = _finite_sample(values)
+    confidence = _check_confidence(confidence)
+    if sample.size == 1 or np.all(sample == sample[0]):
+        return float(sample[0]), float(sample[0])
+    result = bootstrap(
+        (sample,),
+        np.mean,
+        confidence_level=confidence,
+        n_resamples=int(n_resamples),
+        method="percentile",
+        random_state=np.random.default_rng(seed),
+    )
+    return float(result.confidence_interval.low), float(result.confidence_interval.high)
+
+
+def exponential_moving_average(values: Sequence[float] | np.ndarray, span: float = 25.0) -> np.ndarray:
+    """Bias-corrected exponential moving average along the last axis (like pandas ``ewm(span).mean()``).
+
+    ``alpha = 2 / (span + 1)``; the value at ``t`` is ``sum_k (1-alpha)^k x_{t-k} / sum_k (1-alpha)^k`` over the
+    defined (non-NaN) past values, so the start is not pulled toward zero or toward the first value. A
+    ``span`` of 1 returns the input. Leading NaNs stay NaN.
+
+    :param values: the raw curve(s), shape ``(..., T)``
+    :param span: the EMA span in evaluation points (the paper's smoothing factor; 25 by default)
+    """
+    if not span >= 1.0:
+        raise ValueError(f"span={span!r} must be >= 1")
+    values = np.asarray(values, dtype=np.float64)
+    if values.ndim == 0:
+        raise ValueError("values must have at least one dimension")
+    decay = 1.0 - 2.0 / (span + 1.0)
+    smoothed = np.full_like(values, np.nan)
+    weighted_sum = np.zeros(values.shape[:-1])
+    weight_total = np.zeros(values.shape[:-1])
+    for t in range(values.shape[-1]):
+        current = values[..., t]
+        defined = ~np.isnan(current)
+        weighted_sum = decay * weighted_sum + np.where(defined, current, 0.0)
+        weight_total = decay * weight_total + defined
+        with np.errstate(invalid="ignore", divide="ignore"):
+            smoothed[..., t] = np.where(weight_total > 0, weighted_sum / np.where(weight_total > 0, weight_total, 1.0), np.nan)
+    return smoothed
