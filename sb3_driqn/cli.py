@@ -351,7 +351,7 @@ def _said_once(warned: bool) -> Iterator[None]:
 
 def _resume(args: argparse.Namespace) -> int:
     from sb3_driqn.common.io import atomic_write_json
-    from sb3_driqn.experiments.runner import plan_resume, resume_run
+    from sb3_driqn.experiments.training import plan_resume, resume_run
 
     plan = plan_resume(args.resume, total_timesteps=args.timesteps)
     if plan.mode == "model":
@@ -398,8 +398,8 @@ def _train(args: argparse.Namespace) -> int:
         _writable_directory(args.tensorboard_log)
     if args.hyperparams_file is not None and not args.hyperparams_file.is_file():
         raise CommandError(f"hyperparameter file {args.hyperparams_file} does not exist")
+    from sb3_driqn.experiments.models import training_budget
     from sb3_driqn.experiments.presets import get_preset
-    from sb3_driqn.experiments.runner import training_budget
 
     suite_seed = args.suite_seed if args.suite_seed is not None else get_preset("paper").eval_suite_seed
     total, learning_starts = training_budget(
@@ -418,7 +418,7 @@ def _train(args: argparse.Namespace) -> int:
 def _train_new(
     args: argparse.Namespace, algo: str, output: Path, overrides: dict[str, Any], suite_seed: int
 ) -> dict[str, Any]:
-    from sb3_driqn.experiments.runner import train_and_evaluate
+    from sb3_driqn.experiments.training import train_and_evaluate
 
     return train_and_evaluate(
         algo,
@@ -473,8 +473,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     import usv_nav
     from tqdm.auto import tqdm
 
+    from sb3_driqn.experiments.models import load_model, make_env_factory
     from sb3_driqn.experiments.presets import get_preset
-    from sb3_driqn.experiments.runner import load_model, make_env_factory
     from sb3_driqn.navigation.evaluation import evaluate_navigation
     from sb3_driqn.navigation.strategies import PLANNER_LABELS, default_strategies
     from sb3_driqn.navigation.suites import evaluation_suite
@@ -497,7 +497,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         name = type(policy).__name__
         trained_on = entry["env_id"], dict(entry["env_kwargs"]), "the shipped models' manifest"
     else:
-        from sb3_driqn.experiments.runner import model_file, trained_environment
+        from sb3_driqn.experiments.models import model_file, trained_environment
 
         try:
             path = model_file(args.model)
@@ -589,7 +589,7 @@ def _evaluation_environment(
 
 def _reproduce(args: argparse.Namespace) -> int:
     from sb3_driqn.experiments.presets import get_preset
-    from sb3_driqn.experiments.runner import reproduce
+    from sb3_driqn.experiments.reproduce import reproduce
 
     preset = get_preset(args.preset).with_overrides(
         n_seeds=args.seeds,
@@ -662,7 +662,7 @@ def _list_units(tables: list, preset: Any, output: Path, args: argparse.Namespac
 
 
 def _plot(args: argparse.Namespace) -> int:
-    from sb3_driqn.experiments.runner import write_figures
+    from sb3_driqn.experiments.reproduce import write_figures
 
     runs = _results_runs_dir(args.results)
     output = args.output or (args.results / "figures")
@@ -676,7 +676,7 @@ def _plot(args: argparse.Namespace) -> int:
 
 
 def _table(args: argparse.Namespace) -> int:
-    from sb3_driqn.experiments.runner import render_tables
+    from sb3_driqn.experiments.reproduce import render_tables
 
     runs = _results_runs_dir(args.results)
     if args.output is not None:

@@ -49,8 +49,8 @@ def run_demo(level: float | None = None, n_scenarios: int = 15, progress: bool =
     from tqdm.auto import tqdm
     from usv_nav.planners import make_planner
 
+    from sb3_driqn.experiments.models import make_env_factory
     from sb3_driqn.experiments.presets import get_preset
-    from sb3_driqn.experiments.runner import make_env_factory
     from sb3_driqn.navigation.evaluation import evaluate_navigation
     from sb3_driqn.pretrained import available_models, load_pretrained
 

@@ -41,7 +41,7 @@ def test_the_shipped_iqn_reproduces_its_recorded_suite_score():
     """The manifest's suite summary was measured during training; evaluating the file again gives it exactly."""
     import usv_nav
 
-    from sb3_driqn.experiments.runner import make_env_factory
+    from sb3_driqn.experiments.models import make_env_factory
     from sb3_driqn.navigation.evaluation import evaluate_navigation
 
     entry = available_models()["iqn"]

@@ -23,6 +23,8 @@ from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
 from stable_baselines3.common.type_aliases import DictReplayBufferSamples, ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
+from sb3_driqn.common.io import is_integer
+
 __all__ = ["GroupedDictReplayBuffer", "GroupedReplayBuffer"]
 
 _MAX_GROUPS = int(np.iinfo(np.int16).max)
@@ -68,9 +70,9 @@ class GroupedReplayBuffer(ReplayBuffer):
             )
         if not isinstance(group_key, str) or not group_key:
             raise ValueError(f"group_key={group_key!r} must be a non-empty string (an info key)")
-        if n_groups is not None and not (_is_integer(n_groups) and 1 <= n_groups <= _MAX_GROUPS):
+        if n_groups is not None and not (is_integer(n_groups) and 1 <= n_groups <= _MAX_GROUPS):
             raise ValueError(f"n_groups={n_groups!r} must be None (grow on first sight) or an integer in [1, {_MAX_GROUPS}]")
-        if not (_is_integer(unlabeled_group) and 0 <= unlabeled_group < (n_groups or _MAX_GROUPS)):
+        if not (is_integer(unlabeled_group) and 0 <= unlabeled_group < (n_groups or _MAX_GROUPS)):
             raise ValueError(f"unlabeled_group={unlabeled_group!r} must be an integer in [0, {(n_groups or _MAX_GROUPS) - 1}]")
         super().__init__(
             buffer_size,
@@ -173,7 +175,7 @@ class GroupedReplayBuffer(ReplayBuffer):
                     )
                 ids.append(self.unlabeled_group)
                 continue
-            if not _is_integer(value):
+            if not is_integer(value):
                 raise ValueError(
                     f"info[{self.group_key!r}]={value!r} (env {env_index}) must be an integer group id, "
                     f"not {type(value).__name__}"
@@ -261,7 +263,7 @@ class GroupedReplayBuffer(ReplayBuffer):
         return self._samples_at(batch_inds, env_indices, env), self.group_ids[batch_inds, env_indices].astype(np.int64)
 
     def _non_empty_groups(self, batch_size_per_group: int) -> list[int]:
-        if not (_is_integer(batch_size_per_group) and batch_size_per_group >= 1):
+        if not (is_integer(batch_size_per_group) and batch_size_per_group >= 1):
             raise ValueError(f"batch_size_per_group={batch_size_per_group!r} must be a positive integer")
         starts = self._starts
         non_empty = [group for group in range(self.n_groups) if starts[group + 1] > starts[group]]
@@ -338,7 +340,7 @@ class GroupedReplayBuffer(ReplayBuffer):
 
     def group_slots(self, group: int) -> np.ndarray:
         """Flat slot indices (``time_index * n_envs + env_index``) of a group's transitions, in no particular order."""
-        if not (_is_integer(group) and 0 <= group < self.n_groups):
+        if not (is_integer(group) and 0 <= group < self.n_groups):
             raise ValueError(f"group={group!r} must be an integer in [0, {self.n_groups - 1}]")
         return self._order[self._starts[group] : self._starts[group + 1]].astype(np.int64)
 
@@ -353,10 +355,6 @@ class GroupedReplayBuffer(ReplayBuffer):
             assert np.all(flat_ids[members] == group), f"group {group} holds slots of another group"
         assert np.all(flat_ids[self._order[self._starts[-1] :]] == -1), "empty segment holds labelled slots"
         assert self.group_counts().sum() == np.count_nonzero(flat_ids >= 0)
-
-
-def _is_integer(value: Any) -> bool:
-    return isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
 
 
 class GroupedDictReplayBuffer(GroupedReplayBuffer, DictReplayBuffer):

@@ -42,7 +42,6 @@ exactly the same place. :func:`load_checkpoint` rebuilds the model with its envi
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import pickle
@@ -61,7 +60,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EventCallback
 
 from sb3_driqn.common.guards import attach_final_saver, attached_final_saver, detach_final_saver
-from sb3_driqn.common.io import atomic_write_text
+from sb3_driqn.common.io import atomic_write_text, fsync_directory, sha256_file
 
 __all__ = [
     "CHECKPOINT_FORMAT_VERSION",
@@ -119,30 +118,9 @@ class CheckpointError(ValueError):
 # ----------------------------------------------------------------------------------------------------------------------
 
 
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def _fsync_file(path: Path) -> None:
     with open(path, "rb+") as handle:
         os.fsync(handle.fileno())
-
-
-def _fsync_directory(directory: Path) -> None:
-    try:
-        descriptor = os.open(directory, os.O_RDONLY)
-    except OSError:  # not possible on every platform
-        return
-    try:
-        os.fsync(descriptor)
-    except OSError:
-        pass
-    finally:
-        os.close(descriptor)
 
 
 def _write_pickle(path: Path, obj: Any, use_cloudpickle: bool = False) -> None:
@@ -330,7 +308,7 @@ def save_checkpoint(
         }
         (temporary / MANIFEST_FILE).write_text(json.dumps(manifest, indent=2) + "\n")
         _fsync_file(temporary / MANIFEST_FILE)
-        _fsync_directory(temporary)
+        fsync_directory(temporary)
         final = save_path / name
         if final.exists():  # the same step saved again (e.g. a final save right after a periodic one)
             old = save_path / f"{_INCOMPLETE_PREFIX}old-{name}-{os.getpid()}"
@@ -339,7 +317,7 @@ def save_checkpoint(
             shutil.rmtree(old, ignore_errors=True)
         else:
             temporary.rename(final)
-        _fsync_directory(save_path)
+        fsync_directory(save_path)
     except BaseException:
         shutil.rmtree(temporary, ignore_errors=True)
         raise
@@ -414,7 +392,7 @@ def _write_checkpoint_files(
     for name in written:
         path = directory / name
         _fsync_file(path)
-        files[name] = {"size": path.stat().st_size, "sha256": _sha256(path)}
+        files[name] = {"size": path.stat().st_size, "sha256": sha256_file(path)}
     return files, callback_state
 
 
@@ -621,7 +599,7 @@ def _verify_files(directory: Path, manifest: Mapping[str, Any], verify_hashes: b
             raise CheckpointError(
                 f"checkpoint file {path} has {size} bytes, the manifest says {entry['size']}: the file is damaged"
             )
-        if verify_hashes and _sha256(path) != entry["sha256"]:
+        if verify_hashes and sha256_file(path) != entry["sha256"]:
             raise CheckpointError(f"checkpoint file {path} does not match its SHA-256 in the manifest: the file is damaged")
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import importlib
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 __all__ = ["REMOVED_IN", "forward_moved_names"]
@@ -21,31 +21,39 @@ __all__ = ["REMOVED_IN", "forward_moved_names"]
 REMOVED_IN = "0.3"
 
 
-def forward_moved_names(old_module: str, new_modules: Sequence[str]) -> tuple[Callable[[str], Any], Callable[[], list[str]]]:
+def forward_moved_names(
+    old_module: str, new_modules: Sequence[str], renamed: Mapping[str, str] | None = None
+) -> tuple[Callable[[str], Any], Callable[[], list[str]]]:
     """The module-level ``__getattr__`` and ``__dir__`` of a module whose names moved to ``new_modules``.
 
     :param old_module: the old module's name (its ``__name__``), named in the warning
     :param new_modules: the modules that hold the names now, searched in this order
+    :param renamed: old names that have a new name too: ``{old: "module:new"}`` (private helpers made public)
     :return: ``(__getattr__, __dir__)`` to assign at the old module's top level
     """
     warned = False
+    renamed = dict(renamed or {})
 
     def module_getattr(name: str) -> Any:
         nonlocal warned
         if name.startswith("__"):  # dunder probes (copy, pickle, inspect) are not imports of a moved name
             raise AttributeError(f"module {old_module!r} has no attribute {name!r}")
-        for home in new_modules:
+        if name in renamed:
+            candidates = [tuple(renamed[name].split(":", 1))]
+        else:
+            candidates = [(home, name) for home in new_modules]
+        for home, new_name in candidates:
             module = importlib.import_module(home)
-            if hasattr(module, name):
+            if hasattr(module, new_name):
                 if not warned:
                     warned = True
                     warnings.warn(
-                        f"{old_module} moved: import {name} from {home} instead ({old_module} is removed in "
+                        f"{old_module} moved: import {new_name} from {home} instead ({old_module} is removed in "
                         f"sb3-driqn {REMOVED_IN})",
                         DeprecationWarning,
                         stacklevel=2,
                     )
-                return getattr(module, name)
+                return getattr(module, new_name)
         raise AttributeError(f"module {old_module!r} has no attribute {name!r} (its names moved to {', '.join(new_modules)})")
 
     def module_dir() -> list[str]:

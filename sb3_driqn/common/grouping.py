@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from sb3_driqn.common.io import is_integer
+
 __all__ = [
     "DEFAULT_FEATURES",
     "SIGNATURE_FEATURES",
@@ -56,10 +58,6 @@ _SCALE_EPSILON = 1e-6  # the "scale" of an episode whose values never change: lo
 
 class UnusableEpisodeError(ValueError):
     """An episode that cannot give a signature: too short, or a signature that is not finite."""
-
-
-def _is_integer(value: Any) -> bool:
-    return isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
 
 
 def _as_episode(observations: Any, name: str = "observations") -> np.ndarray:
@@ -125,7 +123,7 @@ class NoiseSignature:
             )
         if len(set(features)) != len(features):
             raise ValueError(f"features={list(features)!r} names a feature twice")
-        if not (_is_integer(min_length) and min_length >= 2):
+        if not (is_integer(min_length) and min_length >= 2):
             raise ValueError(f"min_length={min_length!r} must be an integer >= 2 (observations per episode)")
         if (low is None) != (high is None):
             raise ValueError(f"low and high must be given together (got low={low!r}, high={high!r})")
@@ -273,19 +271,19 @@ class EpisodeGrouper:
         scale_floor: float | Sequence[float] | None = None,
         seed: int = 0,
     ) -> None:
-        if n_groups is not None and not (_is_integer(n_groups) and n_groups >= 1):
+        if n_groups is not None and not (is_integer(n_groups) and n_groups >= 1):
             raise ValueError(f"n_groups={n_groups!r} must be None (chosen by BIC) or a positive integer")
         if signature is not None and not callable(signature):
             raise ValueError(f"signature={signature!r} must be a function of a (T, obs_dim) array, or None")
-        if not (_is_integer(max_groups) and max_groups >= 1):
+        if not (is_integer(max_groups) and max_groups >= 1):
             raise ValueError(f"max_groups={max_groups!r} must be a positive integer")
-        if min_episodes is not None and not (_is_integer(min_episodes) and min_episodes >= 2):
+        if min_episodes is not None and not (is_integer(min_episodes) and min_episodes >= 2):
             raise ValueError(f"min_episodes={min_episodes!r} must be None or an integer >= 2 (a fit needs 2 episodes)")
         if n_groups is not None and min_episodes is not None and min_episodes < n_groups:
             raise ValueError(f"min_episodes={min_episodes!r} must be at least n_groups={n_groups!r}")
-        if not (_is_integer(refit_interval) and refit_interval >= 1):
+        if not (is_integer(refit_interval) and refit_interval >= 1):
             raise ValueError(f"refit_interval={refit_interval!r} must be a positive integer")
-        if not (_is_integer(max_history) and max_history >= 2):
+        if not (is_integer(max_history) and max_history >= 2):
             raise ValueError(f"max_history={max_history!r} must be an integer >= 2")
         if covariance_type not in ("diag", "full", "spherical", "tied"):
             raise ValueError(
@@ -293,13 +291,13 @@ class EpisodeGrouper:
             )
         if not (isinstance(reg_covar, int | float) and not isinstance(reg_covar, bool) and reg_covar > 0):
             raise ValueError(f"reg_covar={reg_covar!r} must be a number > 0")
-        if not (_is_integer(n_init) and n_init >= 1):
+        if not (is_integer(n_init) and n_init >= 1):
             raise ValueError(f"n_init={n_init!r} must be a positive integer")
         if scale_floor is not None:
             floor = np.asarray(scale_floor, dtype=np.float64)
             if floor.ndim > 1 or np.any(~np.isfinite(floor)) or np.any(floor <= 0):
                 raise ValueError(f"scale_floor={scale_floor!r} must be None, a number > 0 or a list of numbers > 0")
-        if not _is_integer(seed):
+        if not is_integer(seed):
             raise ValueError(f"seed={seed!r} must be an integer")
         self.n_groups = None if n_groups is None else int(n_groups)
         self.signature = signature if signature is not None else NoiseSignature()

@@ -1,4 +1,6 @@
-"""Atomic file writes: every result, table and checkpoint the package writes goes through these helpers.
+"""Atomic file writes: every result, table and checkpoint the package writes goes through these helpers; and the
+small file and value helpers the package needs in several places (SHA-256 of a file, reading JSON with an error that
+names the file, the integer check of argument validation).
 
 A file is first written to a temporary file in the same directory, flushed and synced, then moved over the
 target with :func:`os.replace` (atomic on POSIX and Windows). A crash or an interruption mid-way leaves either
@@ -8,6 +10,7 @@ the previous file or the new one, never a truncated mix; the temporary file is r
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import json
 import os
@@ -26,6 +29,10 @@ __all__ = [
     "atomic_write_json",
     "atomic_save_npz",
     "atomic_write_csv",
+    "fsync_directory",
+    "is_integer",
+    "read_json",
+    "sha256_file",
     "to_jsonable",
 ]
 
@@ -36,8 +43,8 @@ _UMASK = os.umask(0o022)
 os.umask(_UMASK)
 
 
-def _fsync_directory(directory: Path) -> None:
-    """Make the rename durable where the platform allows it (best effort: not possible on Windows)."""
+def fsync_directory(directory: Path) -> None:
+    """Make a rename in ``directory`` durable where the platform allows it (best effort: not possible on Windows)."""
     try:
         fd = os.open(directory, os.O_RDONLY)
     except OSError:
@@ -48,6 +55,31 @@ def _fsync_directory(directory: Path) -> None:
         pass
     finally:
         os.close(fd)
+
+
+def sha256_file(path: PathLike) -> str:
+    """The SHA-256 of the file ``path`` (hex), read in blocks of 1 MiB."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def read_json(path: PathLike) -> Any:
+    """The contents of the JSON file ``path``.
+
+    :raises ValueError: the file cannot be read or is not JSON (the message names the file and the cause)
+    """
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, ValueError) as error:
+        raise ValueError(f"{path} is not readable JSON ({type(error).__name__}: {error})") from error
+
+
+def is_integer(value: Any) -> bool:
+    """Whether ``value`` is an integer (Python or NumPy), booleans excluded."""
+    return isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
 
 
 @contextmanager
@@ -81,7 +113,7 @@ def atomic_output_path(path: PathLike, *, make_parents: bool = True) -> Iterator
         mode = target.stat().st_mode & 0o777 if target.exists() else 0o666 & ~_UMASK
         os.chmod(temporary, mode)
         os.replace(temporary, target)
-        _fsync_directory(target.parent)
+        fsync_directory(target.parent)
     except BaseException:
         temporary.unlink(missing_ok=True)
         raise

@@ -36,10 +36,24 @@ from typing import Any
 import numpy as np
 
 from sb3_driqn.common.io import atomic_write_text
+from sb3_driqn.experiments import plots
+from sb3_driqn.experiments.models import PLANNERS, TRAINABLE_ALGOS, algorithm_class
 from sb3_driqn.experiments.presets import METHODS, STRATEGIES, NoiseSetting, get_method, get_table
+from sb3_driqn.experiments.protocol import (
+    BEST_HELDOUT_FILE,
+    BEST_HELDOUT_SONAR_FILE,
+    best_checkpoint_heldout,
+    best_heldout_records,
+    evaluate_best_checkpoints,
+    is_current_heldout_file,
+    reevaluate_heldout,
+)
+from sb3_driqn.experiments.reproduce import render_tables, row_summaries, table_columns, write_figures
+from sb3_driqn.experiments.rundir import HELDOUT_EVALUATION_FILE, finished_runs
 from sb3_driqn.experiments.stats import bootstrap_ci, format_paired_difference, paired_difference, t_interval
 from sb3_driqn.experiments.sweep import cpu_model, load_results
-from sb3_driqn.navigation.metrics import is_missing, summary_value
+from sb3_driqn.experiments.tables import load_paper_table, paper_table1_column, results_table, rows_from_summaries
+from sb3_driqn.navigation.metrics import condition_sr_column, is_missing, summarize_by_noise_group, summary_value
 
 __all__ = [
     "BEST_HELDOUT_FILE",
@@ -60,230 +74,17 @@ __all__ = [
     "write_report",
 ]
 
-#: Per trained run: its best checkpoint (``best_model.zip``, chosen on the evaluation suite) on the held-out suite.
-BEST_HELDOUT_FILE = "best_heldout_evaluation.json"
-#: Per trained run: the sonar-reliance diagnostic of its best checkpoint on the held-out suite.
-BEST_HELDOUT_SONAR_FILE = "best_heldout_sonar_reliance.json"
 _PACKAGES = ("sb3-driqn", "stable-baselines3", "sb3-contrib", "torch", "gymnasium", "numpy", "cvxpy", "clarabel", "scipy")
-
-
-def is_current_heldout_file(path: Path) -> bool:
-    """Whether ``path`` holds held-out evaluations of the current protocol: every strategy's evaluation put every
-    scenario under every noise condition (``"noise_groups": "all"``; files of the earlier round-robin protocol
-    have no such entry)."""
-    if not path.is_file():
-        return False
-    try:
-        evaluations = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return False
-    return (
-        isinstance(evaluations, dict)
-        and bool(evaluations)
-        and all(
-            isinstance(evaluation, dict) and evaluation.get("noise_groups") == "all" for evaluation in evaluations.values()
-        )
-    )
-
-
-def evaluate_best_checkpoints(runs_dir: str | os.PathLike, n_envs: int | None = None, progress: bool = False) -> list[Path]:
-    """Evaluate every finished run's best checkpoint on its held-out suite (each strategy), once.
-
-    The best checkpoint is the one :class:`~sb3_driqn.navigation.callbacks.NavigationEvalCallback` kept for the highest
-    score on the evaluation suite, so it is selected without the held-out suite; its held-out score is what a
-    user of that checkpoint can expect. Writes ``best_heldout_evaluation.json`` (every held-out scenario under every
-    noise condition; summaries and episodes without trajectories) and ``best_heldout_sonar_reliance.json`` (clean
-    and sonar blanked) beside ``best_model.zip``; runs whose files are of the current protocol are skipped.
-
-    :return: the files written now
-    """
-    from tqdm.auto import tqdm
-
-    from sb3_driqn.experiments.runner import _finished_runs
-
-    todo = [
-        (run_dir, config, result)
-        for run_dir, config, result in _finished_runs(Path(runs_dir))
-        if (run_dir / "best_model.zip").is_file()
-        and not (is_current_heldout_file(run_dir / BEST_HELDOUT_FILE) and (run_dir / BEST_HELDOUT_SONAR_FILE).is_file())
-        and int(config.get("n_heldout_scenarios", 0)) > 0
-    ]
-    written = []
-    for run_dir, config, result in tqdm(todo, desc="best checkpoints", disable=not progress, file=sys.stderr):
-        written += _heldout_units(run_dir, config, result, "best", n_envs)
-    return written
-
-
-def best_checkpoint_heldout(
-    run_dir: Path, config: dict[str, Any], result: dict[str, Any], n_envs: int | None = None
-) -> dict[str, dict[str, Any]]:
-    """The summaries per strategy of one run's best checkpoint on its held-out suite: read from
-    ``best_heldout_evaluation.json``, or evaluated (with the sonar-reliance diagnostic) and written there when it
-    is missing or of the earlier protocol.
-
-    :param run_dir: the run's directory (with ``best_model.zip``)
-    :param config: the run's unit configuration (``n_heldout_scenarios``, ``heldout_suite_seed``, ``strategies``)
-    :param result: the run's ``result.json`` record (``method``, ``setting``)
-    :param n_envs: environments stepped side by side (``None``: one per episode)
-    """
-    path = run_dir / BEST_HELDOUT_FILE
-    if not is_current_heldout_file(path):
-        _heldout_units(run_dir, config, result, "best", n_envs)
-    return {strategy: evaluation["summary"] for strategy, evaluation in json.loads(path.read_text()).items()}
-
-
-def _heldout_units(
-    run_dir: Path, config: dict[str, Any], result: dict[str, Any], which: str, n_envs: int | None
-) -> list[Path]:
-    """Evaluate one policy of a run on its held-out suite under the current protocol, where its files are missing or
-    of the earlier protocol: the grid (every scenario under every condition) and the sonar-reliance diagnostic.
-
-    :param which: ``"final"`` (the final model, or the planner: ``heldout_evaluation.json`` and
-        ``heldout_sonar_reliance.json``, and the run's ``result.json`` gets the new ``heldout`` and
-        ``heldout_sonar`` summaries) or ``"best"`` (``best_model.zip``: ``best_heldout_evaluation.json`` and
-        ``best_heldout_sonar_reliance.json``)
-    :return: the files written
-    """
-    from usv_nav.planners import make_planner
-
-    from sb3_driqn.common.io import atomic_write_json
-    from sb3_driqn.experiments.runner import (
-        HELDOUT_EVALUATION_FILE,
-        HELDOUT_NOISE_GROUPS,
-        HELDOUT_SONAR_FILE,
-        MODEL_FILE,
-        _final_evaluation,
-        _write_evaluations,
-        heldout_sonar_reliance,
-        load_model,
-        make_env_factory,
-        sonar_reliance_env_factory,
-        sonar_reliance_summary,
-    )
-
-    method = get_method(result["method"])
-    setting = NoiseSetting.from_json(result["setting"])
-    env_id, env_kwargs = result.get("env_id", setting.env_id), result.get("env_kwargs", setting.env_kwargs)
-    n_scenarios, suite_seed = int(config["n_heldout_scenarios"]), int(config["heldout_suite_seed"])
-    if which == "final":
-        grid_path, sonar_path = run_dir / HELDOUT_EVALUATION_FILE, run_dir / HELDOUT_SONAR_FILE
-    elif which == "best":
-        grid_path, sonar_path = run_dir / BEST_HELDOUT_FILE, run_dir / BEST_HELDOUT_SONAR_FILE
-    else:
-        raise ValueError(f"which={which!r} must be 'final' or 'best'")
-    todo_grid, todo_sonar = not is_current_heldout_file(grid_path), not sonar_path.is_file()
-    if not (todo_grid or todo_sonar):
-        return []
-    if not method.trained:
-        policy, strategies = make_planner(method.algo), ["greedy"]
-    else:
-        policy = load_model(run_dir / (MODEL_FILE if which == "final" else "best_model.zip"), algo=method.algo)
-        strategies = list(config.get("strategies") or ["greedy"])
-    written = []
-    if todo_grid:
-        evaluations = _final_evaluation(
-            policy,
-            strategies,
-            make_env_factory(env_id, env_kwargs),
-            n_scenarios,
-            suite_seed,
-            n_envs,
-            noise_groups=HELDOUT_NOISE_GROUPS,
-            return_trajectories=False,
-        )
-        _write_evaluations(grid_path, evaluations, trajectories=False)
-        written.append(grid_path)
-    if todo_sonar:
-        sonar = heldout_sonar_reliance(
-            policy, strategies, sonar_reliance_env_factory(env_id, env_kwargs), n_scenarios, suite_seed, n_envs
-        )
-        _write_evaluations(sonar_path, sonar, trajectories=False)
-        written.append(sonar_path)
-    if which == "final":
-        key = (lambda strategy: "none") if not method.trained else str
-        grid = json.loads(grid_path.read_text())
-        reliance = json.loads(sonar_path.read_text())
-        updated = {
-            **result,
-            "heldout": {key(strategy): evaluation["summary"] for strategy, evaluation in grid.items()},
-            "heldout_sonar": {key(strategy): sonar_reliance_summary(evaluation) for strategy, evaluation in reliance.items()},
-        }
-        atomic_write_json(run_dir / "result.json", updated)
-        written.append(run_dir / "result.json")
-    return written
-
-
-def reevaluate_heldout(runs_dir: str | os.PathLike, n_envs: int | None = None, log: Any = None) -> list[Path]:
-    """Re-evaluate every finished run of a sweep on its held-out suite under the current protocol, evaluation only
-    (no training): the final model (or the planner) and the best checkpoint, each on the grid of every held-out
-    scenario under every noise condition and in the sonar-reliance diagnostic. Resumable: what is already of the
-    current protocol is skipped, and every file is written atomically as soon as it is done.
-
-    :param runs_dir: ``<reproduce output>/runs``
-    :param n_envs: environments stepped side by side (``None``: one per episode, every episode in flight)
-    :param log: called with one line of text per unit done (e.g. ``print``); ``None``: silent
-    :return: the files written
-    """
-    import time
-
-    from sb3_driqn.experiments.runner import _finished_runs
-
-    written: list[Path] = []
-    for run_dir, config, result in _finished_runs(Path(runs_dir)):
-        if int(config.get("n_heldout_scenarios", 0)) <= 0:
-            continue
-        units = ["final"] + (["best"] if (run_dir / "best_model.zip").is_file() else [])
-        for which in units:
-            started = time.perf_counter()
-            files = _heldout_units(run_dir, config, result, which, n_envs)
-            if which == "final" and files:
-                result = json.loads((run_dir / "result.json").read_text())
-            written += files
-            if log is not None and files:
-                elapsed = time.perf_counter() - started
-                log(f"{run_dir.relative_to(Path(runs_dir))} {which}: {len(files)} files in {elapsed:.0f} s")
-    return written
-
-
-def _best_heldout_records(
-    runs_dir: Path, setting: NoiseSetting | None = None, methods: Collection[str] | None = None
-) -> dict[str, Any]:
-    """Run records whose ``"best"`` entry holds the summaries of ``best_heldout_evaluation.json`` and whose
-    ``"best_sonar"`` entry the sonar reliance of ``best_heldout_sonar_reliance.json`` (planners, which have no
-    checkpoints: their held-out entries); empty when no trained run has the file. Only the runs of ``setting``
-    and of ``methods`` when they are given."""
-    from sb3_driqn.experiments.runner import _finished_runs, sonar_reliance_summary
-
-    runs = _finished_runs(runs_dir, setting, methods)
-    records = {}
-    for run_dir, _, result in runs:
-        if (run_dir / BEST_HELDOUT_FILE).is_file():
-            evaluations = json.loads((run_dir / BEST_HELDOUT_FILE).read_text())
-            record = {**result, "best": {strategy: evaluation["summary"] for strategy, evaluation in evaluations.items()}}
-            if (run_dir / BEST_HELDOUT_SONAR_FILE).is_file():
-                sonar = json.loads((run_dir / BEST_HELDOUT_SONAR_FILE).read_text())
-                record["best_sonar"] = {strategy: sonar_reliance_summary(evaluation) for strategy, evaluation in sonar.items()}
-            records[str(run_dir.relative_to(runs_dir))] = record
-    if records:
-        for run_dir, _, result in runs:
-            if not (run_dir / "best_model.zip").is_file() and result.get("heldout"):
-                record = {**result, "best": result["heldout"]}
-                if result.get("heldout_sonar"):
-                    record["best_sonar"] = result["heldout_sonar"]
-                records[str(run_dir.relative_to(runs_dir))] = record
-    return records
 
 
 def sr_by_condition(runs_dir: str | os.PathLike, table: int | str = 1) -> dict[str, dict[str, list[float]]]:
     """Per Table 1 row: the SR of each noise condition on the held-out suite, one value per seed (from the
     episodes of ``heldout_evaluation.json``). Equal SRs mean the groups are equally hard, and leave the DRO
     step little to trade between them."""
-    from sb3_driqn.experiments.runner import HELDOUT_EVALUATION_FILE, PLANNERS, _finished_runs
-    from sb3_driqn.navigation.metrics import summarize_by_noise_group
 
     spec = get_table(table)
     found: dict[str, dict[str, list[float]]] = {}
-    for run_dir, _, result in sorted(_finished_runs(Path(runs_dir)), key=lambda run: str(run[0])):
+    for run_dir, _, result in sorted(finished_runs(Path(runs_dir)), key=lambda run: str(run[0])):
         path = run_dir / HELDOUT_EVALUATION_FILE
         if not path.is_file():
             continue
@@ -300,7 +101,6 @@ def sr_by_condition(runs_dir: str | os.PathLike, table: int | str = 1) -> dict[s
 def _rows_for(results: dict[str, Any], source: str, table: int | str = 1) -> dict[str, list[dict[str, Any]]]:
     """``{row label: [summary per seed]}`` of a table's rows (Table 1 by default) from the run records (one noise
     setting), by run id."""
-    from sb3_driqn.experiments.runner import row_summaries
 
     return row_summaries(get_table(table), dict(sorted(results.items())), source)
 
@@ -473,12 +273,11 @@ def _run_times(
     of runs per method that were resumed from a checkpoint (their ``status.json`` times only the last segment), and
     the machines the runs were made on (``"host (CPU)"``, or the host alone where a run did not record its CPU, with
     the number of runs: ``{machine: runs}``); only the runs of ``setting`` and of ``methods`` when they are given."""
-    from sb3_driqn.experiments.runner import _finished_runs
 
     times: dict[str, list[float]] = {}
     resumed: dict[str, int] = {}
     machines: dict[str, int] = {}
-    for run_dir, _, result in _finished_runs(runs_dir, setting, methods):
+    for run_dir, _, result in finished_runs(runs_dir, setting, methods):
         try:
             status = json.loads((run_dir / "status.json").read_text())
         except (OSError, ValueError):
@@ -505,7 +304,6 @@ def paper_rows_for(
     :param setting: the page's noise setting
     :param paper_results: a ``paper_results.json`` (default: the copy shipped in the package)
     """
-    from sb3_driqn.experiments.tables import load_paper_table, paper_table1_column
 
     if spec.key is not None or not spec.paper_key or not setting.is_uniform:
         return None
@@ -588,10 +386,6 @@ def write_report(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from sb3_driqn.experiments import plots
-    from sb3_driqn.experiments.runner import _finished_runs, render_tables, write_figures
-    from sb3_driqn.experiments.tables import results_table
-
     results, page, figures_dir = Path(results), Path(page), Path(figures_dir)
     runs_dir = results / "runs" if (results / "runs").is_dir() else results
     records = load_results(runs_dir)
@@ -621,7 +415,7 @@ def write_report(
     figures = write_figures(runs_dir, figures_dir, setting=setting, methods=methods)
     # the QP weights over training: one figure per method of the DRIQN family (their logs have train/lambda_<g>)
     driqn_logs: dict[str, list[Path]] = {}
-    for run_dir, _, result in _finished_runs(runs_dir, setting, methods):
+    for run_dir, _, result in finished_runs(runs_dir, setting, methods):
         method = result["method"]
         if METHODS[method].algo == "driqn" and (run_dir / "progress.csv").is_file():
             driqn_logs.setdefault(method, []).append(run_dir)  # the whole log, the segments of a resumed run included
@@ -660,11 +454,8 @@ def write_report(
     ]
     if heldout_tables is not None:
         lines += ["## Final models on the held-out suite", "", _GRID_NOTE, "", heldout_tables, ""]
-    best_records = _best_heldout_records(runs_dir, setting, methods)
+    best_records = best_heldout_records(runs_dir, setting, methods)
     if best_records:
-        from sb3_driqn.experiments.runner import table_columns
-        from sb3_driqn.experiments.tables import rows_from_summaries
-
         best_columns = table_columns(spec, "heldout")
         best_rows, _ = rows_from_summaries(
             {label: {None: found} for label, found in _rows_for(best_records, "best", table).items()}, best_columns
@@ -813,7 +604,6 @@ def _condition_section(records, best_records, setting, has_heldout, table=1) -> 
     """SR per noise condition and the worst-condition SR on the held-out grid, final models and best checkpoints."""
     if not has_heldout:
         return []
-    from sb3_driqn.navigation.metrics import condition_sr_column
 
     columns = [condition_sr_column(condition) for condition in setting.conditions] + ["SR_worst"]
     sources = [("final models", records, "heldout")] + ([("best checkpoints", best_records, "best")] if best_records else [])
@@ -924,8 +714,6 @@ def main(argv: list[str] | None = None) -> int:
     if not args.runs.is_dir():
         parser.error(f"{args.runs} is not a directory")
     import torch
-
-    from sb3_driqn.experiments.runner import TRAINABLE_ALGOS, algorithm_class
 
     torch.set_num_threads(args.threads)
     for algo in TRAINABLE_ALGOS:  # every algorithm imported once, at the start

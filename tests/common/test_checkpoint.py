@@ -397,8 +397,8 @@ def test_cli_train_killed_then_resumed_gives_the_uninterrupted_model(tmp_path, c
 
 def test_a_sweep_resumes_its_unfinished_training_run_from_the_checkpoint(tmp_path, monkeypatch):
     from sb3_driqn.common import checkpoint as checkpoint_module
-    from sb3_driqn.experiments.runner import execute_run
     from sb3_driqn.experiments.sweep import SweepUnit, run_sweep, unit_state
+    from sb3_driqn.experiments.training import execute_run
 
     config = {
         "method": "IQN",

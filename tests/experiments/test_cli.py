@@ -38,14 +38,14 @@ def test_train_driqn_w_prints_a_summary_with_the_qp_counts(tmp_path, capsys):
     assert "QP solver: gradient_steps 25, fallbacks 0, backend exact" in printed  # one step every 4 after step 100
     rows = [line.split()[:2] for line in printed.splitlines()]
     assert ["DRIQN-W", "Greedy"] in rows and ["DRIQN-W", "Adaptive"] in rows, "plain-text table rows"
-    from sb3_driqn.experiments.runner import load_model
+    from sb3_driqn.experiments.models import load_model
 
     assert load_model(tmp_path / "model.zip").substitution == "whole_network"
 
 
 def test_train_driqn_with_inferred_groups_from_the_command_line(tmp_path, capsys):
     from sb3_driqn.common.inferred_groups import InferredGroupReplayBuffer
-    from sb3_driqn.experiments.runner import load_model
+    from sb3_driqn.experiments.models import load_model
 
     arguments = ["train", "--algo", "driqn", "--env", "usv_nav/MarineNavNoisy-FourTypes0.5-v0", "--timesteps", "200"]
     arguments += ["--eval-freq", "0", "--eval-scenarios", "2", "--no-progress", "--hyperparams", *TINY, "grouping:{}"]

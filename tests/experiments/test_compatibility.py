@@ -6,7 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from sb3_driqn.experiments.runner import load_model, plan_resume, resume_run
+from sb3_driqn.experiments.models import load_model
+from sb3_driqn.experiments.training import plan_resume, resume_run
 from sb3_driqn.navigation.callbacks import load_evaluations
 
 FIXTURE = Path(__file__).resolve().parents[1] / "fixtures" / "run-before-issue32"

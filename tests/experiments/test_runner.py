@@ -7,17 +7,11 @@ import zipfile
 import numpy as np
 import pytest
 
+from sb3_driqn.experiments.models import detect_algorithm, load_model
 from sb3_driqn.experiments.presets import NoiseSetting, build_units, get_preset, get_table
-from sb3_driqn.experiments.runner import (
-    collect_table,
-    detect_algorithm,
-    execute_run,
-    load_model,
-    render_tables,
-    train_and_evaluate,
-    write_figures,
-)
+from sb3_driqn.experiments.reproduce import collect_table, render_tables, write_figures
 from sb3_driqn.experiments.sweep import load_results, run_sweep
+from sb3_driqn.experiments.training import execute_run, train_and_evaluate
 from sb3_driqn.navigation.callbacks import load_evaluations
 
 TINY = {"learning_starts": 100, "buffer_size": 2_000, "target_update_interval": 200}
@@ -176,7 +170,7 @@ def test_a_run_with_bad_hyperparameters_fails_alone(tmp_path):
 
 
 def test_a_finished_run_is_extended_from_its_model_with_a_new_replay_buffer(tmp_path):
-    from sb3_driqn.experiments.runner import plan_resume, resume_run
+    from sb3_driqn.experiments.training import plan_resume, resume_run
 
     common = {"overrides": TINY, "eval_freq": 100, "n_eval_scenarios": 2, "strategies": ["greedy"], "seed": 3}
     first = train_and_evaluate("iqn", tmp_path, total_timesteps=200, **common)
@@ -203,7 +197,7 @@ def test_a_finished_run_is_extended_from_its_model_with_a_new_replay_buffer(tmp_
 
 def test_a_run_that_kept_its_checkpoints_is_extended_exactly_from_its_end(tmp_path):
     from sb3_driqn.common.checkpoint import load_checkpoint
-    from sb3_driqn.experiments.runner import plan_resume, resume_run
+    from sb3_driqn.experiments.training import plan_resume, resume_run
 
     common = {"overrides": TINY, "eval_freq": 0, "n_eval_scenarios": 2, "strategies": ["greedy"], "checkpoint_freq": 120}
     train_and_evaluate("iqn", tmp_path, total_timesteps=200, keep_checkpoints=True, **common)
@@ -221,16 +215,16 @@ def test_a_run_resumed_twice_from_one_checkpoint_keeps_its_earlier_log(tmp_path)
     """Interrupted, resumed from the checkpoint at 200, interrupted again before the next one, resumed from 200
     again: the log up to 200 must survive the second resume (it was once overwritten by the second attempt's)."""
     from sb3_driqn.experiments.plots import read_run_progress
-    from sb3_driqn.experiments.runner import _training_logger
+    from sb3_driqn.experiments.training import training_logger
 
     def write(rows):
         lines = ["time/total_timesteps,train/loss", *(f"{step},{loss}" for step, loss in rows)]
         (tmp_path / "progress.csv").write_text("\n".join(lines) + "\n")
 
     write([(100, 1.0), (200, 2.0), (250, 9.0)])  # first attempt: logged past its checkpoint at 200
-    _training_logger(tmp_path, 0, None, resumed_from=200).close()
+    training_logger(tmp_path, 0, None, resumed_from=200).close()
     write([(210, 8.0), (240, 8.0)])  # second attempt: interrupted before the next checkpoint
-    _training_logger(tmp_path, 0, None, resumed_from=200).close()
+    training_logger(tmp_path, 0, None, resumed_from=200).close()
     write([(210, 3.0), (300, 4.0)])  # third attempt, to the end
 
     assert (tmp_path / "progress-until-200.csv").read_text().startswith("time/total_timesteps,train/loss\n100,")
@@ -241,7 +235,7 @@ def test_a_run_resumed_twice_from_one_checkpoint_keeps_its_earlier_log(tmp_path)
 
 
 def test_the_training_environment_is_read_beside_a_model_file(tmp_path):
-    from sb3_driqn.experiments.runner import model_file, trained_environment
+    from sb3_driqn.experiments.models import model_file, trained_environment
 
     run = tmp_path / "run"
     (run / "checkpoints" / "checkpoint_100").mkdir(parents=True)

@@ -1,0 +1,258 @@
+"""Models and environments of the experiments: the algorithms by ``--algo`` name, building a model from the packaged
+hyperparameter files, loading a saved one (its algorithm read from the file), and the environment factories.
+"""
+
+from __future__ import annotations
+
+import difflib
+import inspect
+import os
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import usv_nav  # noqa: F401  (registers the usv_nav ids)
+from stable_baselines3 import DQN
+
+from sb3_driqn.common.io import read_json
+from sb3_driqn.driqn import DRIQN
+from sb3_driqn.experiments.rundir import CHECKPOINT_DIR, MODEL_FILE, RUN_CONFIG_FILE
+from sb3_driqn.hyperparams import ModelArguments, load_hyperparams, model_arguments
+from sb3_driqn.iqn import IQN
+from sb3_driqn.iqn.iqn import read_model_data
+
+__all__ = [
+    "PLANNERS",
+    "TRAINABLE_ALGOS",
+    "algorithm_class",
+    "build_model",
+    "build_model_from_arguments",
+    "check_env_id",
+    "default_learning_starts",
+    "detect_algorithm",
+    "is_navigation_env",
+    "load_model",
+    "make_env_factory",
+    "model_file",
+    "resolve_hyperparameters",
+    "trained_environment",
+    "training_budget",
+]
+
+#: Learning algorithms by ``--algo`` name.
+TRAINABLE_ALGOS = ("dqn", "iqn", "driqn")
+#: Planners by ``--planner`` name.
+PLANNERS = ("apf", "bug")
+_ALGORITHMS = {"dqn": DQN, "iqn": IQN, "driqn": DRIQN}
+
+
+def algorithm_class(algo: str) -> type:
+    """The class of ``algo`` (``"dqn"``, ``"iqn"``, ``"driqn"``)."""
+    if algo in _ALGORITHMS:
+        return _ALGORITHMS[algo]
+    raise ValueError(f"algo={algo!r} is not a learning algorithm; choose one of {list(TRAINABLE_ALGOS)}")
+
+
+def detect_algorithm(path: str | os.PathLike) -> str:
+    """Which of our algorithms saved the model file ``path`` (from the parameters stored in the zip).
+
+    :raises FileNotFoundError: no such file
+    :raises ValueError: not a Stable-Baselines3 model file, or a model of another algorithm
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"model file {path} does not exist")
+    data = read_model_data(path)
+    policy_module = str(data.get("policy_class", {}).get("__module__", ""))
+    if "qp_backend" in data or "substitution" in data:
+        return "driqn"
+    if "n_cosines" in data or policy_module.startswith("sb3_driqn.iqn"):
+        return "iqn"
+    if policy_module.startswith("stable_baselines3.dqn"):
+        return "dqn"
+    raise ValueError(
+        f"{path} holds a model of another algorithm (policy {policy_module or 'unknown'}); "
+        f"sb3-driqn loads {list(TRAINABLE_ALGOS)}"
+    )
+
+
+def load_model(path: str | os.PathLike, algo: str | None = None, env: Any = None, device: str = "cpu") -> Any:
+    """Load a saved DQN, IQN or DRIQN model (``algo`` detected from the file when ``None``).
+
+    :raises FileNotFoundError: no such file
+    :raises ValueError: a file that is not a model of these algorithms
+    """
+    detected = detect_algorithm(path)
+    if algo is not None and algo != detected:
+        article = "an" if detected.upper()[0] in "AEFHILMNORSX" else "a"  # initialisms: "an IQN", "a DQN"
+        raise ValueError(
+            f"model file {path} holds {article} {detected.upper()} model, not {algo.upper()}; use --algo {detected}"
+        )
+    return algorithm_class(detected).load(path, env=env, device=device)
+
+
+def model_file(path: str | os.PathLike) -> Path:
+    """The model file meant by ``path``: the file itself, or a run directory's ``model.zip``.
+
+    :raises FileNotFoundError: no such file, or a directory without ``model.zip``
+    """
+    path = Path(path)
+    if not path.is_dir():
+        if not path.is_file():
+            raise FileNotFoundError(f"model file {path} does not exist")
+        return path
+    if (path / MODEL_FILE).is_file():
+        return path / MODEL_FILE
+    if not (path / RUN_CONFIG_FILE).is_file():
+        raise FileNotFoundError(f"directory {path} has no {MODEL_FILE} (it is not the directory of a finished run)")
+    best = " (its best checkpoint so far is best_model.zip)" if (path / "best_model.zip").is_file() else ""
+    raise FileNotFoundError(f"run directory {path} has no {MODEL_FILE}: the run has not finished{best}")
+
+
+def trained_environment(path: str | os.PathLike) -> tuple[str, dict[str, Any], Path] | None:
+    """``(env_id, env_kwargs, source)``: the environment the model file ``path`` was trained on, read from its run
+    directory (``run_config.json`` or ``train_summary.json`` beside it, or above a ``checkpoints/`` folder) or
+    from a ``models.json`` manifest beside it (the shipped models); ``None`` when none of them says.
+    """
+    path = Path(path)
+    folders = [path.parent]
+    for parent in path.parents:
+        if parent.name == CHECKPOINT_DIR:  # checkpoints/checkpoint_<steps>/model.zip
+            folders.append(parent.parent)
+            break
+    for folder in folders:
+        for name in (RUN_CONFIG_FILE, "train_summary.json"):
+            try:
+                record = read_json(folder / name) if (folder / name).is_file() else None
+            except ValueError:
+                record = None
+            if isinstance(record, Mapping) and isinstance(record.get("env_id"), str):
+                return record["env_id"], dict(record.get("env_kwargs") or {}), folder / name
+    manifest = path.parent / "models.json"
+    if manifest.is_file():
+        try:
+            entries = read_json(manifest).get("models", {})
+        except (ValueError, AttributeError):
+            entries = {}
+        for entry in entries.values() if isinstance(entries, Mapping) else ():
+            if isinstance(entry, Mapping) and entry.get("file") == path.name and isinstance(entry.get("env_id"), str):
+                return entry["env_id"], dict(entry.get("env_kwargs") or {}), manifest
+    return None
+
+
+def check_env_id(env_id: str) -> None:
+    """``ValueError`` (with the closest registered id) when ``env_id`` is not registered (``usv_nav`` ids included)."""
+    if env_id not in gym.registry:
+        close = difflib.get_close_matches(env_id, list(gym.registry), n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        raise ValueError(f"env={env_id!r} is not a registered Gymnasium id{hint}")
+
+
+def make_env_factory(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> Callable[[], Any]:
+    """A function building ``gymnasium.make(env_id, **env_kwargs)`` (``usv_nav`` imported so its ids exist)."""
+    check_env_id(env_id)
+    env_kwargs = dict(env_kwargs or {})
+
+    def factory() -> Any:
+        try:
+            return gym.make(env_id, **env_kwargs)
+        except TypeError as error:  # an unknown keyword: say which, not where deep in gymnasium it surfaced
+            message = str(error).split(" was raised from the environment creator")[0]
+            raise ValueError(f"env_kwargs {env_kwargs} are not accepted by {env_id}: {message}") from error
+
+    return factory
+
+
+def is_navigation_env(env: Any) -> bool:
+    """Whether ``env`` is the navigation simulator (its observation has named channels): it gets the navigation
+    evaluations; other environments (CartPole) are trained without them."""
+    return isinstance(getattr(env.unwrapped, "observation_channels", None), Mapping)
+
+
+def build_model(
+    algo: str,
+    env: Any,
+    *,
+    env_id: str,
+    hyperparams_file: str | os.PathLike | None = None,
+    overrides: Mapping[str, Any] | None = None,
+    seed: int | None = None,
+    tensorboard_log: str | None = None,
+    verbose: int = 0,
+    device: str = "cpu",
+) -> tuple[Any, dict[str, Any]]:
+    """The model of ``algo`` for ``env`` with the hyperparameters of ``env_id``'s entry (plus ``overrides``).
+
+    :param algo: ``"dqn"``, ``"iqn"`` or ``"driqn"``
+    :param env: the training environment
+    :param env_id: the Gymnasium id whose hyperparameter entry is used
+    :param hyperparams_file: another YAML file in the zoo format instead of the packaged one
+    :param overrides: hyperparameters replacing the entry's
+    :param seed: the model's seed
+    :param tensorboard_log: TensorBoard directory
+    :param verbose: SB3 verbosity
+    :param device: the torch device
+    :return: the model and the constructor arguments it got (for the record)
+    """
+    arguments = resolve_hyperparameters(algo, env_id, hyperparams_file, overrides)
+    return build_model_from_arguments(algo, env, arguments, env_id, seed, tensorboard_log, verbose, device)
+
+
+def build_model_from_arguments(
+    algo: str,
+    env: Any,
+    arguments: ModelArguments,
+    env_id: str,
+    seed: int | None = None,
+    tensorboard_log: str | None = None,
+    verbose: int = 0,
+    device: str = "cpu",
+) -> tuple[Any, dict[str, Any]]:
+    """The model of ``algo`` for ``env`` from hyperparameters already resolved (:func:`resolve_hyperparameters`).
+
+    :return: the model and the constructor arguments it got (for the record)
+    """
+    kwargs = {**arguments.kwargs, "seed": seed, "tensorboard_log": tensorboard_log, "verbose": verbose, "device": device}
+    try:
+        model = algorithm_class(algo)(arguments.policy, env, **kwargs)
+    except TypeError as error:  # an unknown hyperparameter name
+        raise ValueError(f"hyperparameters for {algo.upper()} on {env_id} are not accepted: {error}") from error
+    return model, {"policy": arguments.policy, **kwargs}
+
+
+def resolve_hyperparameters(
+    algo: str,
+    env_id: str,
+    hyperparams_file: str | os.PathLike | None = None,
+    overrides: Mapping[str, Any] | None = None,
+) -> ModelArguments:
+    """The constructor arguments of ``algo`` on ``env_id``: the entry of the packaged hyperparameter file (or of
+    ``hyperparams_file``) with ``overrides``."""
+    return model_arguments(load_hyperparams(algo, env_id, hyperparams_file), overrides)
+
+
+def default_learning_starts(algo: str) -> int:
+    """The constructor's default ``learning_starts`` of ``algo`` (DRIQN passes it on to IQN through ``**kwargs``)."""
+    for cls in algorithm_class(algo).__mro__:
+        parameter = inspect.signature(cls.__init__).parameters.get("learning_starts")
+        if parameter is not None and parameter.default is not inspect.Parameter.empty:
+            return int(parameter.default)
+    raise ValueError(f"{algo.upper()} has no learning_starts argument")
+
+
+def training_budget(
+    algo: str,
+    env_id: str,
+    *,
+    total_timesteps: int | None = None,
+    hyperparams_file: str | os.PathLike | None = None,
+    overrides: Mapping[str, Any] | None = None,
+) -> tuple[int, int]:
+    """``(total_timesteps, learning_starts)`` of a :func:`train_and_evaluate` run with these arguments (the
+    hyperparameter entry's values, with ``overrides``; ``learning_starts`` defaults to the algorithm's), so that a
+    caller can tell before training whether any gradient step will be made (only after ``learning_starts`` steps)."""
+    check_env_id(env_id)
+    arguments = resolve_hyperparameters(algo, env_id, hyperparams_file, overrides)
+    total = int(total_timesteps if total_timesteps is not None else arguments.n_timesteps)
+    return total, int(arguments.kwargs.get("learning_starts", default_learning_starts(algo)))

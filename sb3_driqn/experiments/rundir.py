@@ -1,0 +1,74 @@
+"""A run directory: the names of its files, its recorded configuration, and the finished runs of a sweep directory.
+
+Files of a run directory (besides the sweep's ``unit.json``, ``status.json``, ``result.json``, ``done``):
+``model.zip`` (trained methods), ``evaluations.*`` (the evaluation history written by the callback),
+``final_evaluation.json`` (per strategy: the summary and every episode with its trajectory), ``progress.csv``
+(SB3's training log: losses; for DRIQN the QP weights lambda and the per-group losses), ``run_config.json`` (the
+arguments of the run, read by ``--resume``), ``checkpoints/`` while it trains; with a held-out suite
+``heldout_evaluation.json`` (every held-out scenario under every noise condition) and
+``heldout_sonar_reliance.json`` (every held-out scenario with clean observations and with the sonar blanked).
+These names are those of every run directory written so far: runs made by earlier versions load and resume.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Collection
+from pathlib import Path
+from typing import Any
+
+from sb3_driqn.common.io import read_json
+from sb3_driqn.experiments.presets import NoiseSetting
+
+__all__ = [
+    "CHECKPOINT_DIR",
+    "FINAL_EVALUATION_FILE",
+    "HELDOUT_EVALUATION_FILE",
+    "HELDOUT_SONAR_FILE",
+    "MODEL_FILE",
+    "PROGRESS_FILE",
+    "RUN_CONFIG_FILE",
+    "finished_runs",
+    "read_run_config",
+]
+
+MODEL_FILE = "model.zip"
+FINAL_EVALUATION_FILE = "final_evaluation.json"
+#: Where a training run keeps its checkpoints, and the file that records how it was started (for ``--resume``).
+CHECKPOINT_DIR = "checkpoints"
+RUN_CONFIG_FILE = "run_config.json"
+#: The training log (SB3's logger in CSV): losses, exploration rate, for DRIQN lambda and the group losses.
+PROGRESS_FILE = "progress.csv"
+HELDOUT_EVALUATION_FILE = "heldout_evaluation.json"
+#: The sonar-reliance diagnostic of the final model on the held-out suite (clean observations, sonar blanked).
+HELDOUT_SONAR_FILE = "heldout_sonar_reliance.json"
+
+
+def read_run_config(run_dir: Path) -> dict[str, Any]:
+    """The ``run_config.json`` of ``run_dir`` (empty when it has none).
+
+    :raises ValueError: the file is there but is not readable JSON
+    """
+    path = Path(run_dir) / RUN_CONFIG_FILE
+    return read_json(path) if path.is_file() else {}
+
+
+def finished_runs(
+    results_dir: Path, setting: NoiseSetting | None = None, methods: Collection[str] | None = None
+) -> list[tuple[Path, dict[str, Any], dict[str, Any]]]:
+    """``(run directory, unit config, result)`` of every finished run under ``results_dir`` (of ``setting`` and of
+    ``methods`` alone when they are given), in the order of their paths."""
+    runs = []
+    for marker in sorted(Path(results_dir).rglob("done")):
+        run_dir = marker.parent
+        try:
+            unit = json.loads((run_dir / "unit.json").read_text())
+            result = json.loads((run_dir / "result.json").read_text())
+        except (OSError, ValueError):
+            continue
+        if isinstance(result, dict) and "method" in result and "setting" in result:
+            if methods is not None and result["method"] not in methods:
+                continue
+            if setting is None or NoiseSetting.from_json(result["setting"]) == setting:
+                runs.append((run_dir, unit.get("config", {}), result))
+    return runs

@@ -1,0 +1,579 @@
+"""One training run's life: train it, resume it from its last checkpoint, or extend a finished run, from one resolved
+:class:`RunSpec`; then save the model and make the final evaluations (:mod:`sb3_driqn.experiments.protocol`).
+
+:func:`train_and_evaluate` is one training run as ``sb3-driqn train`` does it: build the environment and the model
+from the packaged hyperparameter files, train with :class:`~sb3_driqn.navigation.callbacks.NavigationEvalCallback`
+(an evaluation on the fixed suite every ``eval_freq`` steps, for each strategy), save the model and a final
+evaluation (with trajectories). Its arguments are resolved once into a :class:`RunSpec` (the hyperparameter entry
+read and converted once), and each of the three ways a run goes (fresh, resumed from a checkpoint, extended from its
+``model.zip``) is one function. :func:`execute_run` runs one :class:`~sb3_driqn.experiments.sweep.SweepUnit` of
+:func:`~sb3_driqn.experiments.presets.build_units` in its directory: the run function of the reproduction sweeps.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch as th
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.monitor import Monitor
+
+from sb3_driqn.common.checkpoint import TrainingCheckpointCallback, checkpoint_summary, list_checkpoints, resume_training
+from sb3_driqn.common.io import atomic_output_path, atomic_write_json, read_json, to_jsonable
+from sb3_driqn.experiments.models import (
+    TRAINABLE_ALGOS,
+    algorithm_class,
+    build_model_from_arguments,
+    check_env_id,
+    default_learning_starts,
+    is_navigation_env,
+    load_model,
+    make_env_factory,
+    resolve_hyperparameters,
+    training_budget,
+)
+from sb3_driqn.experiments.presets import NoiseSetting, get_method
+from sb3_driqn.experiments.protocol import (
+    evaluate_planner,
+    final_and_heldout,
+    navigation_callback,
+    sonar_reliance_env_factory,
+)
+from sb3_driqn.experiments.rundir import CHECKPOINT_DIR, MODEL_FILE, PROGRESS_FILE, RUN_CONFIG_FILE, read_run_config
+from sb3_driqn.experiments.sweep import SweepUnit
+from sb3_driqn.hyperparams import ModelArguments
+from sb3_driqn.iqn.iqn import read_model_data
+from sb3_driqn.navigation.callbacks import NavigationEvalCallback
+from sb3_driqn.navigation.strategies import default_strategies
+from sb3_driqn.navigation.suites import DEFAULT_EVAL_SUITE_SEED, DEFAULT_HELDOUT_SUITE_SEED
+
+__all__ = [
+    "DEFAULT_CHECKPOINT_FREQ",
+    "ResumePlan",
+    "RunSpec",
+    "execute_run",
+    "plan_resume",
+    "resolve_run_spec",
+    "resume_run",
+    "train_and_evaluate",
+    "training_logger",
+]
+
+DEFAULT_CHECKPOINT_FREQ = 50_000
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One training run, resolved: the arguments of :func:`train_and_evaluate` with the hyperparameter entry read and
+    converted once (``arguments``), the step budget and ``learning_starts`` it gives, and the strategies evaluated.
+
+    :param config: the arguments as ``run_config.json`` records them (``sb3-driqn train --resume`` reads them back)
+    :param arguments: the model's constructor arguments (the entry with the overrides)
+    :param learning_starts: no gradient step before this many steps (the entry's, else the algorithm's default)
+    """
+
+    config: dict[str, Any]
+    arguments: ModelArguments
+    learning_starts: int
+
+    def __getattr__(self, name: str) -> Any:
+        # the recorded arguments read as attributes: spec.algo, spec.total_timesteps, ...
+        config = self.__dict__.get("config", {})
+        if name in config:
+            return config[name]
+        raise AttributeError(f"RunSpec has no attribute {name!r}")
+
+
+def resolve_run_spec(
+    algo: str,
+    *,
+    env_id: str,
+    env_kwargs: Mapping[str, Any] | None,
+    seed: int,
+    total_timesteps: int | None,
+    hyperparams_file: str | os.PathLike | None,
+    overrides: Mapping[str, Any] | None,
+    eval_freq: int,
+    n_eval_scenarios: int,
+    eval_suite_seed: int,
+    n_heldout_scenarios: int,
+    heldout_suite_seed: int,
+    strategies: Sequence[str] | None,
+    tensorboard_log: str | None,
+    num_threads: int | None,
+    eval_n_envs: int | None,
+    verbose: int,
+    checkpoint_freq: int,
+    keep_checkpoints: bool,
+) -> RunSpec:
+    """Validate the arguments of :func:`train_and_evaluate` and resolve them into a :class:`RunSpec`.
+
+    :raises ValueError: an unknown algorithm or environment, a non-positive budget, a bad ``checkpoint_freq``
+    """
+    if algo not in TRAINABLE_ALGOS:
+        raise ValueError(f"algo={algo!r} is not a learning algorithm; choose one of {list(TRAINABLE_ALGOS)}")
+    check_env_id(env_id)
+    arguments = resolve_hyperparameters(algo, env_id, hyperparams_file, overrides)
+    total_timesteps = int(total_timesteps if total_timesteps is not None else arguments.n_timesteps)
+    if total_timesteps < 1:
+        raise ValueError(f"total_timesteps={total_timesteps!r} must be a positive integer")
+    if isinstance(checkpoint_freq, bool) or not isinstance(checkpoint_freq, int) or checkpoint_freq < 0:
+        raise ValueError(f"checkpoint_freq={checkpoint_freq!r} must be a non-negative integer (0: no checkpoints)")
+    config = {
+        "algo": algo,
+        "env_id": env_id,
+        "env_kwargs": dict(arguments.env_kwargs if env_kwargs is None else env_kwargs),
+        "seed": seed,
+        "total_timesteps": total_timesteps,
+        "hyperparams_file": None if hyperparams_file is None else str(hyperparams_file),
+        "overrides": dict(overrides or {}),
+        "eval_freq": eval_freq,
+        "n_eval_scenarios": n_eval_scenarios,
+        "eval_suite_seed": eval_suite_seed,
+        "n_heldout_scenarios": n_heldout_scenarios,
+        "heldout_suite_seed": heldout_suite_seed,
+        "strategies": default_strategies(algorithm_class(algo), strategies),
+        "tensorboard_log": tensorboard_log,
+        "num_threads": num_threads,
+        "eval_n_envs": eval_n_envs,
+        "verbose": verbose,
+        "checkpoint_freq": checkpoint_freq,
+        "keep_checkpoints": keep_checkpoints,
+    }
+    learning_starts = int(arguments.kwargs.get("learning_starts", default_learning_starts(algo)))
+    return RunSpec(config, arguments, learning_starts)
+
+
+def train_and_evaluate(
+    algo: str,
+    output_dir: str | os.PathLike,
+    *,
+    env_id: str = "usv_nav/MarineNavNoisy-v0",
+    env_kwargs: Mapping[str, Any] | None = None,
+    seed: int = 0,
+    total_timesteps: int | None = None,
+    hyperparams_file: str | os.PathLike | None = None,
+    overrides: Mapping[str, Any] | None = None,
+    eval_freq: int = 10_000,
+    n_eval_scenarios: int = 15,
+    eval_suite_seed: int = DEFAULT_EVAL_SUITE_SEED,
+    n_heldout_scenarios: int = 0,
+    heldout_suite_seed: int = DEFAULT_HELDOUT_SUITE_SEED,
+    strategies: Sequence[str] | None = None,
+    tensorboard_log: str | None = None,
+    progress_bar: bool = False,
+    num_threads: int | None = 1,
+    eval_n_envs: int | None = None,
+    verbose: int = 0,
+    checkpoint_freq: int = DEFAULT_CHECKPOINT_FREQ,
+    keep_checkpoints: bool = False,
+    resume: bool = False,
+    extend: bool = False,
+) -> dict[str, Any]:
+    """Train one model, evaluating it during training, then save it and evaluate it once more.
+
+    Every ``checkpoint_freq`` steps a full checkpoint (model, optimizer, replay buffer, environments mid-episode,
+    random states, evaluation history; :mod:`sb3_driqn.common.checkpoint`) replaces the previous one in
+    ``output_dir/checkpoints``. With ``resume=True`` a run that has a checkpoint there continues from it (to the
+    same result as an uninterrupted run, on CPU) instead of starting again; sweeps resume their unfinished runs so.
+    With ``extend=True`` a finished run continues from its ``model.zip`` to a larger ``total_timesteps`` (see
+    :func:`resume_run`). The arguments are recorded in ``run_config.json`` (``sb3-driqn train --resume`` reads them).
+
+    On a navigation environment the evaluations run on the fixed suite (``n_eval_scenarios`` scenarios from
+    ``eval_suite_seed``, with the environment's noise) through
+    :class:`~sb3_driqn.navigation.callbacks.NavigationEvalCallback`; on other environments (CartPole) no
+    navigation evaluation is made.
+
+    :param algo: ``"dqn"``, ``"iqn"`` or ``"driqn"``
+    :param output_dir: where ``model.zip``, the evaluation history and ``final_evaluation.json`` go
+    :param env_id: the Gymnasium id (its hyperparameter entry is used)
+    :param env_kwargs: keyword arguments of the environment (default: the entry's ``env_kwargs``)
+    :param seed: the training seed
+    :param total_timesteps: training steps (default: the entry's ``n_timesteps``)
+    :param hyperparams_file: another YAML file in the zoo format instead of the packaged one
+    :param overrides: hyperparameters replacing the entry's
+    :param eval_freq: evaluate every this many steps (0: only the final evaluation)
+    :param n_eval_scenarios: size of the evaluation suite
+    :param eval_suite_seed: the suite's seed
+    :param n_heldout_scenarios: if > 0, also evaluate the final model on a held-out suite of this size, every
+        scenario under every noise condition (``heldout_evaluation.json``, ``record["heldout"]``), and its sonar
+        reliance there (clean vs sonar blanked: ``heldout_sonar_reliance.json``, ``record["heldout_sonar"]``)
+    :param heldout_suite_seed: the held-out suite's seed
+    :param strategies: strategies to evaluate (default: both for IQN/DRIQN, greedy for DQN)
+    :param tensorboard_log: TensorBoard directory (``None``: no TensorBoard)
+    :param progress_bar: show SB3's training progress bar
+    :param num_threads: torch threads (``None``: leave torch's default)
+    :param eval_n_envs: environments stepped side by side during evaluations (one batched ``predict`` per step for
+        the episodes in flight; ``None``: one per episode)
+    :param verbose: SB3 verbosity
+    :param checkpoint_freq: steps between checkpoints (0: none)
+    :param keep_checkpoints: write a checkpoint at the end of training too and keep it, so that the finished run
+        can be continued exactly (default: delete the checkpoints at the end, a finished run has its ``model.zip``;
+        a checkpoint holds the whole replay buffer)
+    :param resume: continue from the checkpoint in ``output_dir/checkpoints`` if there is one
+    :param extend: continue the finished run in ``output_dir`` from its ``model.zip`` (no checkpoint needed): the
+        network weights, optimizer state and counters are restored; the replay buffer starts empty and no gradient
+        step is made before it holds ``learning_starts`` new transitions; the environments start new episodes
+        (seeded from ``seed`` plus the steps done); the evaluation history is continued
+    :return: a JSON-ready record: final summaries per strategy, timings, QP statistics (DRIQN), skipped steps
+    """
+    spec = resolve_run_spec(
+        algo,
+        env_id=env_id,
+        env_kwargs=env_kwargs,
+        seed=seed,
+        total_timesteps=total_timesteps,
+        hyperparams_file=hyperparams_file,
+        overrides=overrides,
+        eval_freq=eval_freq,
+        n_eval_scenarios=n_eval_scenarios,
+        eval_suite_seed=eval_suite_seed,
+        n_heldout_scenarios=n_heldout_scenarios,
+        heldout_suite_seed=heldout_suite_seed,
+        strategies=strategies,
+        tensorboard_log=tensorboard_log,
+        num_threads=num_threads,
+        eval_n_envs=eval_n_envs,
+        verbose=verbose,
+        checkpoint_freq=checkpoint_freq,
+        keep_checkpoints=keep_checkpoints,
+    )
+    output_dir = Path(output_dir)
+    output_dir.mkdir(parents=True, exist_ok=True)
+    if num_threads is not None:
+        th.set_num_threads(int(num_threads))
+    if resume and not extend and list_checkpoints(output_dir / CHECKPOINT_DIR):
+        return _resume_from_checkpoint(spec, output_dir, progress_bar)
+    if extend:
+        return _extend_finished_run(spec, output_dir, progress_bar)
+    return _train_new_run(spec, output_dir, progress_bar)
+
+
+def _train_new_run(spec: RunSpec, output_dir: Path, progress_bar: bool) -> dict[str, Any]:
+    """A run from its first step: a new model from the spec's hyperparameters."""
+    env = Monitor(make_env_factory(spec.env_id, spec.env_kwargs)())
+    model, constructor_arguments = build_model_from_arguments(
+        spec.algo,
+        env,
+        spec.arguments,
+        spec.env_id,
+        seed=spec.seed,
+        tensorboard_log=spec.tensorboard_log,
+        verbose=spec.verbose,
+    )
+    hyperparams = {key: repr(value) for key, value in constructor_arguments.items()}
+    callbacks = _start_run(spec, output_dir, env, hyperparams)
+    started = time.time()
+    logger = training_logger(output_dir, spec.verbose, spec.tensorboard_log, None)
+    if logger is not None:
+        model.set_logger(logger)
+    model.learn(spec.total_timesteps, callback=callbacks or None, progress_bar=progress_bar)
+    return _finish_run(spec, output_dir, model, env, hyperparams, started, resumed_from=None, extended_from=None)
+
+
+def _resume_from_checkpoint(spec: RunSpec, output_dir: Path, progress_bar: bool) -> dict[str, Any]:
+    """An unfinished run from its last checkpoint: model, buffer, environments and random states come from it."""
+    env = make_env_factory(spec.env_id, spec.env_kwargs)()  # only to tell its kind: the checkpoint has the training envs
+    hyperparams = read_run_config(output_dir).get("hyperparams", {})
+    callbacks = _start_run(spec, output_dir, env, hyperparams)
+    checkpoint_dir = output_dir / CHECKPOINT_DIR
+    started = time.time()
+    resumed_from = int(checkpoint_summary(checkpoint_dir)["num_timesteps"])
+    model = resume_training(
+        checkpoint_dir,
+        spec.total_timesteps,
+        callback=callbacks,
+        device="cpu",
+        progress_bar=progress_bar,
+        keep_checkpointing=False,
+        logger=training_logger(output_dir, spec.verbose, spec.tensorboard_log, resumed_from),
+    )
+    return _finish_run(spec, output_dir, model, env, hyperparams, started, resumed_from=resumed_from, extended_from=None)
+
+
+def _extend_finished_run(spec: RunSpec, output_dir: Path, progress_bar: bool) -> dict[str, Any]:
+    """A finished run continued from its ``model.zip`` to a larger total (a new replay buffer, new episodes)."""
+    if not (output_dir / MODEL_FILE).is_file():
+        raise ValueError(f"extend=True: {output_dir} has no {MODEL_FILE} to continue (the run has not finished)")
+    env = Monitor(make_env_factory(spec.env_id, spec.env_kwargs)())
+    model = load_model(output_dir / MODEL_FILE, spec.algo, env=env)
+    extended_from = int(model.num_timesteps)
+    if spec.total_timesteps <= extended_from:
+        raise ValueError(
+            f"total_timesteps={spec.total_timesteps} does not extend the run in {output_dir}, which has finished at "
+            f"{extended_from} steps; give a larger total (--timesteps)"
+        )
+    model.verbose, model.tensorboard_log = spec.verbose, spec.tensorboard_log
+    # new episodes and exploration draws, not a replay of the run's first ones
+    model.set_random_seed(spec.seed + extended_from)
+    # the replay buffer starts empty: refill it before the first gradient step, as the run did at its start
+    model.learning_starts = extended_from + spec.learning_starts
+    hyperparams = read_run_config(output_dir).get("hyperparams", {})
+    callbacks = _start_run(spec, output_dir, env, hyperparams)
+    for callback in callbacks:
+        if isinstance(callback, NavigationEvalCallback):  # continue evaluations.npz
+            callback.resume = True
+    started = time.time()
+    logger = training_logger(output_dir, spec.verbose, spec.tensorboard_log, extended_from)
+    if logger is not None:
+        model.set_logger(logger)
+    model.learn(
+        spec.total_timesteps - extended_from, callback=callbacks or None, progress_bar=progress_bar, reset_num_timesteps=False
+    )
+    return _finish_run(spec, output_dir, model, env, hyperparams, started, resumed_from=None, extended_from=extended_from)
+
+
+def _start_run(spec: RunSpec, output_dir: Path, env: Any, hyperparams: Mapping[str, Any]) -> list[Any]:
+    """Record the run's arguments in ``run_config.json`` and build its callbacks: the periodic evaluation (on a
+    navigation environment with ``eval_freq > 0``) and the checkpoints (``checkpoint_freq > 0``)."""
+    atomic_write_json(output_dir / RUN_CONFIG_FILE, to_jsonable({**spec.config, "hyperparams": dict(hyperparams)}))
+    callbacks: list[Any] = []
+    if is_navigation_env(env) and spec.eval_freq > 0:
+        env_factory = make_env_factory(spec.env_id, spec.env_kwargs)
+        callbacks.append(
+            navigation_callback(
+                output_dir,
+                env_factory,
+                spec.strategies,
+                spec.eval_freq,
+                spec.n_eval_scenarios,
+                spec.eval_suite_seed,
+                spec.eval_n_envs,
+                spec.verbose,
+            )
+        )
+    if spec.checkpoint_freq > 0:
+        # a checkpoint at the end only when it is kept (to continue the finished run exactly); model.zip is written then
+        callbacks.append(
+            TrainingCheckpointCallback(
+                spec.checkpoint_freq, output_dir / CHECKPOINT_DIR, save_on_training_end=spec.keep_checkpoints
+            )
+        )
+    return callbacks
+
+
+def _finish_run(
+    spec: RunSpec,
+    output_dir: Path,
+    model: Any,
+    env: Any,
+    hyperparams: Mapping[str, Any],
+    started: float,
+    *,
+    resumed_from: int | None,
+    extended_from: int | None,
+) -> dict[str, Any]:
+    """Save ``model.zip``, make the final (and held-out) evaluations, drop the checkpoints unless kept; the record."""
+    train_time = time.time() - started
+    model.learning_starts = spec.learning_starts  # an extension waited longer; model.zip keeps the run's setting
+    # SB3 dumps every log_interval episodes: write the steps since the last dump too (dump_logs in recent SB3,
+    # _dump_logs in older releases)
+    (getattr(model, "dump_logs", None) or model._dump_logs)()
+    with atomic_output_path(output_dir / MODEL_FILE) as temporary:
+        model.save(temporary)
+    steps_done = max(spec.total_timesteps - (resumed_from or extended_from or 0), 0)
+    record: dict[str, Any] = {
+        "algo": spec.algo,
+        "env_id": spec.env_id,
+        "env_kwargs": spec.env_kwargs,
+        "seed": spec.seed,
+        "total_timesteps": spec.total_timesteps,
+        "resumed_from": resumed_from,
+        "extended_from": extended_from,
+        "learning_starts": spec.learning_starts,
+        "train_time_s": train_time,
+        "steps_per_second": steps_done / train_time if train_time > 0 and steps_done > 0 else None,
+        "hyperparams": dict(hyperparams),
+        "model": str(output_dir / MODEL_FILE),
+        "qp": _qp_statistics(model),
+        "guard": _guard_statistics(model),
+    }
+    if is_navigation_env(env):
+        heldout = spec.n_heldout_scenarios > 0
+        record.update(
+            final_and_heldout(
+                model,
+                spec.strategies,
+                make_env_factory(spec.env_id, spec.env_kwargs),
+                output_dir,
+                spec.n_eval_scenarios,
+                spec.eval_suite_seed,
+                spec.n_heldout_scenarios,
+                spec.heldout_suite_seed,
+                spec.eval_n_envs,
+                sonar_env_factory=sonar_reliance_env_factory(spec.env_id, spec.env_kwargs) if heldout else None,
+            )
+        )
+    env.close()
+    checkpoint_dir = output_dir / CHECKPOINT_DIR
+    if not spec.keep_checkpoints and checkpoint_dir.is_dir():
+        shutil.rmtree(checkpoint_dir, ignore_errors=True)
+    return record
+
+
+def _guard_statistics(model: Any) -> dict[str, Any]:
+    """The numerical guard's count: gradient steps skipped for a non-finite loss or gradient."""
+    return {"skipped_steps": int(getattr(model, "n_skipped_steps", 0)), "gradient_steps": int(model._n_updates)}
+
+
+def _qp_statistics(model: Any) -> dict[str, Any] | None:
+    """DRIQN's QP counts (gradient steps and solver fallbacks); ``None`` for other models."""
+    if not hasattr(model, "n_qp_fallbacks"):
+        return None
+    return {"gradient_steps": int(model._n_updates), "fallbacks": int(model.n_qp_fallbacks), "backend": model.qp_backend}
+
+
+@dataclass(frozen=True)
+class ResumePlan:
+    """How :func:`resume_run` continues a run directory.
+
+    :param mode: ``"checkpoint"`` (exactly, from the last checkpoint: model, replay buffer, environments, random
+        states) or ``"model"`` (a finished run without a checkpoint, from its ``model.zip``)
+    :param from_timesteps: the steps done so far (of the checkpoint, or of the finished model)
+    :param total_timesteps: the total the run will have
+    :param first_gradient_step_after: no gradient step is made until this many steps (``learning_starts``; for
+        ``"model"``, ``from_timesteps`` plus ``learning_starts``: the new replay buffer is refilled first)
+    :param config: the arguments of :func:`train_and_evaluate` (from ``run_config.json``)
+    """
+
+    mode: str
+    from_timesteps: int
+    total_timesteps: int
+    first_gradient_step_after: int
+    config: dict[str, Any]
+
+
+def plan_resume(output_dir: str | os.PathLike, *, total_timesteps: int | None = None) -> ResumePlan:
+    """What :func:`resume_run` will do in ``output_dir`` (nothing is trained or written).
+
+    :raises ValueError: not a run directory, nothing to resume from, or a finished run and no larger
+        ``total_timesteps``
+    """
+    output_dir = Path(output_dir)
+    if not output_dir.is_dir():
+        raise ValueError(f"run directory {output_dir} does not exist")
+    config_path = output_dir / RUN_CONFIG_FILE
+    if not config_path.is_file():
+        raise ValueError(f"{output_dir} is not a run directory of `sb3-driqn train` (it has no {RUN_CONFIG_FILE})")
+    config = read_json(config_path)
+    config.pop("hyperparams", None)
+    has_checkpoint = bool(list_checkpoints(output_dir / CHECKPOINT_DIR))
+    checkpoint_steps = int(checkpoint_summary(output_dir / CHECKPOINT_DIR)["num_timesteps"]) if has_checkpoint else None
+    model_path = output_dir / MODEL_FILE
+    finished_steps = int(read_model_data(model_path).get("num_timesteps", 0)) if model_path.is_file() else None
+    if checkpoint_steps is None and finished_steps is None:
+        raise ValueError(
+            f"{output_dir} has no checkpoint to resume from and no {MODEL_FILE} to extend; checkpoints are written "
+            f"every {config.get('checkpoint_freq')} steps into {output_dir / CHECKPOINT_DIR}"
+        )
+    total = int(total_timesteps if total_timesteps is not None else config["total_timesteps"])
+    _, learning_starts = training_budget(
+        config["algo"],
+        config["env_id"],
+        total_timesteps=total,
+        hyperparams_file=config.get("hyperparams_file"),
+        overrides=config.get("overrides"),
+    )
+    config["total_timesteps"] = total
+    if finished_steps is not None and (checkpoint_steps is None or checkpoint_steps <= finished_steps):
+        if total <= finished_steps:  # a checkpoint newer than model.zip is an interrupted extension: resume that
+            raise ValueError(
+                f"the run in {output_dir} has finished at {finished_steps} steps (its model is {MODEL_FILE}); give "
+                f"--timesteps larger than {finished_steps} to extend it"
+            )
+        if checkpoint_steps != finished_steps:  # no checkpoint of the end (--keep-checkpoints writes one)
+            return ResumePlan("model", finished_steps, total, finished_steps + learning_starts, config)
+    return ResumePlan("checkpoint", int(checkpoint_steps), total, learning_starts, config)
+
+
+def resume_run(
+    output_dir: str | os.PathLike, *, total_timesteps: int | None = None, progress_bar: bool = False
+) -> dict[str, Any]:
+    """Continue a run of :func:`train_and_evaluate` (``sb3-driqn train --resume``).
+
+    An unfinished run (killed, interrupted) continues from its last checkpoint, exactly as if it had not stopped.
+    A finished run is extended to a larger ``total_timesteps``: exactly from the checkpoint written at its end when
+    it was trained with ``keep_checkpoints=True``, else from its ``model.zip`` (network weights, optimizer state,
+    counters and evaluation history restored; a new replay buffer, refilled with ``learning_starts`` steps before
+    the first gradient step; new episodes). In both cases the schedules (learning rate, exploration) are those of a
+    run of the new total. :func:`plan_resume` says which, before anything runs.
+
+    :param output_dir: the run's directory (with ``run_config.json``, and ``checkpoints/`` or ``model.zip``)
+    :param total_timesteps: a new total number of steps (default: the run's; required to extend a finished run)
+    :param progress_bar: show SB3's progress bar
+    :raises ValueError: not a run directory, nothing to resume from, or a finished run and no larger total
+    """
+    plan = plan_resume(output_dir, total_timesteps=total_timesteps)
+    return train_and_evaluate(
+        output_dir=Path(output_dir),
+        progress_bar=progress_bar,
+        resume=plan.mode == "checkpoint",
+        extend=plan.mode == "model",
+        **plan.config,
+    )
+
+
+def training_logger(output_dir: Path, verbose: int, tensorboard_log: str | None, resumed_from: int | None) -> Any:
+    """SB3's logger writing the training log (``train/*``, ``rollout/*``: for DRIQN the lambda and the per-group
+    losses) to ``output_dir/progress.csv``, and to stdout if ``verbose``; ``None`` with ``tensorboard_log``, where
+    SB3 configures its own. A resumed run moves the interrupted process's file (its rows up to the interruption,
+    some of them past the checkpoint it resumes from) to ``progress-until-<steps>.csv``, ``<steps>`` being the
+    checkpoint's step count, since SB3's CSV writer starts its file anew. A run resumed from the same checkpoint
+    twice (its previous attempt stopped before the next checkpoint) already has that file, which holds its log up
+    to the checkpoint: it is kept, and the previous attempt's rows, all after the checkpoint and redone now, go to
+    ``progress-until-<steps>.retry<n>.csv``, which :func:`~sb3_driqn.experiments.plots.read_run_progress` skips."""
+    if tensorboard_log is not None:
+        return None
+    progress = output_dir / PROGRESS_FILE
+    if resumed_from is not None and progress.is_file():
+        target = output_dir / f"progress-until-{resumed_from}.csv"
+        retry = 0
+        while target.exists():  # never overwrite an earlier segment: it may be the only log of those steps
+            retry += 1
+            target = output_dir / f"progress-until-{resumed_from}.retry{retry}.csv"
+        os.replace(progress, target)
+    return configure(str(output_dir), ["csv", "stdout"] if verbose else ["csv"])
+
+
+def execute_run(unit: SweepUnit, run_dir: Path) -> dict[str, Any]:
+    """The run function of reproduction sweeps: one unit of :func:`~sb3_driqn.experiments.presets.build_units`.
+
+    :param unit: the unit (its config says method, noise setting, seed, budget and evaluation protocol)
+    :param run_dir: its directory
+    :return: the record stored as the run's ``result.json``: method, setting, seed and ``final`` (the summary
+        per strategy of the final evaluation; key ``"none"`` for planners)
+    """
+    config = unit.config
+    method = get_method(config["method"])
+    setting = NoiseSetting.from_json(config["setting"])
+    common = {
+        "env_id": setting.env_id,
+        "env_kwargs": setting.env_kwargs,
+        "n_eval_scenarios": int(config["n_eval_scenarios"]),
+        "eval_suite_seed": int(config["eval_suite_seed"]),
+        "n_heldout_scenarios": int(config.get("n_heldout_scenarios", 0)),
+        "heldout_suite_seed": int(config.get("heldout_suite_seed", DEFAULT_HELDOUT_SUITE_SEED)),
+    }
+    if not method.trained:
+        record = evaluate_planner(method.algo, run_dir, **common)
+    else:
+        overrides = {**config.get("hyperparam_overrides", {}), **config.get("algo_kwargs", {})}
+        record = train_and_evaluate(
+            method.algo,
+            run_dir,
+            seed=int(config["seed"]),
+            total_timesteps=int(config["total_timesteps"]),
+            overrides=overrides,
+            eval_freq=int(config["eval_freq"]),
+            strategies=[strategy for strategy in config["strategies"] if strategy is not None],
+            checkpoint_freq=int(config.get("checkpoint_freq", DEFAULT_CHECKPOINT_FREQ)),
+            resume=True,  # an unfinished run of an earlier sweep continues from its checkpoint
+            **common,
+        )
+    return {"method": method.name, "setting": setting.to_json(), "seed": int(config["seed"]), **record}
