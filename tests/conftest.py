@@ -54,21 +54,6 @@ def lin2023(shared_reference: Path) -> Path:
     return shared_reference / "lin2023"
 
 
-@pytest.fixture(scope="session")
-def results_script():
-    """Loads an analysis script of ``results/`` (``results_script("table_analysis")``) as a module: the scripts live
-    beside the results they analyse, outside the package."""
-    import importlib.util
-
-    def load(name: str):
-        spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / "results" / f"{name}.py")
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
-        return module
-
-    return load
-
-
 #: Test folders whose tests train networks: they run torch on one thread (faster for these small networks, and two
 #: xdist workers on two cores do not oversubscribe them).
 ONE_THREAD_FOLDERS = frozenset({"iqn", "driqn", "peer"})

@@ -50,10 +50,17 @@ from sb3_driqn.experiments.protocol import (
 )
 from sb3_driqn.experiments.reproduce import render_tables, row_summaries, table_columns, write_figures
 from sb3_driqn.experiments.rundir import HELDOUT_EVALUATION_FILE, finished_runs
-from sb3_driqn.experiments.stats import bootstrap_ci, format_paired_difference, paired_difference, t_interval
+from sb3_driqn.experiments.stats import (
+    INTERVALS,
+    comparison_sentence,
+    format_paired_difference,
+    paired_comparison,
+    sr_intervals,
+    values_by_seed,
+)
 from sb3_driqn.experiments.sweep import cpu_model, load_results
 from sb3_driqn.experiments.tables import load_paper_table, paper_table1_column, results_table, rows_from_summaries
-from sb3_driqn.navigation.metrics import condition_sr_column, is_missing, summarize_by_noise_group, summary_value
+from sb3_driqn.navigation.metrics import condition_sr_column, is_missing, summarize_by_noise_group
 
 __all__ = [
     "BEST_HELDOUT_FILE",
@@ -103,102 +110,6 @@ def _rows_for(results: dict[str, Any], source: str, table: int | str = 1) -> dic
     setting), by run id."""
 
     return row_summaries(get_table(table), dict(sorted(results.items())), source)
-
-
-#: Intervals over seeds: the Student-t interval (the default) or the percentile bootstrap (a named option).
-INTERVALS = ("t", "bootstrap")
-
-
-def values_by_seed(
-    results: dict[str, Any], source: str, metric: str = "SR", table: int | str = 1
-) -> dict[str, dict[int, float]]:
-    """Per row of ``table`` (Table 1 by default; a table number or a study's name): ``{seed: value}`` of one summary
-    entry (``"SR"``, ``"SR_worst"``, ``"SR[gaussian]"``, or of the sonar reliance: ``"SR_clean"``, ``"SR_blanked"``,
-    ``"SR_drop"``) in one evaluation of the run records.
-
-    :param results: the run records (``run_id -> result.json`` contents, one noise setting)
-    :param source: ``"final"``, ``"heldout"``, ``"heldout_sonar"``, or ``"best"``/``"best_sonar"`` of
-        :func:`_best_heldout_records`
-    :param metric: the entry
-    :param table: whose rows
-    """
-    spec = get_table(table)
-    found: dict[str, dict[int, float]] = {}
-    for _, record in sorted(results.items()):
-        for method, strategy in spec.rows:
-            entry = (record.get(source) or {}).get(strategy or "none") if record.get("method") == method else None
-            value = None if entry is None else summary_value(entry, metric)
-            if not is_missing(value):
-                found.setdefault(spec.row_label(method, strategy), {})[int(record.get("seed", 0))] = float(value)
-    order = [spec.row_label(method, strategy) for method, strategy in spec.rows]
-    return {label: found[label] for label in order if label in found}
-
-
-def sr_intervals(
-    results: dict[str, Any],
-    source: str,
-    confidence: float = 0.95,
-    interval: str = "t",
-    metric: str = "SR",
-    table: int | str = 1,
-) -> dict[str, dict[str, Any]]:
-    """Per table row: the values per seed of ``metric`` (default SR), their mean and an interval of the mean over seeds.
-
-    :param results: the run records
-    :param source: which evaluation (see :func:`values_by_seed`)
-    :param confidence: the confidence level
-    :param interval: ``"t"``: the Student-t interval (:func:`~sb3_driqn.navigation.metrics.t_interval`; undefined, NaN,
-        for one run), or ``"bootstrap"``: the percentile bootstrap (:func:`~sb3_driqn.navigation.metrics.bootstrap_ci`;
-        too narrow for few seeds: about 83% coverage for 5, so never a 95% CI)
-    :param metric: the summary entry
-    :param table: whose rows (Table 1 by default)
-    :return: ``{row: {"seeds", "values", "mean", "low", "high", "n"}}``
-    """
-    if interval not in INTERVALS:
-        raise ValueError(f"interval={interval!r} is not an interval; allowed: {', '.join(map(repr, INTERVALS))}")
-    intervals = {}
-    for label, per_seed in values_by_seed(results, source, metric, table).items():
-        values = list(per_seed.values())
-        low, high = (t_interval if interval == "t" else bootstrap_ci)(values, confidence=confidence)
-        intervals[label] = {
-            "seeds": list(per_seed),
-            "values": values,
-            "mean": float(np.mean(values)),
-            "low": low,
-            "high": high,
-            "n": len(values),
-        }
-    return intervals
-
-
-def paired_comparison(
-    results: dict[str, Any],
-    first: str,
-    second: str,
-    source: str = "heldout",
-    metric: str = "SR",
-    confidence: float = 0.95,
-    table: int | str = 1,
-) -> dict[str, Any]:
-    """The paired comparison of two Table 1 rows over seeds: the difference ``first - second`` of ``metric`` per seed,
-    its mean, Student-t interval and exact sign-flip permutation p-value
-    (:func:`~sb3_driqn.navigation.metrics.paired_difference`); seeds are paired by number.
-
-    :raises ValueError: a row without values, or two rows without a common seed
-    """
-    by_seed = values_by_seed(results, source, metric, table)
-    for label in (first, second):
-        if label not in by_seed:
-            raise ValueError(f"row {label!r} has no {metric} in {source!r}; rows with values: {sorted(by_seed)}")
-    return paired_difference(by_seed[first], by_seed[second], confidence=confidence)
-
-
-def comparison_sentence(
-    results: dict[str, Any], first: str, second: str, source: str = "heldout", metric: str = "SR", table: int | str = 1
-) -> str:
-    """:func:`paired_comparison` as a sentence: ``"DRIQN-greedy − IQN-greedy: −0.25 [−0.50, 0.00], p = 0.06 (5 paired
-    seeds)"``."""
-    return format_paired_difference(first, second, paired_comparison(results, first, second, source, metric, table=table))
 
 
 #: The comparisons of the results page: each DRIQN row against its IQN row, IQN against DQN, greedy vs adaptive.

@@ -16,11 +16,22 @@ from typing import Any
 
 import numpy as np
 
-from sb3_driqn.navigation.metrics import is_missing
+from sb3_driqn.experiments.presets import get_table
+from sb3_driqn.navigation.metrics import is_missing, summary_value
 
 __all__ = [
     "EXACT_PERMUTATION_MAX_N",
+    "INTERVALS",
     "bootstrap_ci",
+    "compare_by_seed",
+    "comparison_sentence",
+    "format_comparison",
+    "format_number",
+    "mean_interval",
+    "method_values_by_seed",
+    "paired_comparison",
+    "sr_intervals",
+    "values_by_seed",
     "exponential_moving_average",
     "format_paired_difference",
     "format_signed",
@@ -237,3 +248,150 @@ def exponential_moving_average(values: Sequence[float] | np.ndarray, span: float
         with np.errstate(invalid="ignore", divide="ignore"):
             smoothed[..., t] = np.where(weight_total > 0, weighted_sum / np.where(weight_total > 0, weight_total, 1.0), np.nan)
     return smoothed
+
+
+# ----------------------------------------------------------------------------------------------------------------------
+# Over the run records of a sweep (``result.json`` contents): values per seed, intervals, paired comparisons
+# ----------------------------------------------------------------------------------------------------------------------
+
+
+def method_values_by_seed(records: dict[str, dict], method: str, source: str, strategy: str, metric: str) -> dict[int, float]:
+    """``{seed: value}`` of one entry of one evaluation of ``method``'s runs (missing entries left out)."""
+    values = {}
+    for record in records.values():
+        if record.get("method") != method:
+            continue
+        entry = (record.get(source) or {}).get(strategy)
+        value = None if entry is None else summary_value(entry, metric)
+        if not is_missing(value):
+            values[int(record["seed"])] = float(value)
+    return dict(sorted(values.items()))
+
+
+def mean_interval(values: dict[int, float], confidence: float = 0.95) -> dict[str, Any]:
+    """``{"seeds", "values", "mean", "low", "high"}`` of ``{seed: value}``: the mean and its Student-t interval
+    (NaN with fewer than 2 values)."""
+    sample = list(values.values())
+    low, high = t_interval(sample, confidence) if len(sample) >= 2 else (math.nan, math.nan)
+    return {
+        "seeds": list(values),
+        "values": sample,
+        "mean": sum(sample) / len(sample) if sample else math.nan,
+        "low": low,
+        "high": high,
+    }
+
+
+def compare_by_seed(first: dict[int, float], baseline: dict[int, float], confidence: float = 0.95) -> dict[str, Any] | None:
+    """The paired comparison ``first - baseline`` over their common seeds (``None`` with fewer than 2)."""
+    if len(set(first) & set(baseline)) < 2:
+        return None
+    return paired_difference(first, baseline, confidence)
+
+
+def format_number(value: float, digits: int = 2) -> str:
+    """``value`` as the project's reports write numbers (a real minus, no "−0.00"); "n/a" when missing."""
+    return "n/a" if value is None or not math.isfinite(value) else format_signed(value, digits)
+
+
+def format_comparison(comparison: dict[str, Any] | None) -> str:
+    """A paired comparison as ``"+0.09 [−0.03, +0.21]"`` (signed, a real minus); ``"n/a"`` for ``None``."""
+    if comparison is None:
+        return "n/a"
+    return f"{comparison['mean']:+.2f} [{comparison['low']:+.2f}, {comparison['high']:+.2f}]".replace("-", "−")
+
+
+#: Intervals over seeds: the Student-t interval (the default) or the percentile bootstrap (a named option).
+INTERVALS = ("t", "bootstrap")
+
+
+def values_by_seed(
+    results: dict[str, Any], source: str, metric: str = "SR", table: int | str = 1
+) -> dict[str, dict[int, float]]:
+    """Per row of ``table`` (Table 1 by default; a table number or a study's name): ``{seed: value}`` of one summary
+    entry (``"SR"``, ``"SR_worst"``, ``"SR[gaussian]"``, or of the sonar reliance: ``"SR_clean"``, ``"SR_blanked"``,
+    ``"SR_drop"``) in one evaluation of the run records.
+
+    :param results: the run records (``run_id -> result.json`` contents, one noise setting)
+    :param source: ``"final"``, ``"heldout"``, ``"heldout_sonar"``, or ``"best"``/``"best_sonar"`` of
+        :func:`_best_heldout_records`
+    :param metric: the entry
+    :param table: whose rows
+    """
+    spec = get_table(table)
+    found: dict[str, dict[int, float]] = {}
+    for _, record in sorted(results.items()):
+        for method, strategy in spec.rows:
+            entry = (record.get(source) or {}).get(strategy or "none") if record.get("method") == method else None
+            value = None if entry is None else summary_value(entry, metric)
+            if not is_missing(value):
+                found.setdefault(spec.row_label(method, strategy), {})[int(record.get("seed", 0))] = float(value)
+    order = [spec.row_label(method, strategy) for method, strategy in spec.rows]
+    return {label: found[label] for label in order if label in found}
+
+
+def sr_intervals(
+    results: dict[str, Any],
+    source: str,
+    confidence: float = 0.95,
+    interval: str = "t",
+    metric: str = "SR",
+    table: int | str = 1,
+) -> dict[str, dict[str, Any]]:
+    """Per table row: the values per seed of ``metric`` (default SR), their mean and an interval of the mean over seeds.
+
+    :param results: the run records
+    :param source: which evaluation (see :func:`values_by_seed`)
+    :param confidence: the confidence level
+    :param interval: ``"t"``: the Student-t interval (:func:`~sb3_driqn.navigation.metrics.t_interval`; undefined, NaN,
+        for one run), or ``"bootstrap"``: the percentile bootstrap (:func:`~sb3_driqn.navigation.metrics.bootstrap_ci`;
+        too narrow for few seeds: about 83% coverage for 5, so never a 95% CI)
+    :param metric: the summary entry
+    :param table: whose rows (Table 1 by default)
+    :return: ``{row: {"seeds", "values", "mean", "low", "high", "n"}}``
+    """
+    if interval not in INTERVALS:
+        raise ValueError(f"interval={interval!r} is not an interval; allowed: {', '.join(map(repr, INTERVALS))}")
+    intervals = {}
+    for label, per_seed in values_by_seed(results, source, metric, table).items():
+        values = list(per_seed.values())
+        low, high = (t_interval if interval == "t" else bootstrap_ci)(values, confidence=confidence)
+        intervals[label] = {
+            "seeds": list(per_seed),
+            "values": values,
+            "mean": float(np.mean(values)),
+            "low": low,
+            "high": high,
+            "n": len(values),
+        }
+    return intervals
+
+
+def paired_comparison(
+    results: dict[str, Any],
+    first: str,
+    second: str,
+    source: str = "heldout",
+    metric: str = "SR",
+    confidence: float = 0.95,
+    table: int | str = 1,
+) -> dict[str, Any]:
+    """The paired comparison of two Table 1 rows over seeds: the difference ``first - second`` of ``metric`` per seed,
+    its mean, Student-t interval and exact sign-flip permutation p-value
+    (:func:`~sb3_driqn.navigation.metrics.paired_difference`); seeds are paired by number.
+
+    :raises ValueError: a row without values, or two rows without a common seed
+    """
+    by_seed = values_by_seed(results, source, metric, table)
+    for label in (first, second):
+        if label not in by_seed:
+            raise ValueError(f"row {label!r} has no {metric} in {source!r}; rows with values: {sorted(by_seed)}")
+    return paired_difference(by_seed[first], by_seed[second], confidence=confidence)
+
+
+def comparison_sentence(
+    results: dict[str, Any], first: str, second: str, source: str = "heldout", metric: str = "SR", table: int | str = 1
+) -> str:
+    """:func:`paired_comparison` as a sentence: ``"DRIQN-greedy − IQN-greedy: −0.25 [−0.50, 0.00], p = 0.06 (5 paired
+    seeds)"``."""
+    return format_paired_difference(first, second, paired_comparison(results, first, second, source, metric, table=table))

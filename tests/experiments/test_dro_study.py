@@ -1,7 +1,9 @@
-"""The DRO study of issue 16: its pre-registered analysis script (results/dro_study_analysis.py) on made-up runs,
+"""The DRO study of issue 16: its pre-registered analysis (sb3_driqn.experiments.analysis.dro_study) on made-up runs,
 and the pre-registrations' commands (they name the studies, settings and arms that exist)."""
 
 import csv
+import importlib
+import importlib.util
 import json
 import re
 from pathlib import Path
@@ -15,8 +17,8 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
-def study_analysis(results_script):
-    return results_script("dro_study_analysis")
+def study_analysis():
+    return importlib.import_module("sb3_driqn.experiments.analysis.dro_study")
 
 
 def write_run(runs: Path, method: str, seed: int, sr: dict[str, float], drop: float, lambdas: list[float] | None = None):
@@ -89,7 +91,10 @@ def test_the_preregistration_names_what_exists(study, directory):
     commands = re.findall(r"^(?:nice -n 10 )?sb3-driqn reproduce .*$", text, flags=re.MULTILINE)
     assert commands and all(f"--study {study} " in command for command in commands)
     assert all(f"--output results/{directory}" in command for command in commands)
+    # the registration names the analysis by the script's path of its day (results/dro_study_analysis.py), which
+    # issue 32 made the module sb3_driqn.experiments.analysis.dro_study: same code, same arguments
     assert f"python results/dro_study_analysis.py results/{directory} --study {study}" in text
+    assert importlib.util.find_spec("sb3_driqn.experiments.analysis.dro_study") is not None
     assert all(f"`{method}`" in text for method in STUDIES[study].methods)
     assert STUDIES[study].methods[: len(DRO_STUDY_METHODS)] == DRO_STUDY_METHODS
     assert "no difference" in text.lower()

@@ -11,11 +11,11 @@ import pytest
 from scipy import stats
 
 from sb3_driqn.cli import main as cli_main
+from sb3_driqn.experiments.export import export_best_models
 from sb3_driqn.experiments.presets import build_units, get_preset
 from sb3_driqn.experiments.report import BEST_HELDOUT_FILE, evaluate_best_checkpoints, sr_intervals, write_report
 from sb3_driqn.experiments.sweep import cpu_model, load_results, run_sweep
 from sb3_driqn.experiments.training import execute_run
-from sb3_driqn.experiments.export import export_best_models
 from sb3_driqn.pretrained import available_models, load_pretrained, pretrained_path
 
 TINY = {"learning_starts": 100, "buffer_size": 2_000, "target_update_interval": 200}

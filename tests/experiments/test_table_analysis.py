@@ -1,7 +1,8 @@
-"""Issue 18's pre-registered analysis (results/table_analysis.py) on made-up runs: the registered pairs, their
-Bonferroni family, the readings, the worst conditions and the refusal of an incomplete table."""
+"""Issue 18's pre-registered analysis (sb3_driqn.experiments.analysis.table_analysis) on made-up runs: the registered
+pairs, their Bonferroni family, the readings, the worst conditions and the refusal of an incomplete table."""
 
 import csv
+import importlib
 import json
 from pathlib import Path
 
@@ -14,8 +15,8 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
-def table_analysis(results_script):
-    return results_script("table_analysis")
+def table_analysis():
+    return importlib.import_module("sb3_driqn.experiments.analysis.table_analysis")
 
 
 def write_run(runs: Path, method: str, setting: NoiseSetting, seed: int, sr: dict[str, dict[str, float]], qp=False):

@@ -18,35 +18,40 @@ chosen after seeing the outcomes: ``results/table1-levels0.4-0.2-5e5/PREREGISTRA
 The pairs of the page (``sb3-driqn report``) are computed there too; this script adds the Bonferroni intervals, the
 readings, the worst conditions and the QP diagnostics, and puts the registered numbers in one file.
 
-Usage: ``python results/table_analysis.py results/table1-levels0.4-0.2-5e5 --table 1 --levels 0.4 0.2``, ``python
-results/table_analysis.py results/table2-level0.5-5e5 --table 2``, ``python results/table_analysis.py
-results/table1-level0.6-5e5 --table 3``. Each writes ``analysis-table<N>.json`` and ``analysis-table<N>.md`` into the
-results directory and prints the sentences. It refuses an incomplete table (a row with fewer seeds than ``--seeds``)
+Usage (each writes ``analysis-table<N>.json`` and ``analysis-table<N>.md`` into the results directory and prints
+the sentences)::
+
+    python -m sb3_driqn.experiments.analysis.table_analysis results/table1-levels0.4-0.2-5e5 --table 1 --levels 0.4 0.2
+    python -m sb3_driqn.experiments.analysis.table_analysis results/table2-level0.5-5e5 --table 2
+    python -m sb3_driqn.experiments.analysis.table_analysis results/table1-level0.6-5e5 --table 3
+
+It refuses an incomplete table (a row with fewer seeds than ``--seeds``)
 unless ``--allow-incomplete``, which writes ``analysis-table<N>-incomplete.*`` instead: a look, not the analysis.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import math
 import sys
 from collections import Counter
 from pathlib import Path
 from typing import Any
 
+from sb3_driqn.experiments.analysis.shared import qp_diagnostics, qp_table, write_analysis
+from sb3_driqn.experiments.presets import METHODS, NoiseSetting, get_table
+from sb3_driqn.experiments.stats import (
+    compare_by_seed,
+    format_comparison,
+    format_number,
+    format_paired_difference,
+    mean_interval,
+    method_values_by_seed,
+)
+from sb3_driqn.experiments.sweep import load_results
+
 Row = tuple[str, str]  # (method, strategy)
 
-
-def _study_helpers() -> Any:
-    """The DRO study's analysis (same statistics, same QP diagnostics), loaded from beside this file."""
-    spec = importlib.util.spec_from_file_location("dro_study_analysis", Path(__file__).with_name("dro_study_analysis.py"))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-helpers = _study_helpers()
 
 PRIMARY = "SR_worst"
 CONFIDENCE = 0.95
@@ -108,12 +113,12 @@ def _analyse_setting(records: dict[str, dict], setting: Any, plan: dict[str, Any
     metrics = ["SR_worst", "SR", *(f"SR[{condition}]" for condition in conditions), *plan["metrics"]]
     rows = _rows(plan)
     values = {
-        label(row): {metric: helpers.per_seed(records, row[0], "heldout", row[1], metric) for metric in metrics}
+        label(row): {metric: method_values_by_seed(records, row[0], "heldout", row[1], metric) for metric in metrics}
         for row in rows
     }
     for row in rows:
         for metric in ("SR_clean", "SR_blanked", "SR_drop"):
-            values[label(row)][metric] = helpers.per_seed(records, row[0], "heldout_sonar", row[1], metric)
+            values[label(row)][metric] = method_values_by_seed(records, row[0], "heldout_sonar", row[1], metric)
     result: dict[str, Any] = {
         "label": setting.label,
         "setting": setting.to_json(),
@@ -126,8 +131,8 @@ def _analyse_setting(records: dict[str, dict], setting: Any, plan: dict[str, Any
     }
     for pair in plan["primary"]:
         first, second = values[label(pair[0])][PRIMARY], values[label(pair[1])][PRIMARY]
-        comparison = helpers.compare(first, second)
-        corrected = helpers.compare(first, second, bonferroni)
+        comparison = compare_by_seed(first, second)
+        corrected = compare_by_seed(first, second, bonferroni)
         result["primary"][pair_label(pair)] = {
             "comparison": comparison,
             "bonferroni": corrected,
@@ -135,12 +140,10 @@ def _analyse_setting(records: dict[str, dict], setting: Any, plan: dict[str, Any
         }
     for pair in (*plan["primary"], *plan["secondary"]):
         first, second = values[label(pair[0])], values[label(pair[1])]
-        found = {metric: helpers.compare(first[metric], second[metric]) for metric in metrics if first[metric]}
+        found = {metric: compare_by_seed(first[metric], second[metric]) for metric in metrics if first[metric]}
         result["secondary"][pair_label(pair)] = {metric: c for metric, c in found.items() if c is not None}
     for row in rows:
-        result["rows"][label(row)] = {
-            metric: helpers._mean_interval(found) for metric, found in values[label(row)].items() if found
-        }
+        result["rows"][label(row)] = {metric: mean_interval(found) for metric, found in values[label(row)].items() if found}
         worst = Counter()
         for record in records.values():
             entry = (record.get("heldout") or {}).get(row[1]) if record.get("method") == row[0] else None
@@ -154,8 +157,6 @@ def analyze(
     results_dir: Path, table: int, levels: list[float] | None = None, n_seeds: int = 5, allow_incomplete: bool = False
 ) -> dict[str, Any]:
     """Every number the table's pre-registration promises, from the finished runs of ``results_dir/runs``."""
-    from sb3_driqn.experiments.presets import METHODS, NoiseSetting, get_table
-    from sb3_driqn.experiments.sweep import load_results
 
     if table not in PLANS:
         raise ValueError(f"table={table!r}: issue 18 registered tables 1, 2 and 3")
@@ -180,7 +181,7 @@ def analyze(
         for run_id, record in sorted(records.items()):
             method = METHODS.get(record["method"])
             if method is not None and method.algo == "driqn" and (runs_dir / run_id / "progress.csv").is_file():
-                found["qp"][run_id] = helpers.qp_diagnostics(runs_dir / run_id)
+                found["qp"][run_id] = qp_diagnostics(runs_dir / run_id)
         analysis["settings"][setting.name] = found
     if missing and not allow_incomplete:
         raise ValueError(
@@ -193,7 +194,6 @@ def analyze(
 
 def sentences(analysis: dict[str, Any]) -> list[str]:
     """The primary results as sentences, with their registered reading."""
-    from sb3_driqn.experiments.stats import format_paired_difference
 
     lines = []
     for found in analysis["settings"].values():
@@ -205,7 +205,7 @@ def sentences(analysis: dict[str, Any]) -> list[str]:
                 continue
             text = format_paired_difference(f"{first} worst-condition SR", second, primary["comparison"])
             band = primary["bonferroni"]
-            interval = f"[{helpers._number(band['low'])}, {helpers._number(band['high'])}]"
+            interval = f"[{format_number(band['low'])}, {format_number(band['high'])}]"
             lines.append(f"{text}; Bonferroni interval ({band['confidence']:.4g}) {interval}: {primary['reading']}")
     return lines
 
@@ -229,15 +229,15 @@ def markdown_tables(analysis: dict[str, Any]) -> str:
         for row in rows:
             entry = found["rows"].get(row, {}).get(PRIMARY, {"seeds": [], "values": [], "mean": math.nan})
             by_seed = dict(zip(entry["seeds"], entry["values"]))
-            cells = [helpers._number(by_seed.get(seed, math.nan)) for seed in seeds] + [helpers._number(entry["mean"])]
+            cells = [format_number(by_seed.get(seed, math.nan)) for seed in seeds] + [format_number(entry["mean"])]
             lines.append(f"| {row} | " + " | ".join(cells) + " |")
         lines += ["", "| pair | difference [95%] | p | Bonferroni interval | reading |", "|---|---|---|---|---|"]
         for pair, primary in found["primary"].items():
             comparison, band = primary["comparison"], primary["bonferroni"]
-            p_value = helpers._number(comparison["p_value"]) if comparison else "n/a"
-            interval = f"[{helpers._number(band['low'])}, {helpers._number(band['high'])}]" if band else "n/a"
+            p_value = format_number(comparison["p_value"]) if comparison else "n/a"
+            interval = f"[{format_number(band['low'])}, {format_number(band['high'])}]" if band else "n/a"
             lines.append(
-                f"| {pair.replace(' - ', ' − ')} | {helpers._interval(comparison)} | {p_value} | {interval} | "
+                f"| {pair.replace(' - ', ' − ')} | {format_comparison(comparison)} | {p_value} | {interval} | "
                 f"{primary['reading']} |"
             )
         metrics = sorted({metric for pair in found["secondary"].values() for metric in pair}, key=_metric_order)
@@ -250,7 +250,7 @@ def markdown_tables(analysis: dict[str, Any]) -> str:
         ]
         for pair, by_metric in found["secondary"].items():
             cells = [
-                f"{helpers._interval(by_metric[m])} ({helpers._number(by_metric[m]['p_value'])})" if m in by_metric else "n/a"
+                f"{format_comparison(by_metric[m])} ({format_number(by_metric[m]['p_value'])})" if m in by_metric else "n/a"
                 for m in metrics
             ]
             lines.append(f"| {pair.replace(' - ', ' − ')} | " + " | ".join(cells) + " |")
@@ -265,15 +265,15 @@ def markdown_tables(analysis: dict[str, Any]) -> str:
         for row in rows:
             entries = found["rows"].get(row, {})
             cells = [
-                f"{helpers._number(entries[m]['mean'])} [{helpers._number(entries[m]['low'])}, "
-                f"{helpers._number(entries[m]['high'])}]"
+                f"{format_number(entries[m]['mean'])} [{format_number(entries[m]['low'])}, "
+                f"{format_number(entries[m]['high'])}]"
                 if m in entries
                 else "n/a"
                 for m in means
             ]
             worst = ", ".join(f"{name} {count}" for name, count in found["worst_condition"].get(row, {}).items()) or "n/a"
             lines.append(f"| {row} | " + " | ".join(cells) + f" | {worst} |")
-        lines += helpers.qp_table(found["qp"], sorted({run_id.split("/")[0] for run_id in found["qp"]}))
+        lines += qp_table(found["qp"], sorted({run_id.split("/")[0] for run_id in found["qp"]}))
         lines.append("")
     return "\n".join(lines) + "\n"
 
@@ -300,7 +300,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"table_analysis: error: {error}", file=sys.stderr)
         return 2
     stem = f"analysis-table{args.table}" + ("" if analysis["complete"] else "-incomplete")
-    helpers.write_analysis(args.results / stem, analysis, markdown_tables(analysis), sentences(analysis))
+    write_analysis(args.results / stem, analysis, markdown_tables(analysis), sentences(analysis))
     return 0
 
 

@@ -1,7 +1,8 @@
 """Exploratory numbers of Table 2 (four noise types at 0.5), beside its registered analysis: not tests.
 
 Written on 2026-12-20 with the sweep under way and none of its trained outcomes read; run after
-``results/table_analysis.py ... --table 2``. It describes the runs; the page labels what it gives as exploratory.
+``python -m sb3_driqn.experiments.analysis.table_analysis ... --table 2``. It describes the runs; the page labels what
+it gives as exploratory.
 
 - **Do the four groups differ?** Per DRIQN run, from its training log (every segment of a resumed run): each
   group's mean loss over training and over its second half (``train/group_loss_<g>``), the QP weight ``lambda_<g>``
@@ -12,8 +13,8 @@ Written on 2026-12-20 with the sweep under way and none of its trained outcomes 
 - **Best checkpoints against final models**, when ``report reevaluate`` has evaluated them: greedy held-out SR and
   worst-condition SR per seed, and the paired differences DRIQN - IQN and best - final.
 
-Usage: ``python results/table2_exploratory.py results/table2-level0.5-5e5`` writes ``exploratory.json`` into the
-results directory and prints a summary.
+Usage: ``python -m sb3_driqn.experiments.analysis.table2_exploratory results/table2-level0.5-5e5`` writes
+``exploratory.json`` into the results directory and prints a summary.
 """
 
 from __future__ import annotations
@@ -28,6 +29,12 @@ from typing import Any
 
 import numpy as np
 
+from sb3_driqn.common.io import atomic_write_json, to_jsonable
+from sb3_driqn.experiments.plots import read_run_progress
+from sb3_driqn.experiments.protocol import BEST_HELDOUT_FILE
+from sb3_driqn.experiments.stats import paired_difference
+from sb3_driqn.experiments.sweep import load_results
+
 TRAINED = ("DQN", "IQN", "DRIQN")
 
 
@@ -38,7 +45,6 @@ def _finite_mean(values: np.ndarray) -> float:
 
 def group_statistics(run_dir: Path, conditions: list[str]) -> dict[str, Any]:
     """Each group's loss and QP weight over training and its second half, and how often it had the highest loss."""
-    from sb3_driqn.experiments.plots import read_run_progress
 
     log = read_run_progress(run_dir)
     steps = log["time/total_timesteps"]
@@ -100,9 +106,6 @@ def main(argv: list[str] | None = None) -> int:
     runs = args.results / "runs"
     if not runs.is_dir():
         parser.error(f"{runs} is not a directory")
-    from sb3_driqn.experiments.report import BEST_HELDOUT_FILE
-    from sb3_driqn.experiments.stats import paired_difference
-    from sb3_driqn.experiments.sweep import load_results
 
     records = {run_id: record for run_id, record in load_results(runs).items() if record}
     settings = {json.dumps(record["setting"], sort_keys=True) for record in records.values()}
@@ -159,8 +162,6 @@ def main(argv: list[str] | None = None) -> int:
         }
     if "DRIQN" in best and "IQN" in best:
         output["best_checkpoint"]["DRIQN_minus_IQN"] = {m: paired(best["DRIQN"], best["IQN"], m) for m in ("SR", "SR_worst")}
-
-    from sb3_driqn.common.io import atomic_write_json, to_jsonable
 
     atomic_write_json(args.results / "exploratory.json", to_jsonable(output))
     for condition, row in output["group_means"].items():
