@@ -17,6 +17,7 @@ theme:
 nav:
   - Home: index.md
   - Getting started: getting_started.md
+  - Architecture: architecture.md
   - Simulator: simulator.md
   - Noise: noise.md
   - IQN: iqn.md

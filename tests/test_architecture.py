@@ -13,6 +13,8 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 FORBIDDEN = {
     "sb3_driqn/common": ("usv_nav", "sb3_driqn.navigation", "sb3_driqn.experiments"),
     "sb3_driqn/iqn": ("usv_nav", "sb3_driqn.navigation", "sb3_driqn.experiments"),
+    "sb3_driqn/driqn": ("usv_nav", "sb3_driqn.navigation", "sb3_driqn.experiments"),
+    "sb3_driqn/navigation": ("sb3_driqn.experiments",),
     "envs/usv_nav": ("torch", "stable_baselines3", "sb3_driqn"),
 }
 #: The deprecated old paths in ``common/`` forward names by string (importlib) and hold nothing else.
