@@ -22,11 +22,36 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import os
 import sys
+import warnings
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
+
+import usv_nav
+from tqdm.auto import tqdm
+from usv_nav.planners import make_planner
+
+from sb3_driqn import __version__
+from sb3_driqn.common.io import atomic_write_json
+from sb3_driqn.experiments.models import (
+    load_model,
+    make_env_factory,
+    model_file,
+    trained_environment,
+    training_budget,
+)
+from sb3_driqn.experiments.presets import PRESETS, STUDIES, TABLES, build_units, get_preset, get_table
+from sb3_driqn.experiments.sweep import BACKENDS, ensure_writable_directory, unit_state
+from sb3_driqn.experiments.tables import results_table
+from sb3_driqn.experiments.training import plan_resume, resume_run, train_and_evaluate
+from sb3_driqn.navigation.evaluation import evaluate_navigation
+from sb3_driqn.navigation.metrics import METRIC_NAMES, WORST_SR, condition_sr_column, summary_value
+from sb3_driqn.navigation.strategies import PLANNER_LABELS, default_strategies
+from sb3_driqn.navigation.suites import evaluation_suite
+from sb3_driqn.pretrained import available_models, load_pretrained
 
 __all__ = ["build_parser", "main", "parse_assignments"]
 
@@ -95,20 +120,27 @@ def _add_suite_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of ``sb3-driqn`` (also used to document the commands)."""
-    from sb3_driqn.experiments.presets import PRESETS, STUDIES, TABLES
-    from sb3_driqn.experiments.sweep import BACKENDS
-
+    """The argument parser of ``sb3-driqn`` (also used to document the commands): one function per subcommand."""
     parser = argparse.ArgumentParser(
         prog="sb3-driqn", description="Train, evaluate and compare IQN, DRIQN, DQN and planners; reproduce the paper."
     )
     parser.add_argument("--debug", action="store_true", help="show full tracebacks instead of one-line errors")
-    from sb3_driqn import __version__
-
     parser.add_argument("--version", action="version", version=f"sb3-driqn {__version__}")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for add_command in (
+        _add_train_command,
+        _add_evaluate_command,
+        _add_reproduce_command,
+        _add_plot_command,
+        _add_report_command,
+        _add_table_command,
+    ):
+        add_command(commands)
+    return parser
 
-    # -- train --------------------------------------------------------------------------------------------------------
+
+def _add_train_command(commands: Any) -> None:
+    """``sb3-driqn train``."""
     train = commands.add_parser("train", help="train DQN, IQN, DRIQN, DRIQN-W or the QP-only control on an environment")
     train.add_argument(
         "--algo",
@@ -155,7 +187,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
 
-    # -- evaluate -----------------------------------------------------------------------------------------------------
+
+def _add_evaluate_command(commands: Any) -> None:
+    """``sb3-driqn evaluate``."""
     evaluate = commands.add_parser("evaluate", help="evaluate a saved model or a planner on a scenario suite")
     source = evaluate.add_mutually_exclusive_group(required=True)
     source.add_argument(
@@ -193,7 +227,9 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--output", type=Path, help="write the summaries and episodes to this JSON file")
     evaluate.add_argument("--no-progress", action="store_true", help="no progress bar")
 
-    # -- reproduce ----------------------------------------------------------------------------------------------------
+
+def _add_reproduce_command(commands: Any) -> None:
+    """``sb3-driqn reproduce``."""
     reproduce = commands.add_parser(
         "reproduce", help="run the paper's tables or a study (resumable sweep), write tables and figures"
     )
@@ -225,12 +261,17 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--no-figures", action="store_true", help="skip the figures")
     reproduce.add_argument("--no-progress", action="store_true", help="no progress bar")
 
-    # -- plot / table -------------------------------------------------------------------------------------------------
+
+def _add_plot_command(commands: Any) -> None:
+    """``sb3-driqn plot``."""
     plot = commands.add_parser("plot", help="learning curves and trajectories from a results directory")
     plot.add_argument("results", type=Path, help="a directory written by `sb3-driqn reproduce` (or its runs/)")
     plot.add_argument("--output", type=Path, help="figure directory (default <results>/figures)")
     plot.add_argument("--no-progress", action="store_true", help="no progress bar")
 
+
+def _add_report_command(commands: Any) -> None:
+    """``sb3-driqn report``."""
     report = commands.add_parser("report", help="the results page (markdown) of a reproduce output directory")
     report.add_argument("results", type=Path, help="output directory of `sb3-driqn reproduce`")
     report.add_argument("--output", type=Path, help="the page (default <results>/results.md)")
@@ -251,6 +292,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="the noise level the page covers, for a directory with runs at several levels (reproduce --levels)",
     )
 
+
+def _add_table_command(commands: Any) -> None:
+    """``sb3-driqn table``."""
     table = commands.add_parser("table", help="the paper-style tables from a results directory")
     table.add_argument("results", type=Path, help="a directory written by `sb3-driqn reproduce` (or its runs/)")
     table.add_argument("--table", type=int, nargs="+", default=sorted(TABLES), choices=sorted(TABLES), help="tables")
@@ -267,7 +311,6 @@ def build_parser() -> argparse.ArgumentParser:
         help="final evaluation on the suite (default) or on the held-out suite",
     )
     table.add_argument("--output", type=Path, help="also write table<N>.md and .tex here")
-    return parser
 
 
 # -- helpers ------------------------------------------------------------------------------------------------------------
@@ -284,7 +327,6 @@ def _env_kwargs(args: argparse.Namespace) -> dict[str, Any] | None:
 
 
 def _writable_directory(path: Path) -> Path:
-    from sb3_driqn.experiments.sweep import ensure_writable_directory
 
     try:
         return ensure_writable_directory(path)
@@ -300,8 +342,6 @@ def _results_runs_dir(results: Path) -> Path:
 
 
 def _metrics_table(summaries: dict[str, dict[str, Any]], name: str, by_condition: bool = False) -> str:
-    from sb3_driqn.experiments.tables import results_table
-    from sb3_driqn.navigation.metrics import METRIC_NAMES, WORST_SR, condition_sr_column, summary_value
 
     # on the grid (every scenario under every condition) the SR per condition and the worst-condition SR follow the
     # SR column; with one condition per scenario they would only compare different scenarios
@@ -341,7 +381,6 @@ def _warn_no_gradient_step(total_timesteps: int, first_gradient_step_after: int,
 @contextlib.contextmanager
 def _said_once(warned: bool) -> Iterator[None]:
     """Leave out IQN.learn's own no-gradient-step warning when the CLI has already said it."""
-    import warnings
 
     with warnings.catch_warnings():
         if warned:
@@ -350,8 +389,6 @@ def _said_once(warned: bool) -> Iterator[None]:
 
 
 def _resume(args: argparse.Namespace) -> int:
-    from sb3_driqn.common.io import atomic_write_json
-    from sb3_driqn.experiments.training import plan_resume, resume_run
 
     plan = plan_resume(args.resume, total_timesteps=args.timesteps)
     if plan.mode == "model":
@@ -398,8 +435,6 @@ def _train(args: argparse.Namespace) -> int:
         _writable_directory(args.tensorboard_log)
     if args.hyperparams_file is not None and not args.hyperparams_file.is_file():
         raise CommandError(f"hyperparameter file {args.hyperparams_file} does not exist")
-    from sb3_driqn.experiments.models import training_budget
-    from sb3_driqn.experiments.presets import get_preset
 
     suite_seed = args.suite_seed if args.suite_seed is not None else get_preset("paper").eval_suite_seed
     total, learning_starts = training_budget(
@@ -408,7 +443,6 @@ def _train(args: argparse.Namespace) -> int:
     warned = _warn_no_gradient_step(total, learning_starts, f"learning_starts={learning_starts}")
     with _said_once(warned):
         record = _train_new(args, algo, output, overrides, suite_seed)
-    from sb3_driqn.common.io import atomic_write_json
 
     atomic_write_json(output / "train_summary.json", record)
     _print(_train_summary(args.algo.upper(), record, output))
@@ -418,7 +452,6 @@ def _train(args: argparse.Namespace) -> int:
 def _train_new(
     args: argparse.Namespace, algo: str, output: Path, overrides: dict[str, Any], suite_seed: int
 ) -> dict[str, Any]:
-    from sb3_driqn.experiments.training import train_and_evaluate
 
     return train_and_evaluate(
         algo,
@@ -470,25 +503,13 @@ def _train_summary(name: str, record: dict[str, Any], output: Path) -> str:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    import usv_nav
-    from tqdm.auto import tqdm
-
-    from sb3_driqn.experiments.models import load_model, make_env_factory
-    from sb3_driqn.experiments.presets import get_preset
-    from sb3_driqn.navigation.evaluation import evaluate_navigation
-    from sb3_driqn.navigation.strategies import PLANNER_LABELS, default_strategies
-    from sb3_driqn.navigation.suites import evaluation_suite
 
     if args.output is not None:
         _writable_directory(args.output.parent if str(args.output.parent) else Path("."))
     trained_on = None  # (env_id, env_kwargs, where it was read)
     if args.planner is not None:
-        from usv_nav.planners import make_planner
-
         policy, name = make_planner(args.planner), PLANNER_LABELS[args.planner]
     elif args.pretrained is not None:
-        from sb3_driqn.pretrained import available_models, load_pretrained
-
         try:
             entry = available_models()[args.pretrained]
             policy = load_pretrained(args.pretrained)
@@ -497,8 +518,6 @@ def _evaluate(args: argparse.Namespace) -> int:
         name = type(policy).__name__
         trained_on = entry["env_id"], dict(entry["env_kwargs"]), "the shipped models' manifest"
     else:
-        from sb3_driqn.experiments.models import model_file, trained_environment
-
         try:
             path = model_file(args.model)
             policy = load_model(path, args.algo)
@@ -542,8 +561,6 @@ def _evaluate(args: argparse.Namespace) -> int:
     _print(f"{name} on {env_id}{noise}: {len(scenarios)} scenarios, {episodes} episodes (suite seed {suite_seed})")
     _print(_metrics_table(summaries, name, by_condition=args.noise_groups == "all"))
     if args.output is not None:
-        from sb3_driqn.common.io import atomic_write_json
-
         atomic_write_json(
             args.output,
             {strategy: evaluation.to_dict(include_trajectories=True) for strategy, evaluation in evaluations.items()},
@@ -588,8 +605,7 @@ def _evaluation_environment(
 
 
 def _reproduce(args: argparse.Namespace) -> int:
-    from sb3_driqn.experiments.presets import get_preset
-    from sb3_driqn.experiments.reproduce import reproduce
+    from sb3_driqn.experiments.reproduce import reproduce  # matplotlib: imported by the commands that draw
 
     preset = get_preset(args.preset).with_overrides(
         n_seeds=args.seeds,
@@ -637,10 +653,6 @@ def _list_units(tables: list, preset: Any, output: Path, args: argparse.Namespac
     """``reproduce --dry-run``: the runs of the sweep, one line each, with their state in ``output`` (``done``,
     ``failed``, ``unfinished``, ``new``, or ``conflict`` for a directory made for another configuration, which the
     sweep would refuse)."""
-    import json
-
-    from sb3_driqn.experiments.presets import build_units
-    from sb3_driqn.experiments.sweep import unit_state
 
     units = build_units(tables, preset, methods=args.methods, levels=args.levels)
     if not units:
@@ -662,7 +674,7 @@ def _list_units(tables: list, preset: Any, output: Path, args: argparse.Namespac
 
 
 def _plot(args: argparse.Namespace) -> int:
-    from sb3_driqn.experiments.reproduce import write_figures
+    from sb3_driqn.experiments.reproduce import write_figures  # matplotlib: imported by the commands that draw
 
     runs = _results_runs_dir(args.results)
     output = args.output or (args.results / "figures")
@@ -676,7 +688,7 @@ def _plot(args: argparse.Namespace) -> int:
 
 
 def _table(args: argparse.Namespace) -> int:
-    from sb3_driqn.experiments.reproduce import render_tables
+    from sb3_driqn.experiments.reproduce import render_tables  # matplotlib: imported by the commands that draw
 
     runs = _results_runs_dir(args.results)
     if args.output is not None:
@@ -690,7 +702,7 @@ def _table(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
-    from sb3_driqn.experiments.report import write_report
+    from sb3_driqn.experiments.report import write_report  # matplotlib: imported by the commands that draw
 
     _results_runs_dir(args.results)
     for path, option in ((args.paper, "--paper"), (args.notes, "--notes"), (args.summary, "--summary")):
@@ -700,7 +712,6 @@ def _report(args: argparse.Namespace) -> int:
     figures = args.figures or (page.parent / "figures")
     _writable_directory(page.parent if str(page.parent) else Path("."))
     _writable_directory(figures)
-    from sb3_driqn.experiments.presets import get_table
 
     table: int | str = int(args.table) if args.table.isdigit() else args.table
     try:

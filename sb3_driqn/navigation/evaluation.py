@@ -224,6 +224,69 @@ def _scenario_id(scenario: Any, index: int) -> int | str:
     return index if name is None else str(name)
 
 
+def _check_evaluation_arguments(
+    scenarios: list[Any],
+    n_envs: int | None,
+    noise_groups: str | Sequence[int],
+    max_episode_steps: int | None,
+    env_factory: Callable[[], gym.Env] | None,
+    env_kwargs: Mapping[str, Any] | None,
+    noise: Any,
+) -> None:
+    """The argument checks of :func:`evaluate_navigation` (a ``ValueError`` naming the argument)."""
+    if not scenarios:
+        raise ValueError("scenarios is empty: give at least one scenario (e.g. usv_nav.make_eval_suite(15, seed=0))")
+    if n_envs is not None and (isinstance(n_envs, bool) or not isinstance(n_envs, int | np.integer) or n_envs < 1):
+        raise ValueError(f"n_envs={n_envs!r} must be a positive integer or None (one environment per episode)")
+    if isinstance(noise_groups, str) and noise_groups not in NOISE_GROUP_ASSIGNMENTS:
+        raise ValueError(
+            f"noise_groups={noise_groups!r} is not an assignment; allowed: {NOISE_GROUP_ASSIGNMENTS} or a list of ints"
+        )
+    if max_episode_steps is not None and (not isinstance(max_episode_steps, int | np.integer) or max_episode_steps < 1):
+        raise ValueError(f"max_episode_steps={max_episode_steps!r} must be a positive integer or None")
+    if env_factory is not None and (env_kwargs or noise is not None):
+        raise ValueError("give either env_factory or env_kwargs/noise, not both")
+
+
+def _step_episode(env: gym.Env, episode: _Episode, action: int, max_episode_steps: int | None) -> tuple[bool, bool, dict]:
+    """One step of an episode in flight: ``(ended, terminated, info)`` (``ended`` also when cut at
+    ``max_episode_steps``)."""
+    observation, reward, terminated, truncated, info = env.step(action)
+    episode.observation = observation
+    episode.rewards.append(float(reward))
+    episode.energy += float(info.get("energy", np.nan))
+    if episode.positions is not None:
+        episode.positions.append(_position(info))
+        episode.actions.append(action)
+    cut = max_episode_steps is not None and len(episode.rewards) >= max_episode_steps
+    return bool(terminated or truncated or cut), bool(terminated), info
+
+
+def _episode_record(
+    episode: _Episode, info: Mapping[str, Any], terminated: bool, gamma: float, duration: float
+) -> EpisodeRecord:
+    """The record of an episode that has just ended (an episode cut while running is a timeout)."""
+    outcome = str(info.get("outcome", "running"))
+    if outcome == "running":
+        if terminated:
+            raise RuntimeError(f"episode of scenario {episode.scenario_id} terminated with outcome 'running'")
+        outcome = "timeout"
+    return EpisodeRecord(
+        scenario_id=episode.scenario_id,
+        outcome=outcome,
+        length=len(episode.rewards),
+        discounted_return=discounted_return(episode.rewards, gamma),
+        total_reward=float(np.sum(episode.rewards)),
+        time=len(episode.rewards) * duration,
+        energy=episode.energy,
+        noise_group=None if episode.noise_group is None else int(episode.noise_group),
+        noise_condition=episode.noise_condition,
+        seed=episode.seed,
+        trajectory=None if episode.positions is None else np.asarray(episode.positions, dtype=np.float64),
+        actions=None if episode.actions is None else np.asarray(episode.actions, dtype=np.int64),
+    )
+
+
 def evaluate_navigation(
     policy: Any,
     scenarios: Sequence[Any],
@@ -267,18 +330,7 @@ def evaluate_navigation(
     :return: the per-episode records and the summary
     """
     scenarios = list(scenarios)
-    if not scenarios:
-        raise ValueError("scenarios is empty: give at least one scenario (e.g. usv_nav.make_eval_suite(15, seed=0))")
-    if n_envs is not None and (isinstance(n_envs, bool) or not isinstance(n_envs, int | np.integer) or n_envs < 1):
-        raise ValueError(f"n_envs={n_envs!r} must be a positive integer or None (one environment per episode)")
-    if isinstance(noise_groups, str) and noise_groups not in NOISE_GROUP_ASSIGNMENTS:
-        raise ValueError(
-            f"noise_groups={noise_groups!r} is not an assignment; allowed: {NOISE_GROUP_ASSIGNMENTS} or a list of ints"
-        )
-    if max_episode_steps is not None and (not isinstance(max_episode_steps, int | np.integer) or max_episode_steps < 1):
-        raise ValueError(f"max_episode_steps={max_episode_steps!r} must be a positive integer or None")
-    if env_factory is not None and (env_kwargs or noise is not None):
-        raise ValueError("give either env_factory or env_kwargs/noise, not both")
+    _check_evaluation_arguments(scenarios, n_envs, noise_groups, max_episode_steps, env_factory, env_kwargs, noise)
     predict_kwargs = resolve_strategy(policy, strategy, cvar)
     scenario_seed(seed, 0)  # a bad seed fails before any environment is built
     noise_options = noise_kwargs(noise)
@@ -322,35 +374,10 @@ def evaluate_navigation(
             actions = np.asarray(actions).reshape(len(env_indices), -1)[:, 0]
             for env_index, action in zip(env_indices, actions):
                 episode = running[env_index]
-                observation, reward, terminated, truncated, info = envs[env_index].step(int(action))
-                episode.observation = observation
-                episode.rewards.append(float(reward))
-                episode.energy += float(info.get("energy", np.nan))
-                if episode.positions is not None:
-                    episode.positions.append(_position(info))
-                    episode.actions.append(int(action))
-                cut = max_episode_steps is not None and len(episode.rewards) >= max_episode_steps
-                if not (terminated or truncated or cut):
+                ended, terminated, info = _step_episode(envs[env_index], episode, int(action), max_episode_steps)
+                if not ended:
                     continue
-                outcome = str(info.get("outcome", "running"))
-                if outcome == "running":
-                    if terminated:
-                        raise RuntimeError(f"episode of scenario {episode.scenario_id} terminated with outcome 'running'")
-                    outcome = "timeout"
-                records[episode.index] = EpisodeRecord(
-                    scenario_id=episode.scenario_id,
-                    outcome=outcome,
-                    length=len(episode.rewards),
-                    discounted_return=discounted_return(episode.rewards, gamma),
-                    total_reward=float(np.sum(episode.rewards)),
-                    time=len(episode.rewards) * duration,
-                    energy=episode.energy,
-                    noise_group=None if episode.noise_group is None else int(episode.noise_group),
-                    noise_condition=episode.noise_condition,
-                    seed=episode.seed,
-                    trajectory=None if episode.positions is None else np.asarray(episode.positions, dtype=np.float64),
-                    actions=None if episode.actions is None else np.asarray(episode.actions, dtype=np.int64),
-                )
+                records[episode.index] = _episode_record(episode, info, terminated, gamma, duration)
                 del running[env_index]
                 if pending:
                     start(env_index)
