@@ -20,12 +20,22 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from tqdm.auto import tqdm
+from usv_nav.planners import make_planner
+
+from sb3_driqn.experiments.models import make_env_factory
+from sb3_driqn.experiments.presets import get_preset
+from sb3_driqn.navigation.evaluation import evaluate_navigation
+from sb3_driqn.navigation.strategies import PLANNER_LABELS
+from sb3_driqn.navigation.suites import evaluation_suite
+from sb3_driqn.pretrained import available_models, load_pretrained
+
 __all__ = ["main", "run_demo"]
 
 #: Rows of the demo table in the paper's order: (row name, shipped model or planner, strategy).
 DEMO_ROWS = (
-    ("APF", "apf", "greedy"),
-    ("BA", "bug", "greedy"),
+    (PLANNER_LABELS["apf"], "apf", "greedy"),
+    (PLANNER_LABELS["bug"], "bug", "greedy"),
     ("DQN-greedy", "dqn", "greedy"),
     ("IQN-greedy", "iqn", "greedy"),
     ("IQN-adaptive", "iqn", "adaptive"),
@@ -45,15 +55,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def run_demo(level: float | None = None, n_scenarios: int = 15, progress: bool = True) -> dict[str, Any]:
     """Evaluate the demo rows; returns ``{"rows": {row: summary}, "env_id", "env_kwargs", "suite_seed", "models"}``."""
-    import usv_nav
-    from tqdm.auto import tqdm
-    from usv_nav.planners import make_planner
-
-    from sb3_driqn.experiments.models import make_env_factory
-    from sb3_driqn.experiments.presets import get_preset
-    from sb3_driqn.navigation.evaluation import evaluate_navigation
-    from sb3_driqn.pretrained import available_models, load_pretrained
-
     if isinstance(n_scenarios, bool) or not isinstance(n_scenarios, int) or n_scenarios < 1:
         raise ValueError(f"n_scenarios={n_scenarios!r} must be a positive integer")
     models = available_models()
@@ -64,12 +65,12 @@ def run_demo(level: float | None = None, n_scenarios: int = 15, progress: bool =
     env_factory = make_env_factory(env_id, env_kwargs)
     env_factory().close()  # a bad level fails here, before any evaluation
     suite_seed = get_preset("paper").eval_suite_seed
-    scenarios = usv_nav.make_eval_suite(n_scenarios, seed=suite_seed)
+    scenarios = evaluation_suite(n_scenarios, seed=suite_seed)
     policies: dict[str, Any] = {}
     summaries: dict[str, Any] = {}
     for row, source, strategy in tqdm(DEMO_ROWS, desc="demo", unit="row", disable=not progress, file=sys.stderr):
         if source not in policies:
-            policies[source] = make_planner(source) if source in ("apf", "bug") else load_pretrained(source)
+            policies[source] = make_planner(source) if source in PLANNER_LABELS else load_pretrained(source)
         evaluation = evaluate_navigation(
             policies[source],
             scenarios,

@@ -20,6 +20,7 @@ from typing import Any
 from usv_nav.noise import NOISY_ENV_PRESETS
 
 from sb3_driqn.experiments.sweep import SweepUnit
+from sb3_driqn.navigation.strategies import DEFAULT_RISK_STRATEGIES, PLANNER_LABELS
 
 __all__ = [
     "MAIN_CONDITIONS",
@@ -48,8 +49,8 @@ __all__ = [
 MAIN_CONDITIONS = ("gaussian", "poisson")
 #: Noise conditions of the four-type table (2): J = 4 groups.
 FOUR_CONDITIONS = ("gaussian", "poisson", "salt_and_pepper", "occlusion")
-#: Action-selection strategies of the risk-aware models (METHOD section 3).
-STRATEGIES = ("greedy", "adaptive")
+#: Action-selection strategies of the risk-aware models (METHOD section 3): the protocol's default ones.
+STRATEGIES = DEFAULT_RISK_STRATEGIES
 #: The noisy navigation environment all settings use (noise and level as keyword arguments).
 NOISY_ENV_ID = "usv_nav/MarineNavNoisy-v0"
 
@@ -267,8 +268,8 @@ _QP_ONLY = {"body_learning_rate": "learning_rate", "group_batch_size": "split"}
 METHODS: dict[str, MethodSpec] = {
     spec.name: spec
     for spec in (
-        MethodSpec("APF", "apf", (None,), description="artificial potential field planner"),
-        MethodSpec("BA", "bug", (None,), description="Bug algorithm planner"),
+        MethodSpec(PLANNER_LABELS["apf"], "apf", (None,), description="artificial potential field planner"),
+        MethodSpec(PLANNER_LABELS["bug"], "bug", (None,), description="Bug algorithm planner"),
         MethodSpec("DQN", "dqn", ("greedy",), description="Stable-Baselines3 DQN"),
         MethodSpec("IQN", "iqn", STRATEGIES, description="implicit quantile network"),
         MethodSpec("DRIQN", "driqn", STRATEGIES, description="DRIQN, output-layer gradient substitution"),

@@ -13,7 +13,7 @@ writes one markdown page:
 - the SR per noise condition and the sonar reliance (clean vs sonar blanked) of every row on the held-out suite;
 - paired comparisons of rows over seeds (:func:`paired_comparison`: the difference with its t-interval and the
   exact sign-flip p-value), as generated sentences;
-- the figures: learning curves and trajectories (:func:`~sb3_driqn.experiments.runner.write_figures`), and for
+- the figures: learning curves and trajectories (:func:`~sb3_driqn.experiments.reproduce.write_figures`), and for
   DRIQN the QP weights and group losses from the runs' ``progress.csv``
   (:func:`~sb3_driqn.experiments.plots.plot_group_weights`);
 - the runs: seeds, steps, wall time per method, the command, the library versions and the machine.
@@ -63,6 +63,7 @@ from sb3_driqn.experiments.stats import (
 from sb3_driqn.experiments.sweep import cpu_model, load_results
 from sb3_driqn.experiments.tables import load_paper_table, paper_table1_column, results_table, rows_from_summaries
 from sb3_driqn.navigation.metrics import condition_sr_column, is_missing, summarize_by_noise_group
+from sb3_driqn.navigation.strategies import PLANNER_LABELS
 
 __all__ = [
     "BEST_HELDOUT_FILE",
@@ -479,7 +480,7 @@ _BOOTSTRAP_NOTE = (
 
 def _seed_phrase(intervals: Mapping[str, Mapping[str, Any]]) -> str:
     """ "5 seeds", "1 to 5 seeds" or "one seed" for the rows of an interval table (planners left out)."""
-    counts = sorted({int(entry["n"]) for label, entry in intervals.items() if label not in ("APF", "BA")})
+    counts = sorted({int(entry["n"]) for label, entry in intervals.items() if label not in PLANNER_LABELS.values()})
     if not counts:
         return "one run"
     if counts[0] == counts[-1]:
