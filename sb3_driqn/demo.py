@@ -23,9 +23,12 @@ from typing import Any
 from tqdm.auto import tqdm
 from usv_nav.planners import make_planner
 
+from sb3_driqn.common.io import atomic_write_json
 from sb3_driqn.experiments.models import make_env_factory
 from sb3_driqn.experiments.presets import get_preset
+from sb3_driqn.experiments.tables import paper_table1_column, results_table, table_legend
 from sb3_driqn.navigation.evaluation import evaluate_navigation
+from sb3_driqn.navigation.metrics import WORST_SR, condition_sr_column, summary_value
 from sb3_driqn.navigation.strategies import PLANNER_LABELS
 from sb3_driqn.navigation.suites import evaluation_suite
 from sb3_driqn.pretrained import available_models, load_pretrained
@@ -87,8 +90,6 @@ def run_demo(level: float | None = None, n_scenarios: int = 15, progress: bool =
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the demo; returns 0 on success, 2 for a bad argument."""
     args = build_parser().parse_args(argv)
-    from sb3_driqn.experiments.tables import paper_table1_column, results_table, table_legend
-    from sb3_driqn.navigation.metrics import WORST_SR, condition_sr_column, summary_value
 
     started = time.time()
     try:
@@ -125,8 +126,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         "5-seed table and the held-out scores."
     )
     if args.output is not None:
-        from sb3_driqn.common.io import atomic_write_json
-
         atomic_write_json(args.output, {key: value for key, value in result.items() if key != "models"})
         print(f"written: {args.output}")
     print(f"wall time: {time.time() - started:.0f} s")

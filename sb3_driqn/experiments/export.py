@@ -14,6 +14,7 @@ from typing import Any
 
 from sb3_driqn.common.io import atomic_output_path, atomic_write_json, sha256_file
 from sb3_driqn.experiments.presets import get_method
+from sb3_driqn.experiments.protocol import best_checkpoint_heldout
 from sb3_driqn.experiments.rundir import finished_runs
 from sb3_driqn.pretrained import MANIFEST_FILE, MODELS_DIR
 
@@ -57,8 +58,6 @@ def export_best_models(
     :param n_envs: environments stepped side by side in the evaluation
     :return: the manifest entries written
     """
-    from sb3_driqn.experiments.report import best_checkpoint_heldout
-
     runs_dir, output_dir = Path(runs_dir), Path(output_dir)
     finished = finished_runs(runs_dir)
     entries: dict[str, dict[str, Any]] = {}
