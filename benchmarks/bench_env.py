@@ -289,7 +289,7 @@ def main(argv: list[str] | None = None) -> dict:
             "note": "shared machine: absolute numbers are noisy, ratios measured in the same run are more reliable",
         },
     }
-    atomic_write_json(results, args.output)
+    atomic_write_json(args.output, results)
 
     def line(label: str, values: dict[str, float], unit: str) -> str:
         return f"{label:<34} {values['median']:>10.1f} {unit}  (min {values['min']:.1f}, max {values['max']:.1f})"

@@ -1,11 +1,16 @@
 """usv_nav: the marine (USV) navigation simulator of Lin et al. 2023 as a Gymnasium environment.
 
-Depends on numpy, gymnasium and matplotlib only (never on Stable-Baselines3 or torch).
+Depends on numpy, gymnasium and matplotlib only (never on Stable-Baselines3 or torch). The modules import each
+other in one direction only (no circle): ``map_config`` (the map geometry) <- ``core`` (physics, placement rules)
+<- ``scenario`` (scenarios, files, generation) <- ``render`` (drawing) and ``env`` (``MarineNavEnv``, which imports
+``render`` when it renders) <- ``suite`` (evaluation suites, drawn by the environment); ``noise`` and ``planners``
+stand on gymnasium alone.
 """
 
 import gymnasium
 
 from usv_nav.env import MarineNavEnv
+from usv_nav.map_config import MapConfig
 from usv_nav.scenario import (
     Obstacle,
     Scenario,
@@ -13,13 +18,14 @@ from usv_nav.scenario import (
     VortexCore,
     generate_scenario,
     load_scenarios,
-    make_eval_suite,
     save_scenarios,
 )
+from usv_nav.suite import make_eval_suite
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "MapConfig",
     "MarineNavEnv",
     "Obstacle",
     "Scenario",

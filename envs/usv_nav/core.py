@@ -9,6 +9,7 @@ at once (flow field pictures, probes).
 
 Conventions: angles in radians, world frame with x to the right and y up, the robot frame has its x axis
 along the heading. A vortex core is a tuple ``(x, y, clockwise, gamma)``, an obstacle ``(x, y, radius)``.
+The placement rules of the scenario generator read the map from a :class:`usv_nav.MapConfig`.
 """
 
 from __future__ import annotations
@@ -18,6 +19,8 @@ from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
+
+from usv_nav.map_config import MapConfig, resolve_map_config
 
 TWO_PI = 2.0 * math.pi
 HALF_PI = 0.5 * math.pi
@@ -475,13 +478,14 @@ def core_placement_ok(
     placed: Sequence[CoreTuple],
     start: tuple[float, float],
     goal: tuple[float, float],
+    map_config: MapConfig | None = None,
     *,
-    width: float,
-    height: float,
-    core_radius: float,
-    clearance_radius: float,
-    same_spin_max_relative_speed: float,
-    opposite_spin_speed_ratio: float,
+    width: float | None = None,
+    height: float | None = None,
+    core_radius: float | None = None,
+    clearance_radius: float | None = None,
+    same_spin_max_relative_speed: float | None = None,
+    opposite_spin_speed_ratio: float | None = None,
 ) -> bool:
     """Whether a new vortex core may be placed, by the rules of the original generator.
 
@@ -493,7 +497,32 @@ def core_placement_ok(
     written), overlapping opposite-spin cores (distance < 2 r) pass: the left side is then negative. It
     happens in 0.5 % of 4-core and 2.5 % of 8-core scenarios; we keep it so that the scenario distribution
     is the original's. At distance exactly 2 r the speed is unbounded and the core is rejected.
+
+    :param map_config: the map (:class:`usv_nav.MapConfig`); the keywords below are the old way to give its
+        fields (see :func:`usv_nav.map_config.resolve_map_config`)
     """
+    if (
+        type(map_config) is not MapConfig
+        or width is not None
+        or height is not None
+        or core_radius is not None
+        or clearance_radius is not None
+        or same_spin_max_relative_speed is not None
+        or opposite_spin_speed_ratio is not None
+    ):
+        map_config = resolve_map_config(
+            map_config,
+            width=width,
+            height=height,
+            core_radius=core_radius,
+            clearance_radius=clearance_radius,
+            same_spin_max_relative_speed=same_spin_max_relative_speed,
+            opposite_spin_speed_ratio=opposite_spin_speed_ratio,
+        )
+    width, height = map_config.width, map_config.height
+    core_radius, clearance_radius = map_config.core_radius, map_config.clearance_radius
+    same_spin_max_relative_speed = map_config.same_spin_max_relative_speed
+    opposite_spin_speed_ratio = map_config.opposite_spin_speed_ratio
     core_x, core_y, clockwise, gamma = candidate
     if not _circle_fits_map_and_clears_start_goal(core_x, core_y, core_radius, start, goal, width, height, clearance_radius):
         return False
@@ -523,14 +552,30 @@ def obstacle_placement_ok(
     cores: Sequence[CoreTuple],
     start: tuple[float, float],
     goal: tuple[float, float],
+    map_config: MapConfig | None = None,
     *,
-    width: float,
-    height: float,
-    core_radius: float,
-    clearance_radius: float,
+    width: float | None = None,
+    height: float | None = None,
+    core_radius: float | None = None,
+    clearance_radius: float | None = None,
 ) -> bool:
     """Whether a new obstacle may be placed: inside the map, at least ``radius + clearance_radius`` from
-    start and goal, not overlapping a core (distance > core radius + radius) nor another obstacle."""
+    start and goal, not overlapping a core (distance > core radius + radius) nor another obstacle.
+
+    :param map_config: the map (:class:`usv_nav.MapConfig`); the keywords are the old way to give its fields
+    """
+    if (
+        type(map_config) is not MapConfig
+        or width is not None
+        or height is not None
+        or core_radius is not None
+        or clearance_radius is not None
+    ):
+        map_config = resolve_map_config(
+            map_config, width=width, height=height, core_radius=core_radius, clearance_radius=clearance_radius
+        )
+    width, height = map_config.width, map_config.height
+    core_radius, clearance_radius = map_config.core_radius, map_config.clearance_radius
     obstacle_x, obstacle_y, radius = candidate
     if not _circle_fits_map_and_clears_start_goal(
         obstacle_x, obstacle_y, radius, start, goal, width, height, clearance_radius

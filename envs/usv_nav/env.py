@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import math
 import operator
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from usv_nav._arguments import check_count, check_real
 from usv_nav.core import (
     TWO_PI,
     RobotState,
@@ -23,9 +24,28 @@ from usv_nav.core import (
     vector_norm,
     wrap_angle,
 )
-from usv_nav.scenario import OBSTACLE_MARGIN, START_GOAL_MARGIN, Scenario, ScenarioError, as_scenario, generate_scenario
+from usv_nav.map_config import MapConfig, resolve_map_config
+from usv_nav.scenario import Scenario, ScenarioError, as_scenario, generate_scenario
 
 OUTCOMES = ("running", "success", "collision", "timeout")
+
+
+class _MapField:
+    """A read-only attribute of the environment that is a field of its ``map_config`` (``env.num_cores``, ...)."""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+
+    def __get__(self, instance: Any, owner: type | None = None) -> Any:
+        if instance is None:
+            return self
+        return getattr(instance.map_config, self.name)
+
+    def __set__(self, instance: Any, value: Any) -> None:
+        raise AttributeError(
+            f"{self.name} is a field of the environment's map_config, fixed at construction: "
+            f"construct MarineNavEnv({self.name}=...) or MarineNavEnv(map_config=...) instead"
+        )
 
 
 class MarineNavEnv(gym.Env):
@@ -135,17 +155,21 @@ class MarineNavEnv(gym.Env):
     goal more than 30 m apart); ``"usv_nav/MarineNavOriginal-v0"`` the original default (8 cores, 5
     obstacles, 25 m). Every argument below can be passed to either.
 
-    :param num_cores: number of vortex cores to place (>= 0; fewer if they do not fit in 500 draws)
-    :param num_obstacles: number of obstacles to place (>= 0; fewer if they do not fit in 500 draws)
-    :param min_start_goal_distance: start and goal are redrawn until more than this apart (m, >= 0)
-    :param width: map size in x (m); start/goal and obstacle draws keep 2 m and 5 m from its edges
-    :param height: map size in y (m)
-    :param core_radius: radius of the vortex cores (m, > 0)
-    :param core_edge_speed_range: range (low, high) of the cores' edge speed (m/s, 0 < low <= high)
-    :param same_spin_max_relative_speed: placement rule ``v_rel_max`` for cores spinning the same way (m/s, > 0)
-    :param opposite_spin_speed_ratio: placement rule ``p`` for cores spinning opposite ways (> 0)
-    :param obstacle_radius_range: range (low, high) of obstacle radii (m, 0 < low <= high)
-    :param clearance_radius: cores and obstacles keep this far (plus their radius) from start and goal (m, >= 0)
+    The map arguments ``num_cores`` ... ``clearance_radius`` are the fields of one :class:`usv_nav.MapConfig`:
+    give them one by one (``None`` takes the default, shown in brackets) or as ``map_config``; when both are
+    given they must agree. ``env.map_config`` holds the result and ``env.num_cores`` etc. read its fields.
+
+    :param num_cores: number of vortex cores to place (>= 0; fewer if they do not fit in 500 draws) [4]
+    :param num_obstacles: number of obstacles to place (>= 0; fewer if they do not fit in 500 draws) [6]
+    :param min_start_goal_distance: start and goal are redrawn until more than this apart (m, >= 0) [30]
+    :param width: map size in x (m); start/goal and obstacle draws keep 2 m and 5 m from its edges [50]
+    :param height: map size in y (m) [50]
+    :param core_radius: radius of the vortex cores (m, > 0) [0.5]
+    :param core_edge_speed_range: range (low, high) of the cores' edge speed (m/s, 0 < low <= high) [(5, 10)]
+    :param same_spin_max_relative_speed: placement rule ``v_rel_max`` for cores spinning the same way (m/s, > 0) [1]
+    :param opposite_spin_speed_ratio: placement rule ``p`` for cores spinning opposite ways (> 0) [0.8]
+    :param obstacle_radius_range: range (low, high) of obstacle radii (m, 0 < low <= high) [(1, 3)]
+    :param clearance_radius: cores and obstacles keep this far (plus their radius) from start and goal (m, >= 0) [10]
     :param goal_radius: the goal is reached within this distance (m, > 0)
     :param robot_radius: collision radius of the robot (m, >= 0)
     :param max_speed: largest forward speed (m/s, > 0)
@@ -168,6 +192,8 @@ class MarineNavEnv(gym.Env):
         ``max_speed + 3 * core_edge_speed_range[1]`` (hand-made scenarios with cores packed closer than
         the placement rules allow can exceed it: pass a larger bound for those)
     :param render_mode: ``None`` or ``"rgb_array"``
+    :param map_config: the map as one :class:`usv_nav.MapConfig` (or a mapping of its fields), instead of the
+        map arguments above
 
     ## Version history
 
@@ -178,19 +204,31 @@ class MarineNavEnv(gym.Env):
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
 
+    num_cores = _MapField()
+    num_obstacles = _MapField()
+    min_start_goal_distance = _MapField()
+    width = _MapField()
+    height = _MapField()
+    core_radius = _MapField()
+    core_edge_speed_range = _MapField()
+    same_spin_max_relative_speed = _MapField()
+    opposite_spin_speed_ratio = _MapField()
+    obstacle_radius_range = _MapField()
+    clearance_radius = _MapField()
+
     def __init__(
         self,
-        num_cores: int = 4,
-        num_obstacles: int = 6,
-        min_start_goal_distance: float = 30.0,
-        width: float = 50.0,
-        height: float = 50.0,
-        core_radius: float = 0.5,
-        core_edge_speed_range: tuple[float, float] = (5.0, 10.0),
-        same_spin_max_relative_speed: float = 1.0,
-        opposite_spin_speed_ratio: float = 0.8,
-        obstacle_radius_range: tuple[float, float] = (1.0, 3.0),
-        clearance_radius: float = 10.0,
+        num_cores: int | None = None,
+        num_obstacles: int | None = None,
+        min_start_goal_distance: float | None = None,
+        width: float | None = None,
+        height: float | None = None,
+        core_radius: float | None = None,
+        core_edge_speed_range: tuple[float, float] | None = None,
+        same_spin_max_relative_speed: float | None = None,
+        opposite_spin_speed_ratio: float | None = None,
+        obstacle_radius_range: tuple[float, float] | None = None,
+        clearance_radius: float | None = None,
         goal_radius: float = 2.0,
         robot_radius: float = 0.8,
         max_speed: float = 2.0,
@@ -209,47 +247,42 @@ class MarineNavEnv(gym.Env):
         check_collision_every_substep: bool = False,
         velocity_bound: float | None = None,
         render_mode: str | None = None,
+        map_config: MapConfig | Mapping[str, Any] | None = None,
     ) -> None:
         super().__init__()
-        self.num_cores = _count("num_cores", num_cores, minimum=0)
-        self.num_obstacles = _count("num_obstacles", num_obstacles, minimum=0)
-        self.min_start_goal_distance = _real("min_start_goal_distance", min_start_goal_distance, minimum=0.0)
-        self.core_radius = _real("core_radius", core_radius, minimum=0.0, strict=True)
-        self.core_edge_speed_range = _range("core_edge_speed_range", core_edge_speed_range)
-        self.same_spin_max_relative_speed = _real(
-            "same_spin_max_relative_speed", same_spin_max_relative_speed, minimum=0.0, strict=True
+        self.map_config = resolve_map_config(
+            map_config,
+            num_cores=num_cores,
+            num_obstacles=num_obstacles,
+            min_start_goal_distance=min_start_goal_distance,
+            width=width,
+            height=height,
+            core_radius=core_radius,
+            core_edge_speed_range=core_edge_speed_range,
+            same_spin_max_relative_speed=same_spin_max_relative_speed,
+            opposite_spin_speed_ratio=opposite_spin_speed_ratio,
+            obstacle_radius_range=obstacle_radius_range,
+            clearance_radius=clearance_radius,
         )
-        self.opposite_spin_speed_ratio = _real(
-            "opposite_spin_speed_ratio", opposite_spin_speed_ratio, minimum=0.0, strict=True
-        )
-        self.obstacle_radius_range = _range("obstacle_radius_range", obstacle_radius_range)
-        self.clearance_radius = _real("clearance_radius", clearance_radius, minimum=0.0)
-        smallest_map = max(2 * OBSTACLE_MARGIN, 2 * START_GOAL_MARGIN)
-        self.width = _real("width", width, minimum=smallest_map, strict=True)
-        self.height = _real("height", height, minimum=smallest_map, strict=True)
-        for name, size in (("width", self.width), ("height", self.height)):
-            if size <= self.clearance_radius:
-                raise ValueError(
-                    f"{name}={size!r} must be larger than clearance_radius={self.clearance_radius!r}: a map smaller "
-                    f"than the clear zone around start and goal leaves no room for cores or obstacles"
-                )
-        self.goal_radius = _real("goal_radius", goal_radius, minimum=0.0, strict=True)
-        self.robot_radius = _real("robot_radius", robot_radius, minimum=0.0)
-        self.max_speed = _real("max_speed", max_speed, minimum=0.0, strict=True)
+        # read once per step: a plain attribute rather than the map_config field (the hot loop)
+        self._core_radius = self.map_config.core_radius
+        self.goal_radius = check_real("goal_radius", goal_radius, minimum=0.0, strict=True)
+        self.robot_radius = check_real("robot_radius", robot_radius, minimum=0.0)
+        self.max_speed = check_real("max_speed", max_speed, minimum=0.0, strict=True)
         self.accelerations = _action_set("accelerations", accelerations)
         self.angular_velocities = _action_set("angular_velocities", angular_velocities)
-        self.dt = _real("dt", dt, minimum=0.0, strict=True)
-        self.n_substeps = _count("n_substeps", n_substeps, minimum=1)
-        self.num_beams = _count("num_beams", num_beams, minimum=1)
-        self.sonar_angle = _real("sonar_angle", sonar_angle, minimum=0.0, strict=True)
+        self.dt = check_real("dt", dt, minimum=0.0, strict=True)
+        self.n_substeps = check_count("n_substeps", n_substeps, minimum=1)
+        self.num_beams = check_count("num_beams", num_beams, minimum=1)
+        self.sonar_angle = check_real("sonar_angle", sonar_angle, minimum=0.0, strict=True)
         if self.sonar_angle > TWO_PI:
             raise ValueError(f"sonar_angle={sonar_angle!r} must be in (0, 2*pi]")
-        self.sonar_range = _real("sonar_range", sonar_range, minimum=0.0, strict=True)
-        self.vertical_beam_tolerance = _real("vertical_beam_tolerance", vertical_beam_tolerance, minimum=0.0)
-        self.timestep_penalty = _real("timestep_penalty", timestep_penalty)
-        self.collision_penalty = _real("collision_penalty", collision_penalty)
-        self.goal_reward = _real("goal_reward", goal_reward)
-        self.max_episode_steps = _count("max_episode_steps", max_episode_steps, minimum=1)
+        self.sonar_range = check_real("sonar_range", sonar_range, minimum=0.0, strict=True)
+        self.vertical_beam_tolerance = check_real("vertical_beam_tolerance", vertical_beam_tolerance, minimum=0.0)
+        self.timestep_penalty = check_real("timestep_penalty", timestep_penalty)
+        self.collision_penalty = check_real("collision_penalty", collision_penalty)
+        self.goal_reward = check_real("goal_reward", goal_reward)
+        self.max_episode_steps = check_count("max_episode_steps", max_episode_steps, minimum=1)
         if not isinstance(check_collision_every_substep, (bool, np.bool_)):
             raise ValueError(f"check_collision_every_substep={check_collision_every_substep!r} must be True or False")
         self.check_collision_every_substep = bool(check_collision_every_substep)
@@ -259,7 +292,7 @@ class MarineNavEnv(gym.Env):
         if velocity_bound is None:
             self.velocity_bound = default_bound
         else:
-            self.velocity_bound = _real("velocity_bound", velocity_bound, minimum=self.max_speed)
+            self.velocity_bound = check_real("velocity_bound", velocity_bound, minimum=self.max_speed)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode={render_mode!r} is not supported; use None or one of {self.metadata['render_modes']}"
@@ -314,21 +347,7 @@ class MarineNavEnv(gym.Env):
         super().reset(seed=seed)
         given = None if options is None else options.get("scenario")
         if given is None:
-            scenario = generate_scenario(
-                self.np_random,
-                width=self.width,
-                height=self.height,
-                num_cores=self.num_cores,
-                num_obstacles=self.num_obstacles,
-                min_start_goal_distance=self.min_start_goal_distance,
-                core_radius=self.core_radius,
-                core_edge_speed_range=self.core_edge_speed_range,
-                same_spin_max_relative_speed=self.same_spin_max_relative_speed,
-                opposite_spin_speed_ratio=self.opposite_spin_speed_ratio,
-                obstacle_radius_range=self.obstacle_radius_range,
-                clearance_radius=self.clearance_radius,
-                max_speed=self.max_speed,
-            )
+            scenario = generate_scenario(self.np_random, self.map_config, max_speed=self.max_speed)
         else:
             scenario = as_scenario(given, where="reset(options={'scenario': ...})")
             self._check_scenario(scenario)
@@ -360,7 +379,7 @@ class MarineNavEnv(gym.Env):
                     acceleration,
                     angular_velocity,
                     self._cores,
-                    self.core_radius,
+                    self._core_radius,
                     self.dt,
                     1,
                     self.drag,
@@ -380,7 +399,7 @@ class MarineNavEnv(gym.Env):
                 acceleration,
                 angular_velocity,
                 self._cores,
-                self.core_radius,
+                self._core_radius,
                 self.dt,
                 self.n_substeps,
                 self.drag,
@@ -477,7 +496,7 @@ class MarineNavEnv(gym.Env):
 
     def flow_at(self, x: float, y: float) -> tuple[float, float]:
         """Flow velocity of the current scenario at a world point (m/s)."""
-        return flow_velocity(float(x), float(y), self._cores, self.core_radius)
+        return flow_velocity(float(x), float(y), self._cores, self._core_radius)
 
     def energy_of(self, action: int) -> float:
         """Energy of an action index: ``|a| / max(a) + |w| / max(w)``."""
@@ -516,7 +535,7 @@ class MarineNavEnv(gym.Env):
         self._x, self._y = float(scenario.start[0]), float(scenario.start[1])
         self._theta = wrap_angle(float(scenario.initial_heading))
         self._speed = float(scenario.initial_speed)
-        flow_x, flow_y = flow_velocity(self._x, self._y, self._cores, self.core_radius)
+        flow_x, flow_y = flow_velocity(self._x, self._y, self._cores, self._core_radius)
         self._velocity = (self._speed * math.cos(self._theta) + flow_x, self._speed * math.sin(self._theta) + flow_y)
         self._distance_to_goal = vector_norm(self._goal[0] - self._x, self._goal[1] - self._y)
         self.elapsed_steps = 0
@@ -568,40 +587,10 @@ class MarineNavEnv(gym.Env):
 # ----------------------------------------------------------------------------------------------------
 
 
-def _count(name: str, value: Any, minimum: int) -> int:
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
-        raise ValueError(f"{name}={value!r} must be an integer >= {minimum}")
-    if value < minimum:
-        raise ValueError(f"{name}={value!r} must be an integer >= {minimum}")
-    return int(value)
-
-
-def _real(name: str, value: Any, minimum: float | None = None, strict: bool = False) -> float:
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{name}={value!r} must be a real number")
-    number = float(value)
-    if not math.isfinite(number):
-        raise ValueError(f"{name}={value!r} must be finite")
-    if minimum is not None and (number <= minimum if strict else number < minimum):
-        relation = ">" if strict else ">="
-        raise ValueError(f"{name}={value!r} must be {relation} {minimum}")
-    return number
-
-
-def _range(name: str, value: Any) -> tuple[float, float]:
-    if isinstance(value, (str, bytes)) or not isinstance(value, (Sequence, np.ndarray)) or len(value) != 2:
-        raise ValueError(f"{name}={value!r} must be a pair (low, high) with 0 < low <= high")
-    low = _real(f"{name}[0]", value[0], minimum=0.0, strict=True)
-    high = _real(f"{name}[1]", value[1], minimum=0.0, strict=True)
-    if low > high:
-        raise ValueError(f"{name}={value!r} must be a pair (low, high) with 0 < low <= high")
-    return (low, high)
-
-
 def _action_set(name: str, value: Any) -> tuple[float, ...]:
     if isinstance(value, (str, bytes)) or not isinstance(value, (Sequence, np.ndarray)) or len(value) == 0:
         raise ValueError(f"{name}={value!r} must be a non-empty sequence of numbers with a positive maximum")
-    numbers = tuple(_real(f"{name}[{i}]", v) for i, v in enumerate(value))
+    numbers = tuple(check_real(f"{name}[{i}]", v) for i, v in enumerate(value))
     if max(numbers) <= 0.0:
         raise ValueError(f"{name}={value!r} must have a positive maximum (it scales the energy and the drag)")
     if not math.isfinite(max(abs(number) for number in numbers) / max(numbers)):

@@ -3,7 +3,8 @@
 :func:`plot_scenario` draws one scenario (flow field, vortex cores, obstacles, start, goal, optional sonar
 beams) and any number of trajectories in distinct colours with a legend. :func:`render_rgb_array` is what
 ``MarineNavEnv(render_mode="rgb_array").render()`` returns. Figures are created without pyplot (no global
-state, nothing left open); PNG files are written atomically.
+state, nothing left open); PNG files are written atomically. This module reads scenarios and the physics
+(:mod:`usv_nav.scenario`, :mod:`usv_nav.core`) and never imports the environment, which imports it when it renders.
 """
 
 from __future__ import annotations
@@ -18,13 +19,12 @@ import numpy as np
 
 from usv_nav._atomic import atomic_output_path
 from usv_nav.core import beam_angles, flow_field, sonar_scan
+from usv_nav.map_config import MapConfig, resolve_map_config
 from usv_nav.scenario import Scenario, as_scenario
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
-
-    from usv_nav.env import MarineNavEnv
 
 #: Colours of successive trajectories (matplotlib's tab10 without the grey and the light green used for
 #: the start marker)
@@ -48,9 +48,10 @@ def plot_scenario(
     flow: bool = True,
     sonar: bool | tuple[float, float, float] | None = None,
     *,
-    width: float = 50.0,
-    height: float = 50.0,
-    core_radius: float = 0.5,
+    width: float | None = None,
+    height: float | None = None,
+    core_radius: float | None = None,
+    map_config: MapConfig | Mapping[str, Any] | None = None,
     goal_radius: float = 2.0,
     robot_radius: float = 0.8,
     sonar_range: float = 10.0,
@@ -72,9 +73,11 @@ def plot_scenario(
     :param flow: draw the flow speed as a background and the flow direction as arrows
     :param sonar: draw the sonar beams and their reflections: ``True`` from the start pose, or from a pose
         ``(x, y, heading)``; ``None``/``False`` for none
-    :param width: map width (m), the area drawn
-    :param height: map height (m)
-    :param core_radius: vortex core radius (m)
+    :param width: map width (m), the area drawn (default: ``map_config``'s, 50)
+    :param height: map height (m) (default: ``map_config``'s, 50)
+    :param core_radius: vortex core radius (m) (default: ``map_config``'s, 0.5)
+    :param map_config: the map (:class:`usv_nav.MapConfig`) instead of ``width``, ``height`` and ``core_radius``
+        (given both, they must agree)
     :param goal_radius: radius of the goal region (m)
     :param robot_radius: robot collision radius (m), drawn at the sonar pose
     :param sonar_range: sonar range (m)
@@ -91,6 +94,8 @@ def plot_scenario(
     from matplotlib.lines import Line2D
     from matplotlib.patches import Circle
 
+    geometry = resolve_map_config(map_config, width=width, height=height, core_radius=core_radius)
+    width, height, core_radius = geometry.width, geometry.height, geometry.core_radius
     scenario = as_scenario(scenario)
     if ax is None:
         ax = new_figure().add_subplot(1, 1, 1)
@@ -248,9 +253,14 @@ def save_figure(figure: Figure, path: str | os.PathLike[str], dpi: int = 150) ->
     return path
 
 
-def render_rgb_array(env: MarineNavEnv, size_pixels: int = 600) -> np.ndarray:
+def render_rgb_array(env: Any, size_pixels: int = 600) -> np.ndarray:
     """The current state of ``env`` as an RGB image (``uint8`` array of shape (H, W, 3)): scenario, flow,
-    sonar from the current pose and the trajectory so far."""
+    sonar from the current pose and the trajectory so far.
+
+    :param env: a :class:`usv_nav.env.MarineNavEnv` after ``reset`` (read through its attributes: this module does
+        not import the environment, which imports this one)
+    :param size_pixels: width and height of the image
+    """
     figure = new_figure(size_inches=(size_pixels / 100, size_pixels / 100), dpi=100)
     ax = figure.add_axes((0.08, 0.06, 0.8, 0.88))
     state = env.robot_state
@@ -260,9 +270,7 @@ def render_rgb_array(env: MarineNavEnv, size_pixels: int = 600) -> np.ndarray:
         ax=ax,
         flow=True,
         sonar=(state.x, state.y, state.theta),
-        width=env.width,
-        height=env.height,
-        core_radius=env.core_radius,
+        map_config=env.map_config,
         goal_radius=env.goal_radius,
         robot_radius=env.robot_radius,
         sonar_range=env.sonar_range,

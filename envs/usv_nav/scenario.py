@@ -8,14 +8,18 @@ initial heading and speed. Three representations are understood everywhere a sce
 * a dict in our JSON format (see :meth:`Scenario.to_dict`);
 * one entry of the original simulator's ``eval_config.json`` (``{"env": {...}, "robot": {...}}``).
 
-Files written here are written atomically (temporary file in the same folder, then ``os.replace``).
+Files written here are written atomically (temporary file in the same folder, then ``os.replace``). This module
+depends on :mod:`usv_nav.core` and :mod:`usv_nav.map_config` only; the evaluation suites, which are defined by the
+environment's resets, live in :mod:`usv_nav.suite`.
 """
 
 from __future__ import annotations
 
+import importlib
 import json
 import math
 import os
+import warnings
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,16 +27,14 @@ from typing import Any
 
 import numpy as np
 
-from usv_nav._atomic import atomic_output_path
+from usv_nav._atomic import atomic_write_json
 from usv_nav.core import TWO_PI, core_placement_ok, obstacle_placement_ok
+from usv_nav.map_config import OBSTACLE_MARGIN, START_GOAL_MARGIN, MapConfig, resolve_map_config
 
 FORMAT_NAME = "usv_nav.scenarios"
 FORMAT_VERSION = 1
 
-#: Margin (m) between the map border and the start/goal draws of the original generator.
-START_GOAL_MARGIN = 2.0
-#: Margin (m) between the map border and the obstacle-centre draws of the original generator.
-OBSTACLE_MARGIN = 5.0
+# START_GOAL_MARGIN and OBSTACLE_MARGIN (the generator's margins) are defined in usv_nav.map_config.
 #: Draws the original generator makes for start/goal, for the cores and for the obstacles (each).
 MAX_DRAWS = 500
 #: Largest magnitude of any number of a scenario (positions in m, circulations, radii, heading, speed): larger
@@ -469,17 +471,7 @@ def save_scenarios(
             data[key] = scenario.to_original()
     else:
         raise ValueError(f"save_scenarios: format={format!r} is not supported; use 'usv_nav' or 'original'")
-    return atomic_write_json(data, path)
-
-
-def atomic_write_json(data: Any, path: str | os.PathLike[str], indent: int | None = 1) -> Path:
-    """Write ``data`` as JSON to ``path`` atomically (temporary file in the same folder, then ``os.replace``)."""
-    path = Path(path)
-    with atomic_output_path(path, prefix=f".{path.name}.", suffix=".tmp") as temporary:
-        with open(temporary, "w", encoding="utf-8") as file:
-            json.dump(data, file, indent=indent, allow_nan=False)
-            file.write("\n")
-    return path
+    return atomic_write_json(path, data)
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -513,18 +505,19 @@ class _UniformStream:
 
 def generate_scenario(
     rng: np.random.Generator,
+    map_config: MapConfig | Mapping[str, Any] | None = None,
     *,
-    width: float = 50.0,
-    height: float = 50.0,
-    num_cores: int = 4,
-    num_obstacles: int = 6,
-    min_start_goal_distance: float = 30.0,
-    core_radius: float = 0.5,
-    core_edge_speed_range: tuple[float, float] = (5.0, 10.0),
-    same_spin_max_relative_speed: float = 1.0,
-    opposite_spin_speed_ratio: float = 0.8,
-    obstacle_radius_range: tuple[float, float] = (1.0, 3.0),
-    clearance_radius: float = 10.0,
+    width: float | None = None,
+    height: float | None = None,
+    num_cores: int | None = None,
+    num_obstacles: int | None = None,
+    min_start_goal_distance: float | None = None,
+    core_radius: float | None = None,
+    core_edge_speed_range: tuple[float, float] | None = None,
+    same_spin_max_relative_speed: float | None = None,
+    opposite_spin_speed_ratio: float | None = None,
+    obstacle_radius_range: tuple[float, float] | None = None,
+    clearance_radius: float | None = None,
     max_speed: float = 2.0,
     max_draws: int = MAX_DRAWS,
 ) -> Scenario:
@@ -538,7 +531,34 @@ def generate_scenario(
     3. Obstacles: centre ~ U[5, width-5] x U[5, height-5], radius ~ U[obstacle_radius_range]; kept if
        :func:`usv_nav.core.obstacle_placement_ok`; ``max_draws`` draws in all.
     4. Initial heading ~ U[0, 2 pi), initial speed ~ U[0, max_speed].
+
+    :param rng: the only source of randomness
+    :param map_config: the map (:class:`usv_nav.MapConfig`, default: the paper preset); the map keywords
+        (``width`` ... ``clearance_radius``) are the old way to give its fields and must agree with it when both
+        are given (see :func:`usv_nav.map_config.resolve_map_config`)
+    :param max_speed: the initial speed is drawn from ``[0, max_speed]``
+    :param max_draws: draws for start/goal, for the cores and for the obstacles (each)
     """
+    geometry = resolve_map_config(
+        map_config,
+        width=width,
+        height=height,
+        num_cores=num_cores,
+        num_obstacles=num_obstacles,
+        min_start_goal_distance=min_start_goal_distance,
+        core_radius=core_radius,
+        core_edge_speed_range=core_edge_speed_range,
+        same_spin_max_relative_speed=same_spin_max_relative_speed,
+        opposite_spin_speed_ratio=opposite_spin_speed_ratio,
+        obstacle_radius_range=obstacle_radius_range,
+        clearance_radius=clearance_radius,
+    )
+    width, height = geometry.width, geometry.height
+    num_cores, num_obstacles = geometry.num_cores, geometry.num_obstacles
+    min_start_goal_distance = geometry.min_start_goal_distance
+    core_radius = geometry.core_radius
+    core_edge_speed_range = geometry.core_edge_speed_range
+    obstacle_radius_range = geometry.obstacle_radius_range
     stream = _UniformStream(rng)
     uniform = stream.uniform
     start_x_high, start_y_high = width - START_GOAL_MARGIN, height - START_GOAL_MARGIN
@@ -562,18 +582,7 @@ def generate_scenario(
                 stream.next() < 0.5,
                 TWO_PI * core_radius * uniform(core_edge_speed_range[0], core_edge_speed_range[1]),
             )
-            if core_placement_ok(
-                candidate,
-                cores,
-                start,
-                goal,
-                width=width,
-                height=height,
-                core_radius=core_radius,
-                clearance_radius=clearance_radius,
-                same_spin_max_relative_speed=same_spin_max_relative_speed,
-                opposite_spin_speed_ratio=opposite_spin_speed_ratio,
-            ):
+            if core_placement_ok(candidate, cores, start, goal, geometry):
                 cores.append(candidate)
                 if len(cores) == num_cores:
                     break
@@ -586,17 +595,7 @@ def generate_scenario(
                 uniform(OBSTACLE_MARGIN, height - OBSTACLE_MARGIN),
                 uniform(obstacle_radius_range[0], obstacle_radius_range[1]),
             )
-            if obstacle_placement_ok(
-                candidate_obstacle,
-                obstacles,
-                cores,
-                start,
-                goal,
-                width=width,
-                height=height,
-                core_radius=core_radius,
-                clearance_radius=clearance_radius,
-            ):
+            if obstacle_placement_ok(candidate_obstacle, obstacles, cores, start, goal, geometry):
                 obstacles.append(candidate_obstacle)
                 if len(obstacles) == num_obstacles:
                     break
@@ -611,43 +610,6 @@ def generate_scenario(
         cores=tuple(VortexCore(x, y, clockwise, gamma) for x, y, clockwise, gamma in cores),
         obstacles=tuple(Obstacle(x, y, r) for x, y, r in obstacles),
     )
-
-
-def make_eval_suite(n_scenarios: int = 15, seed: int = 0, **env_kwargs: Any) -> list[Scenario]:
-    """A fixed evaluation suite: ``n_scenarios`` scenarios drawn from ``seed`` (the paper uses 15).
-
-    The scenarios are exactly those a ``MarineNavEnv(**env_kwargs)`` produces on ``reset(seed=seed)``
-    followed by ``n_scenarios - 1`` resets without a seed.
-
-    :param n_scenarios: number of scenarios (>= 1)
-    :param seed: seed of the suite
-    :param env_kwargs: arguments of :class:`usv_nav.env.MarineNavEnv` (defaults: the paper preset)
-    """
-    if isinstance(n_scenarios, bool) or not isinstance(n_scenarios, (int, np.integer)) or n_scenarios < 1:
-        raise ValueError(f"make_eval_suite: n_scenarios={n_scenarios!r} must be a positive integer")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"make_eval_suite: seed={seed!r} must be a non-negative integer")
-    from usv_nav.env import MarineNavEnv  # local import: env.py imports this module
-
-    env = MarineNavEnv(**env_kwargs)
-    suite = []
-    for i in range(int(n_scenarios)):
-        env.reset(seed=int(seed) if i == 0 else None)
-        scenario = env.scenario
-        suite.append(
-            Scenario(
-                start=scenario.start,
-                goal=scenario.goal,
-                initial_heading=scenario.initial_heading,
-                initial_speed=scenario.initial_speed,
-                cores=scenario.cores,
-                obstacles=scenario.obstacles,
-                name=f"eval_{i}",
-                seed=int(seed),
-            )
-        )
-    env.close()
-    return suite
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -692,3 +654,29 @@ def _plain(value: Any) -> Any:
     if isinstance(value, np.generic):
         return value.item()
     return value
+
+
+# ----------------------------------------------------------------------------------------------------
+# Names that moved
+# ----------------------------------------------------------------------------------------------------
+
+#: old name -> (module it moved to, name there); the suites need the environment, which imports this module
+_MOVED = {"make_eval_suite": ("usv_nav.suite", "make_eval_suite")}
+_warned: set[str] = set()
+
+
+def __getattr__(name: str) -> Any:
+    """``usv_nav.scenario.make_eval_suite`` keeps working for one release, with a ``DeprecationWarning`` (once)."""
+    if name not in _MOVED:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    module_name, new_name = _MOVED[name]
+    if name not in _warned:
+        _warned.add(name)
+        warnings.warn(
+            f"usv_nav.scenario.{name} moved to {module_name}.{new_name} (also usv_nav.{new_name}); the old path "
+            "goes in the next release",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+    # imported by name at call time: a module-level import would close the circle scenario -> env -> scenario
+    return getattr(importlib.import_module(module_name), new_name)

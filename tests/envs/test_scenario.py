@@ -149,10 +149,10 @@ def test_accepted_json_layouts():
 def test_atomic_write_replaces_and_cleans_up(tmp_path):
     target = tmp_path / "data.json"
     target.write_text("old")
-    atomic_write_json({"a": 1}, target)
+    atomic_write_json(target, {"a": 1})
     assert json.loads(target.read_text()) == {"a": 1}
     with pytest.raises(ValueError):
-        atomic_write_json({"a": float("nan")}, target)  # not JSON: the old file stays
+        atomic_write_json(target, {"a": float("nan")})  # not JSON: the old file stays
     assert json.loads(target.read_text()) == {"a": 1}
     assert sorted(p.name for p in tmp_path.iterdir()) == ["data.json"]
 
