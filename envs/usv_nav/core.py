@@ -459,17 +459,15 @@ def _circle_fits_map_and_clears_start_goal(
     radius: float,
     start: tuple[float, float],
     goal: tuple[float, float],
-    width: float,
-    height: float,
-    clearance_radius: float,
+    map_config: MapConfig,
 ) -> bool:
     """The rule cores and obstacles share: the circle lies inside the map and its centre is at least
     ``radius + clearance_radius`` from the start and from the goal."""
-    if x - radius < 0.0 or x + radius > width:
+    if x - radius < 0.0 or x + radius > map_config.width:
         return False
-    if y - radius < 0.0 or y + radius > height:
+    if y - radius < 0.0 or y + radius > map_config.height:
         return False
-    keep_out = radius + clearance_radius
+    keep_out = radius + map_config.clearance_radius
     return not (distance(x, y, start[0], start[1]) < keep_out or distance(x, y, goal[0], goal[1]) < keep_out)
 
 
@@ -519,13 +517,12 @@ def core_placement_ok(
             same_spin_max_relative_speed=same_spin_max_relative_speed,
             opposite_spin_speed_ratio=opposite_spin_speed_ratio,
         )
-    width, height = map_config.width, map_config.height
-    core_radius, clearance_radius = map_config.core_radius, map_config.clearance_radius
+    core_x, core_y, clockwise, gamma = candidate
+    core_radius = map_config.core_radius
+    if not _circle_fits_map_and_clears_start_goal(core_x, core_y, core_radius, start, goal, map_config):
+        return False
     same_spin_max_relative_speed = map_config.same_spin_max_relative_speed
     opposite_spin_speed_ratio = map_config.opposite_spin_speed_ratio
-    core_x, core_y, clockwise, gamma = candidate
-    if not _circle_fits_map_and_clears_start_goal(core_x, core_y, core_radius, start, goal, width, height, clearance_radius):
-        return False
     for other_x, other_y, other_clockwise, other_gamma in placed:
         separation = distance(other_x, other_y, core_x, core_y)
         if bool(other_clockwise) == bool(clockwise):
@@ -574,13 +571,10 @@ def obstacle_placement_ok(
         map_config = resolve_map_config(
             map_config, width=width, height=height, core_radius=core_radius, clearance_radius=clearance_radius
         )
-    width, height = map_config.width, map_config.height
-    core_radius, clearance_radius = map_config.core_radius, map_config.clearance_radius
     obstacle_x, obstacle_y, radius = candidate
-    if not _circle_fits_map_and_clears_start_goal(
-        obstacle_x, obstacle_y, radius, start, goal, width, height, clearance_radius
-    ):
+    if not _circle_fits_map_and_clears_start_goal(obstacle_x, obstacle_y, radius, start, goal, map_config):
         return False
+    core_radius = map_config.core_radius
     for core_x, core_y, _, _ in cores:
         if distance(core_x, core_y, obstacle_x, obstacle_y) <= core_radius + radius:
             return False

@@ -539,20 +539,36 @@ def generate_scenario(
     :param max_speed: the initial speed is drawn from ``[0, max_speed]``
     :param max_draws: draws for start/goal, for the cores and for the obstacles (each)
     """
-    geometry = resolve_map_config(
-        map_config,
-        width=width,
-        height=height,
-        num_cores=num_cores,
-        num_obstacles=num_obstacles,
-        min_start_goal_distance=min_start_goal_distance,
-        core_radius=core_radius,
-        core_edge_speed_range=core_edge_speed_range,
-        same_spin_max_relative_speed=same_spin_max_relative_speed,
-        opposite_spin_speed_ratio=opposite_spin_speed_ratio,
-        obstacle_radius_range=obstacle_radius_range,
-        clearance_radius=clearance_radius,
-    )
+    geometry = map_config
+    # the environment's path (a MapConfig, no keywords) skips the resolution: it runs at every reset
+    if (
+        type(geometry) is not MapConfig
+        or width is not None
+        or height is not None
+        or num_cores is not None
+        or num_obstacles is not None
+        or min_start_goal_distance is not None
+        or core_radius is not None
+        or core_edge_speed_range is not None
+        or same_spin_max_relative_speed is not None
+        or opposite_spin_speed_ratio is not None
+        or obstacle_radius_range is not None
+        or clearance_radius is not None
+    ):
+        geometry = resolve_map_config(
+            map_config,
+            width=width,
+            height=height,
+            num_cores=num_cores,
+            num_obstacles=num_obstacles,
+            min_start_goal_distance=min_start_goal_distance,
+            core_radius=core_radius,
+            core_edge_speed_range=core_edge_speed_range,
+            same_spin_max_relative_speed=same_spin_max_relative_speed,
+            opposite_spin_speed_ratio=opposite_spin_speed_ratio,
+            obstacle_radius_range=obstacle_radius_range,
+            clearance_radius=clearance_radius,
+        )
     width, height = geometry.width, geometry.height
     num_cores, num_obstacles = geometry.num_cores, geometry.num_obstacles
     min_start_goal_distance = geometry.min_start_goal_distance
