@@ -1,10 +1,13 @@
 """A short learning sanity run: DRIQN and IQN on a noisy navigation preset, with lambda logged over time.
 
 Trains ``--algorithms`` (DRIQN and IQN) for ``--steps`` environment steps with each of ``--seeds`` on
-``--env`` (``usv_nav/MarineNavNoisy-Level0.6-v0``: gaussian and poisson noise, J = 2 groups), with the original
-network (``NavigationPolicy``) and the original hyper-parameters except those a short run cannot afford
-(``learning_starts``, ``target_update_interval``, ``buffer_size``; see ``HYPERPARAMETERS``). DRIQN uses its
-defaults (cvxpy backend, per-group batch 32, body learning rate 1e-4 -> 1e-6). Per run it writes the SB3 logger
+``--env`` (``usv_nav/MarineNavNoisy-Level0.6-v0``: gaussian and poisson noise, J = 2 groups) with the packaged
+hyperparameters of each algorithm for that environment (``sb3_driqn/hyperparams/iqn.yml`` and ``driqn.yml``: the
+original network ``NavigationPolicy`` and the original hyper-parameters, as ``sb3-driqn train`` uses them) except
+those a short run cannot afford (``learning_starts``, ``target_update_interval``, ``buffer_size``; see
+``SHORT_RUN_OVERRIDES``). The results under ``benchmarks/results/driqn_learning`` were made when this script still
+wrote the IQN values out itself and left DRIQN at its defaults of the time (cvxpy backend); their ``summary.json``
+records the hyperparameters each was made with. Per run it writes the SB3 logger
 CSV (``progress.csv``: lambda per group, group losses, counts, solver time, ...), the outcome of every training
 episode, and a greedy evaluation on ``--eval-episodes`` fixed seeds at the end. ``--plot`` draws the lambda curves
 and the training success rate into ``docs/figures/driqn_lambda.png`` and ``docs/figures/driqn_learning.png``.
@@ -17,9 +20,9 @@ Usage: ``python benchmarks/bench_driqn_learning.py [--steps 60000] [--seeds 0 1]
 from __future__ import annotations
 
 import argparse
-import csv
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 
@@ -30,26 +33,20 @@ import usv_nav  # noqa: F401  (registers the environments)
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import configure
 
-from sb3_driqn import DRIQN, IQN
-from sb3_driqn.common.io import atomic_write_json
+if not __package__:  # run as ``python benchmarks/bench_driqn_learning.py``: the repository root, for ``benchmarks``
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks import _harness as harness  # noqa: E402
+from sb3_driqn import DRIQN, IQN  # noqa: E402
+from sb3_driqn.common.io import atomic_write_json  # noqa: E402
+from sb3_driqn.experiments.plots import read_progress  # noqa: E402
+from sb3_driqn.hyperparams import load_hyperparams  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "driqn_learning"
 FIGURES = ROOT / "docs" / "figures"
-HYPERPARAMETERS = dict(
-    learning_rate=1e-4,
-    batch_size=32,
-    gamma=0.99,
-    train_freq=4,
-    gradient_steps=1,
-    exploration_fraction=0.1,
-    exploration_initial_eps=1.0,
-    exploration_final_eps=0.05,
-    max_grad_norm=0.5,
-    # shortened for a short run (original: learning_starts 10,000, target update 10,000, buffer 1e6)
-    learning_starts=2_000,
-    target_update_interval=2_000,
-)
+#: what a short run cannot afford of the packaged entries (original: learning_starts 10,000, target update 10,000,
+#: buffer 1e6; the buffer is sized to the run, at least 10,000, in ``train_one``)
+SHORT_RUN_OVERRIDES = dict(learning_starts=2_000, target_update_interval=2_000)
 
 
 class EpisodeOutcomes(BaseCallback):
@@ -95,9 +92,10 @@ def train_one(algorithm: str, seed: int, args) -> dict:
     run_dir = args.output / f"{algorithm}_seed{seed}"
     run_dir.mkdir(parents=True, exist_ok=True)
     model_class = DRIQN if algorithm == "DRIQN" else IQN
-    model = model_class(
-        "NavigationPolicy", args.env, buffer_size=max(args.steps, 10_000), seed=seed, device="cpu", **HYPERPARAMETERS
+    packaged = harness.packaged_arguments(
+        algorithm.lower(), args.env, {**SHORT_RUN_OVERRIDES, "buffer_size": max(args.steps, 10_000)}
     )
+    model = model_class(packaged.policy, args.env, seed=seed, device="cpu", **packaged.kwargs)
     model.set_logger(configure(str(run_dir), ["csv"]))
     callback = EpisodeOutcomes()
     started = time.time()
@@ -126,19 +124,6 @@ def train_one(algorithm: str, seed: int, args) -> dict:
     return summary
 
 
-def read_progress(path: Path) -> dict[str, np.ndarray]:
-    with open(path) as handle:
-        rows = list(csv.DictReader(handle))
-    columns = {}
-    for key in rows[0] if rows else []:
-        try:
-            values = [float(row[key]) if row.get(key) not in (None, "") else np.nan for row in rows]
-        except ValueError:  # a text column (e.g. train/qp_status)
-            continue
-        columns[key] = np.asarray(values)
-    return columns
-
-
 def _rolling(values: np.ndarray, window: int) -> np.ndarray:
     """Trailing mean over up to ``window`` values (shorter at the start)."""
     cumulative = np.concatenate([[0.0], np.cumsum(values)])
@@ -159,7 +144,10 @@ def plot(args) -> None:
         figure, axes = plt.subplots(1, 2, figsize=(11, 3.8))
         statistics = {}
         for color, run in zip(("tab:blue", "tab:orange", "tab:green", "tab:red"), driqn_runs):
-            progress = read_progress(run / "progress.csv")
+            try:
+                progress = read_progress(run / "progress.csv")
+            except ValueError:  # no rows logged yet
+                continue
             if "train/lambda_0" not in progress:
                 continue
             valid = ~np.isnan(progress["train/lambda_0"])
@@ -257,7 +245,10 @@ def main() -> None:
         {
             "benchmark": "short learning sanity run, DRIQN vs IQN",
             "env": args.env,
-            "hyperparameters": HYPERPARAMETERS,
+            "hyperparameters": {
+                "packaged": {algorithm: load_hyperparams(algorithm.lower(), args.env) for algorithm in args.algorithms},
+                "overrides": {**SHORT_RUN_OVERRIDES, "buffer_size": f"max(steps, 10000) = {max(args.steps, 10_000)}"},
+            },
             "runs": summaries,
             "cpu_count": os.cpu_count(),
             "load_average_at_end": os.getloadavg(),

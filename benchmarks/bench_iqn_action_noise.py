@@ -24,10 +24,9 @@ from pathlib import Path
 import numpy as np
 import torch as th
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import bench_iqn_vs_qrdqn as benchmark  # noqa: E402
-
+if not __package__:  # run as ``python benchmarks/<script>.py``: the repository root, so that ``benchmarks`` imports
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks import _harness as harness  # noqa: E402
 from sb3_driqn.common.io import atomic_write_json  # noqa: E402
 from sb3_driqn.iqn.policies import evenly_spaced_fractions  # noqa: E402
 
@@ -36,7 +35,7 @@ RESULTS = Path(__file__).resolve().parent / "results" / "iqn_action_noise.json"
 
 def measure(steps: int, seed: int, n_states: int = 4096, draws: int = 20) -> dict:
     th.manual_seed(seed)
-    model = benchmark.make_model("IQN", "CartPole-v1", seed=seed)
+    model = harness.make_model("IQN", "CartPole-v1", seed=seed)
     start = time.perf_counter()
     model.learn(steps)
     train_seconds = time.perf_counter() - start
@@ -76,8 +75,8 @@ def measure(steps: int, seed: int, n_states: int = 4096, draws: int = 20) -> dic
         action_value_gap_median=float(gap),
         value_mean=float(even_values.mean()),
         quantile_spread_median=float(even.std(dim=1).median()),
-        settings=benchmark.settings("IQN", "CartPole-v1"),
-        source=benchmark.source_state(),
+        settings=harness.settings("IQN", "CartPole-v1"),
+        source=harness.source_state(),
     )
 
 

@@ -19,10 +19,9 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import bench_iqn_vs_qrdqn as benchmark  # noqa: E402
-
+if not __package__:  # run as ``python benchmarks/<script>.py``: the repository root, so that ``benchmarks`` imports
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks import _harness as harness  # noqa: E402
 from sb3_driqn.common.io import atomic_write_json  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "iqn_activation_scale.json"
@@ -46,8 +45,8 @@ def main() -> None:
     states = random_states()
     rows = []
     for seed in range(5):
-        iqn = benchmark.make_model("IQN", "CartPole-v1", seed=seed).policy.quantile_net
-        qrdqn = benchmark.make_model("QRDQN", "CartPole-v1", seed=seed).policy.quantile_net
+        iqn = harness.make_model("IQN", "CartPole-v1", seed=seed).policy.quantile_net
+        qrdqn = harness.make_model("QRDQN", "CartPole-v1", seed=seed).policy.quantile_net
         th.manual_seed(seed)
         with th.no_grad():
             phi = iqn.extract_features(states, iqn.features_extractor)
@@ -69,7 +68,7 @@ def main() -> None:
         means=means,
         ratio_qrdqn_first_layer_to_product=means["qrdqn_first_layer"] / means["product"],
         per_seed=rows,
-        settings=dict(iqn=benchmark.settings("IQN", "CartPole-v1"), qrdqn=benchmark.settings("QRDQN", "CartPole-v1")),
+        settings=dict(iqn=harness.settings("IQN", "CartPole-v1"), qrdqn=harness.settings("QRDQN", "CartPole-v1")),
     )
     atomic_write_json(RESULTS, result)
     print(means, f"ratio {result['ratio_qrdqn_first_layer_to_product']:.2f}")

@@ -48,9 +48,9 @@ import numpy as np
 import torch as th
 from torch import nn
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import bench_iqn_vs_qrdqn as comparison  # noqa: E402
-
+if not __package__:  # run as ``python benchmarks/<script>.py``: the repository root, so that ``benchmarks`` imports
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks import _harness as harness  # noqa: E402
 from sb3_driqn.common.io import atomic_write_json  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "iqn_candidates.json"
@@ -86,12 +86,12 @@ VARIANTS: dict[str, tuple[dict[str, Any], Callable[[Any], None] | None, str]] = 
 
 def variant_settings(variant: str, env_id: str) -> dict[str, Any]:
     extra, _, description = VARIANTS[variant]
-    return dict(variant=variant, description=description, extra_arguments=extra, base=comparison.settings("IQN", env_id))
+    return dict(variant=variant, description=description, extra_arguments=extra, base=harness.settings("IQN", env_id))
 
 
 def make_variant(variant: str, env_id: str, seed: int) -> Any:
     extra, change, _ = VARIANTS[variant]
-    model = comparison.make_model("IQN", env_id, seed, **extra)
+    model = harness.make_model("IQN", env_id, seed, **extra)
     if change is not None:
         change(model)
     return model
@@ -103,9 +103,9 @@ def run(variant: str, env_id: str, seed: int, checkpoint_dir: Path | None = None
     run_settings = variant_settings(variant, env_id)
     return dict(
         settings=run_settings,
-        source=comparison.source_state(),
+        source=harness.source_state(),
         seed=seed,
-        **comparison.train_with_evaluation(model, env_id, seed, checkpoint_dir=checkpoint_dir, run_settings=run_settings),
+        **harness.train_with_evaluation(model, env_id, seed, checkpoint_dir=checkpoint_dir, run_settings=run_settings),
     )
 
 
@@ -130,12 +130,12 @@ def grouped(runs: dict[str, dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
 
 
 def summarise(runs: dict[str, dict[str, Any]]) -> dict[str, Any]:
-    """Per variant and environment: :func:`bench_iqn_vs_qrdqn.seed_statistics` of its runs."""
-    return {key: comparison.seed_statistics(entries) for key, entries in grouped(runs).items()}
+    """Per variant and environment: :func:`benchmarks._harness.seed_statistics` of its runs."""
+    return {key: harness.seed_statistics(entries) for key, entries in grouped(runs).items()}
 
 
 def comparisons(runs: dict[str, dict[str, Any]], reference: dict[str, dict[str, Any]]) -> dict[str, Any]:
-    """Per variant and environment, Welch's difference (:func:`bench_iqn_vs_qrdqn.welch_difference`) of the final
+    """Per variant and environment, Welch's difference (:func:`benchmarks._harness.welch_difference`) of the final
     return and the AUC against the default IQN and against QR-DQN runs of ``reference`` (the entries of
     ``iqn_vs_qrdqn.json``): over every seed either side has, and over the variant's confirmatory seeds alone."""
     result: dict[str, Any] = {}
@@ -145,17 +145,17 @@ def comparisons(runs: dict[str, dict[str, Any]], reference: dict[str, dict[str, 
         if variant in CONFIRMATORY_SEEDS:
             seed_sets["confirmatory seeds " + ", ".join(map(str, CONFIRMATORY_SEEDS[variant]))] = CONFIRMATORY_SEEDS[variant]
         entry_result: dict[str, Any] = {}
-        for algorithm in comparison.ALGORITHMS:
-            theirs = comparison.runs_of(reference, algorithm, env_id)
+        for algorithm in harness.ALGORITHMS:
+            theirs = harness.runs_of(reference, algorithm, env_id)
             for label, seeds in seed_sets.items():
                 first = [entry for entry in mine if seeds is None or entry["seed"] in seeds]
                 second = [entry for entry in theirs if seeds is None or entry["seed"] in seeds]
                 entry_result[f"{variant}_minus_{algorithm}, {label}"] = dict(
                     seeds=[sorted(entry["seed"] for entry in first), sorted(entry["seed"] for entry in second)],
-                    final=comparison.welch_difference(
+                    final=harness.welch_difference(
                         [entry["final_eval_return"] for entry in first], [entry["final_eval_return"] for entry in second]
                     ),
-                    auc=comparison.welch_difference([entry["auc"] for entry in first], [entry["auc"] for entry in second]),
+                    auc=harness.welch_difference([entry["auc"] for entry in first], [entry["auc"] for entry in second]),
                 )
         result[key] = entry_result
     return result
@@ -167,15 +167,15 @@ def registered_decisions(runs: dict[str, dict[str, Any]], reference: dict[str, d
     decisions: dict[str, Any] = {}
     for variant, (env_id, seeds) in DEFAULT_RULES.items():
         mine = [entry for entry in grouped(runs).get(f"{variant}/{env_id}", []) if entry["seed"] in seeds]
-        default = [entry for entry in comparison.runs_of(reference, "IQN", env_id) if entry["seed"] in seeds]
+        default = [entry for entry in harness.runs_of(reference, "IQN", env_id) if entry["seed"] in seeds]
         seeds_run = [sorted(entry["seed"] for entry in mine), sorted(entry["seed"] for entry in default)]
         decision: dict[str, Any] = dict(
             rule=DEFAULT_RULE_TEXT, env_id=env_id, seeds=list(seeds), seeds_run=seeds_run, agree=None
         )
         if seeds_run[0] == sorted(seeds) == seeds_run[1]:
             aucs = [[entry["auc"] for entry in side] for side in (mine, default)]
-            auc = comparison.welch_difference(*aucs)
-            final = comparison.welch_difference(*([entry["final_eval_return"] for entry in side] for side in (mine, default)))
+            auc = harness.welch_difference(*aucs)
+            final = harness.welch_difference(*([entry["final_eval_return"] for entry in side] for side in (mine, default)))
             above = float(np.mean(aucs[0])) > float(np.mean(aucs[1]))
             decision.update(
                 auc=auc,
@@ -188,7 +188,7 @@ def registered_decisions(runs: dict[str, dict[str, Any]], reference: dict[str, d
 
 
 def extra_series(runs: dict[str, dict[str, Any]]) -> dict[str, dict[str, list[dict[str, Any]]]]:
-    """The variants' runs as extra curves of :func:`bench_iqn_vs_qrdqn.plot`: env id -> "IQN <variant>" -> runs."""
+    """The variants' runs as extra curves of :func:`benchmarks._harness.plot`: env id -> "IQN <variant>" -> runs."""
     series: dict[str, dict[str, list[dict[str, Any]]]] = {}
     for key, entries in grouped(runs).items():
         variant, env_id = key.split("/", 1)
@@ -214,15 +214,15 @@ def write(path: Path, runs: dict[str, dict[str, Any]], reference: dict[str, dict
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--variants", nargs="+", default=[], choices=list(VARIANTS), help="variants to run")
-    parser.add_argument("--envs", nargs="+", default=["CartPole-v1"], choices=list(comparison.ZOO_QRDQN))
+    parser.add_argument("--envs", nargs="+", default=["CartPole-v1"], choices=list(harness.ZOO_QRDQN))
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--output", type=Path, default=RESULTS)
     parser.add_argument(
-        "--reference", type=Path, default=comparison.RESULTS, help="the default IQN and QR-DQN runs to compare with"
+        "--reference", type=Path, default=harness.IQN_VS_QRDQN_RESULTS, help="the default IQN and QR-DQN runs to compare with"
     )
     parser.add_argument("--summary-only", action="store_true", help="rewrite the summary and comparisons, run nothing")
-    parser.add_argument("--checkpoints", action="store_true", help=comparison.CHECKPOINTS_HELP)
+    parser.add_argument("--checkpoints", action="store_true", help=harness.CHECKPOINTS_HELP)
     args = parser.parse_args()
     if not args.variants and not args.summary_only:
         parser.error("name the --variants to run, or pass --summary-only")
@@ -231,8 +231,8 @@ def main() -> None:
         for seed in args.seeds:
             for variant in args.variants:
                 key = f"{variant}/{env_id}/seed{seed}"
-                checkpoint_dir = comparison.checkpoint_dir_of(key, args.checkpoints)
-                stored = comparison.load_runs(args.output).get(key)
+                checkpoint_dir = harness.checkpoint_dir_of(key, args.checkpoints)
+                stored = harness.load_runs(args.output).get(key)
                 if stored is not None and stored["settings"] == variant_settings(variant, env_id):
                     print(f"{key}: already in {args.output}, skipped", flush=True)
                     continue
@@ -242,15 +242,15 @@ def main() -> None:
                     flush=True,
                 )
                 with locked(args.output):  # re-read both files: another process may have added runs meanwhile
-                    write(args.output, {**comparison.load_runs(args.output), key: entry}, comparison.load_runs(args.reference))
+                    write(args.output, {**harness.load_runs(args.output), key: entry}, harness.load_runs(args.reference))
                 if checkpoint_dir is not None:
                     shutil.rmtree(checkpoint_dir, ignore_errors=True)  # recorded: the checkpoints are done with
     with locked(args.output):
-        runs = comparison.load_runs(args.output)
-        reference = comparison.load_runs(args.reference)
+        runs = harness.load_runs(args.output)
+        reference = harness.load_runs(args.reference)
         written = write(args.output, runs, reference)
     if reference:
-        figure = comparison.plot(reference, args.output.with_suffix(".png"), extra_series=extra_series(runs), bands=False)
+        figure = harness.plot(reference, args.output.with_suffix(".png"), extra_series=extra_series(runs), bands=False)
         print(f"figure {figure}")
     print(json.dumps({key: written[key] for key in ("summary", "comparisons", "registered_decisions")}, indent=1))
 

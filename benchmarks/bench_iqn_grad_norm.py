@@ -23,9 +23,9 @@ from typing import Any
 import numpy as np
 import torch as th
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import bench_iqn_vs_qrdqn as comparison  # noqa: E402
-
+if not __package__:  # run as ``python benchmarks/<script>.py``: the repository root, so that ``benchmarks`` imports
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks import _harness as harness  # noqa: E402
 from sb3_driqn.common.io import atomic_write_json  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "iqn_grad_norm.json"
@@ -43,7 +43,7 @@ def record(algorithm: str, env_id: str, steps: int, seed: int) -> dict[str, Any]
 
     th.nn.utils.clip_grad_norm_ = recorder
     try:
-        model = comparison.make_model(algorithm, env_id, seed)
+        model = harness.make_model(algorithm, env_id, seed)
         if model.max_grad_norm is None:
             model.max_grad_norm = float("inf")  # call the recorder; clipping at inf changes nothing
         clip_at = model.max_grad_norm
@@ -68,8 +68,8 @@ def record(algorithm: str, env_id: str, steps: int, seed: int) -> dict[str, Any]
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--envs", nargs="+", default=["CartPole-v1"], choices=list(comparison.ZOO_QRDQN))
-    parser.add_argument("--algorithms", nargs="+", default=list(comparison.ALGORITHMS), choices=list(comparison.ALGORITHMS))
+    parser.add_argument("--envs", nargs="+", default=["CartPole-v1"], choices=list(harness.ZOO_QRDQN))
+    parser.add_argument("--algorithms", nargs="+", default=list(harness.ALGORITHMS), choices=list(harness.ALGORITHMS))
     parser.add_argument("--steps", type=int, default=None, help="environment steps (default: the zoo entry's)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--output", type=Path, default=RESULTS)
@@ -77,7 +77,7 @@ def main() -> None:
     th.set_num_threads(1)
     runs = json.loads(args.output.read_text())["runs"] if args.output.exists() else {}
     for env_id in args.envs:
-        steps = args.steps or comparison.ZOO_QRDQN[env_id]["n_timesteps"]
+        steps = args.steps or harness.ZOO_QRDQN[env_id]["n_timesteps"]
         for algorithm in args.algorithms:
             entry = record(algorithm, env_id, steps, args.seed)
             runs[f"{algorithm}/{env_id}/seed{args.seed}/{steps}"] = entry

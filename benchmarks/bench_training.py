@@ -2,9 +2,10 @@
 
 Every measurement runs in a fresh subprocess, and the rounds interleave the programs (original, ours, and
 optionally an older checkout of ours) so that a change of machine load hits all of them alike; the results are
-medians over rounds. Paper hyperparameters throughout (the navigation network 208-64-64-9, batch 32, N = N' = 8,
-K = 32, train every 4 steps, lr 1e-4, clip 0.5, target update 10,000), 1 torch thread, on
-``usv_nav/MarineNavNoisy-Level0.6-v0``.
+medians over rounds. Paper hyperparameters throughout, read from the packaged ``sb3_driqn/hyperparams/iqn.yml`` entry
+of ``usv_nav/MarineNavNoisy-Level0.6-v0`` for IQN and DRIQN alike (the navigation network 208-64-64-9, batch 32,
+N = N' = 8, K = 32, train every 4 steps, lr 1e-4, clip 0.5, target update 10,000; DRIQN at its own defaults beyond
+them), 1 torch thread, on that environment.
 
 - ``learn``: env steps per second of ``learn()`` after ``learning_starts`` (2,000, as ``bench_original.py``), no
   evaluation; IQN, and DRIQN at its defaults.
@@ -38,29 +39,20 @@ from pathlib import Path
 from statistics import median
 from typing import Any
 
+if not __package__:  # run as ``python benchmarks/bench_training.py``: the repository root, so that ``benchmarks`` imports
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks import _harness as harness  # noqa: E402
+
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 RESULTS = HERE / "results" / "training.json"
 ORIGINAL = ROOT.parent / "shared" / "reference" / "lin2023" / "original" / "bench_original.py"
 ENV_ID = "usv_nav/MarineNavNoisy-Level0.6-v0"
 
-PAPER = dict(
-    learning_rate=1e-4,
-    buffer_size=1_000_000,
-    batch_size=32,
-    gamma=0.99,
-    train_freq=4,
-    gradient_steps=1,
-    target_update_interval=10_000,
-    exploration_fraction=0.1,
-    exploration_initial_eps=1.0,
-    exploration_final_eps=0.05,
-    max_grad_norm=0.5,
-    n_quantiles=8,
-    n_target_quantiles=8,
-    n_policy_quantiles=32,
-    policy_kwargs=dict(net_arch=[64, 64]),
-)
+
+def paper_arguments() -> dict[str, Any]:
+    """The constructor arguments of the packaged IQN entry of :data:`ENV_ID` (``iqn.yml``), for IQN and DRIQN."""
+    return harness.packaged_arguments("iqn", ENV_ID).kwargs
 
 
 # ----------------------------------------------------------------------------------------------------------------------
@@ -75,7 +67,7 @@ def _model(algo: str, learning_starts: int, seed: int, **extra: Any):
     from sb3_driqn import DRIQN, IQN
 
     cls = IQN if algo == "iqn" else DRIQN
-    arguments = {**PAPER, "learning_starts": learning_starts, "seed": seed, **extra}
+    arguments = {**paper_arguments(), "learning_starts": learning_starts, "seed": seed, **extra}
     return cls("NavigationPolicy", gym.make(ENV_ID), **arguments)
 
 
@@ -330,7 +322,8 @@ def main() -> None:
     result = {
         "benchmark": "training throughput, ours vs the original loop (interleaved rounds, medians)",
         "env_id": ENV_ID,
-        "hyperparameters": {k: v for k, v in PAPER.items() if k != "policy_kwargs"} | {"net_arch": [64, 64]},
+        "hyperparameters": {k: v for k, v in paper_arguments().items() if k != "policy_kwargs"}
+        | {"policy_kwargs": repr(paper_arguments()["policy_kwargs"])},
         "learning_starts": arguments.learning_starts,
         "measured_steps": arguments.steps,
         "rounds": arguments.rounds,

@@ -3,13 +3,9 @@ its seeds (a sweep folder at two levels is not pooled), with the SR and the wors
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
-import bench_adaptive_robust as bench  # noqa: E402
+from benchmarks import bench_adaptive_robust as bench
 
 
 def _unit(successes: list[int]) -> dict:

@@ -3,13 +3,10 @@ benchmarks/bench_iqn_candidates.py), on made-up runs: undecided until every seed
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
-import bench_iqn_candidates as candidates  # noqa: E402
+from benchmarks import _harness as harness
+from benchmarks import bench_iqn_candidates as candidates
 
 
 def _variant_runs(aucs, finals, seeds=(0, 1, 2, 3, 4)):
@@ -55,9 +52,8 @@ def test_the_rule_as_registered(aucs, finals, agree):
 
 def test_the_figure_names_the_fractions_of_the_iqn_runs_it_draws():
     """The default N changed in issue 14, so IQN's curve says which N and N' its stored runs had."""
-    comparison = candidates.comparison
     runs = [dict(settings=dict(defaults=dict(n_quantiles="8", n_target_quantiles="8"))) for _ in range(3)]
-    assert comparison._series_label("IQN", runs) == "IQN, N = 8, N' = 8"
+    assert harness.series_label("IQN", runs) == "IQN, N = 8, N' = 8"
     mixed = [*runs, dict(settings=dict(defaults=dict(n_quantiles="32", n_target_quantiles="32")))]
-    assert comparison._series_label("IQN", mixed) == "IQN", "runs of different N get no single label"
-    assert comparison._series_label("QRDQN", runs) == "QRDQN"
+    assert harness.series_label("IQN", mixed) == "IQN", "runs of different N get no single label"
+    assert harness.series_label("QRDQN", runs) == "QRDQN"
