@@ -24,7 +24,7 @@ from usv_nav.core import (
     vector_norm,
     wrap_angle,
 )
-from usv_nav.map_config import MapConfig, resolve_map_config
+from usv_nav.map_config import MAP_FIELDS, MapConfig, resolve_map_config
 from usv_nav.scenario import Scenario, ScenarioError, as_scenario, generate_scenario
 
 OUTCOMES = ("running", "success", "collision", "timeout")
@@ -457,6 +457,15 @@ class MarineNavEnv(gym.Env):
     def close(self) -> None:
         self._figure = None
         super().close()
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        """Unpickle (checkpoints pickle the training environments whole). A state pickled before ``map_config``
+        existed holds the map fields as attributes: they become its ``map_config``, so old checkpoints resume."""
+        state = dict(state)
+        if "map_config" not in state:
+            state["map_config"] = MapConfig(**{name: state.pop(name) for name in MAP_FIELDS if name in state})
+        state.setdefault("_core_radius", state["map_config"].core_radius)
+        self.__dict__.update(state)
 
     # ------------------------------------------------------------------------------------------ state
     @property

@@ -166,3 +166,35 @@ def test_old_scenario_module_paths_still_work_with_a_warning(tmp_path):
         warnings.simplefilter("error")  # the new order: no warning
         scenario_module.atomic_write_json(str(target), [2])
     assert json.loads(target.read_text()) == [2]
+
+
+def test_an_environment_pickled_before_map_config_resumes_step_for_step():
+    """Checkpoints pickle the training environments whole. ``data/marinenav_env_before_map_config.pkl`` was written by
+    the code before MapConfig (commit 6f4c0f2): a ``MarineNavEnv(num_cores=5, num_obstacles=7, width=55.0,
+    core_radius=0.6, clearance_radius=9.0)`` and a ``gym.make("usv_nav/MarineNavOriginal-v0")``, each reset with seed 3
+    and stepped 5 times, pickled, then stepped on through 200 random actions (resets included) by that code."""
+    import pickle
+    from pathlib import Path
+
+    with open(Path(__file__).parent / "data" / "marinenav_env_before_map_config.pkl", "rb") as handle:
+        fixtures = pickle.load(handle)
+    maps = {
+        "raw": MapConfig(num_cores=5, num_obstacles=7, width=55.0, core_radius=0.6, clearance_radius=9.0),
+        "made": MapConfig(num_cores=8, num_obstacles=5, min_start_goal_distance=25.0),
+    }
+    for label, fixture in fixtures.items():
+        env = pickle.loads(fixture["env_pickle"])
+        assert env.unwrapped.map_config == maps[label] and env.unwrapped.num_cores == maps[label].num_cores
+        assert "num_cores" not in vars(env.unwrapped)  # the old attributes became the map
+        replayed = []
+        for action in fixture["actions"]:
+            obs, reward, terminated, truncated, info = env.step(action)
+            replayed.append((np.asarray(obs).tolist(), float(reward), bool(terminated), bool(truncated), info["outcome"]))
+            if terminated or truncated:
+                obs, info = env.reset()
+                replayed.append(("reset", np.asarray(obs).tolist(), info["scenario"].to_dict()))
+        assert replayed == fixture["expected"], label
+        assert any(entry[0] == "reset" for entry in replayed), "the fixture's actions reach a reset"
+        # and the state pickles again in the new form
+        again = pickle.loads(pickle.dumps(env))
+        assert again.unwrapped.map_config == maps[label]
