@@ -9,6 +9,7 @@ at once (flow field pictures, probes).
 
 Conventions: angles in radians, world frame with x to the right and y up, the robot frame has its x axis
 along the heading. A vortex core is a tuple ``(x, y, clockwise, gamma)``, an obstacle ``(x, y, radius)``.
+The placement rules of the scenario generator read the map from a :class:`usv_nav.MapConfig`.
 """
 
 from __future__ import annotations
@@ -18,6 +19,8 @@ from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
+
+from usv_nav.map_config import MapConfig, resolve_map_config
 
 TWO_PI = 2.0 * math.pi
 HALF_PI = 0.5 * math.pi
@@ -456,17 +459,15 @@ def _circle_fits_map_and_clears_start_goal(
     radius: float,
     start: tuple[float, float],
     goal: tuple[float, float],
-    width: float,
-    height: float,
-    clearance_radius: float,
+    map_config: MapConfig,
 ) -> bool:
     """The rule cores and obstacles share: the circle lies inside the map and its centre is at least
     ``radius + clearance_radius`` from the start and from the goal."""
-    if x - radius < 0.0 or x + radius > width:
+    if x - radius < 0.0 or x + radius > map_config.width:
         return False
-    if y - radius < 0.0 or y + radius > height:
+    if y - radius < 0.0 or y + radius > map_config.height:
         return False
-    keep_out = radius + clearance_radius
+    keep_out = radius + map_config.clearance_radius
     return not (distance(x, y, start[0], start[1]) < keep_out or distance(x, y, goal[0], goal[1]) < keep_out)
 
 
@@ -475,13 +476,14 @@ def core_placement_ok(
     placed: Sequence[CoreTuple],
     start: tuple[float, float],
     goal: tuple[float, float],
+    map_config: MapConfig | None = None,
     *,
-    width: float,
-    height: float,
-    core_radius: float,
-    clearance_radius: float,
-    same_spin_max_relative_speed: float,
-    opposite_spin_speed_ratio: float,
+    width: float | None = None,
+    height: float | None = None,
+    core_radius: float | None = None,
+    clearance_radius: float | None = None,
+    same_spin_max_relative_speed: float | None = None,
+    opposite_spin_speed_ratio: float | None = None,
 ) -> bool:
     """Whether a new vortex core may be placed, by the rules of the original generator.
 
@@ -493,10 +495,34 @@ def core_placement_ok(
     written), overlapping opposite-spin cores (distance < 2 r) pass: the left side is then negative. It
     happens in 0.5 % of 4-core and 2.5 % of 8-core scenarios; we keep it so that the scenario distribution
     is the original's. At distance exactly 2 r the speed is unbounded and the core is rejected.
+
+    :param map_config: the map (:class:`usv_nav.MapConfig`); the keywords below are the old way to give its
+        fields (see :func:`usv_nav.map_config.resolve_map_config`)
     """
+    if (
+        type(map_config) is not MapConfig
+        or width is not None
+        or height is not None
+        or core_radius is not None
+        or clearance_radius is not None
+        or same_spin_max_relative_speed is not None
+        or opposite_spin_speed_ratio is not None
+    ):
+        map_config = resolve_map_config(
+            map_config,
+            width=width,
+            height=height,
+            core_radius=core_radius,
+            clearance_radius=clearance_radius,
+            same_spin_max_relative_speed=same_spin_max_relative_speed,
+            opposite_spin_speed_ratio=opposite_spin_speed_ratio,
+        )
     core_x, core_y, clockwise, gamma = candidate
-    if not _circle_fits_map_and_clears_start_goal(core_x, core_y, core_radius, start, goal, width, height, clearance_radius):
+    core_radius = map_config.core_radius
+    if not _circle_fits_map_and_clears_start_goal(core_x, core_y, core_radius, start, goal, map_config):
         return False
+    same_spin_max_relative_speed = map_config.same_spin_max_relative_speed
+    opposite_spin_speed_ratio = map_config.opposite_spin_speed_ratio
     for other_x, other_y, other_clockwise, other_gamma in placed:
         separation = distance(other_x, other_y, core_x, core_y)
         if bool(other_clockwise) == bool(clockwise):
@@ -523,19 +549,32 @@ def obstacle_placement_ok(
     cores: Sequence[CoreTuple],
     start: tuple[float, float],
     goal: tuple[float, float],
+    map_config: MapConfig | None = None,
     *,
-    width: float,
-    height: float,
-    core_radius: float,
-    clearance_radius: float,
+    width: float | None = None,
+    height: float | None = None,
+    core_radius: float | None = None,
+    clearance_radius: float | None = None,
 ) -> bool:
     """Whether a new obstacle may be placed: inside the map, at least ``radius + clearance_radius`` from
-    start and goal, not overlapping a core (distance > core radius + radius) nor another obstacle."""
-    obstacle_x, obstacle_y, radius = candidate
-    if not _circle_fits_map_and_clears_start_goal(
-        obstacle_x, obstacle_y, radius, start, goal, width, height, clearance_radius
+    start and goal, not overlapping a core (distance > core radius + radius) nor another obstacle.
+
+    :param map_config: the map (:class:`usv_nav.MapConfig`); the keywords are the old way to give its fields
+    """
+    if (
+        type(map_config) is not MapConfig
+        or width is not None
+        or height is not None
+        or core_radius is not None
+        or clearance_radius is not None
     ):
+        map_config = resolve_map_config(
+            map_config, width=width, height=height, core_radius=core_radius, clearance_radius=clearance_radius
+        )
+    obstacle_x, obstacle_y, radius = candidate
+    if not _circle_fits_map_and_clears_start_goal(obstacle_x, obstacle_y, radius, start, goal, map_config):
         return False
+    core_radius = map_config.core_radius
     for core_x, core_y, _, _ in cores:
         if distance(core_x, core_y, obstacle_x, obstacle_y) <= core_radius + radius:
             return False
