@@ -13,7 +13,9 @@ directory under the sweep's output directory) and a JSON-serialisable ``config``
 ``result.json``
     what the run function returned (a JSON-serialisable mapping, or ``null``).
 ``done``
-    the completion marker, written last: a run is finished if and only if this file exists.
+    the completion marker, written last: a run is finished if and only if this file exists. It records when the
+    run finished and the shape of its result (``null``, or an object and its top-level keys), so that a
+    ``result.json`` damaged or emptied afterwards is told from a run that returned nothing.
 ``error.txt``
     the traceback of the last failed attempt (earlier ones are kept as ``error.attempt<k>.txt``).
 
@@ -25,6 +27,23 @@ its directory: :func:`~sb3_driqn.experiments.runner.execute_run` continues a tra
 checkpoint).
 A run that raises is reported (traceback file, its last lines in the ``sweep.json`` summary, console) and does
 not stop the other runs.
+
+Every file read back is validated. A damaged one (truncated, emptied, ``null`` where an object belongs, a result
+deleted while ``done`` exists) raises :class:`RunFileError`, one line naming the file and what is wrong.
+:func:`run_sweep` runs such a unit again, with a :class:`RunFileWarning` that names the file (kept beside as
+``<name>.damaged``); :func:`load_results` leaves it out and lists it in its ``skipped`` attribute;
+:func:`read_run_result` reads one finished run's result or raises.
+
+One writer per directory: :func:`run_sweep` holds :func:`~sb3_driqn.common.dirlock.lock_directory` on its output
+directory, so a second sweep into it is refused (:class:`~sb3_driqn.common.dirlock.DirectoryLockedError`, naming
+the holder) instead of running every unit a second time.
+
+Workers die with their sweep. SIGTERM and SIGHUP (a ``kill``, a closed terminal) stop the sweep as Ctrl-C does:
+it stops its workers, writes ``sweep.json`` and raises :class:`SweepTerminated` (a ``KeyboardInterrupt``). When the
+sweep process dies without running any code (SIGKILL), each worker of the local pool ends by itself: the kernel's
+parent-death signal (Linux) sends it SIGTERM, and on every platform a watchdog thread in it notices that its parent
+changed and ends it. The runs they held stay unfinished and are resumed by the next sweep. With Ray, a local
+instance that the sweep started is shut down on SIGTERM and SIGHUP; see :func:`_run_on_ray` for SIGKILL.
 """
 
 from __future__ import annotations
@@ -35,8 +54,10 @@ import platform
 import shutil
 import signal
 import sys
+import threading
 import time
 import traceback
+import warnings
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -45,6 +66,7 @@ from multiprocessing import get_context
 from pathlib import Path, PurePosixPath
 from typing import Any
 
+from sb3_driqn.common.dirlock import lock_directory
 from sb3_driqn.common.io import atomic_write_json, atomic_write_text, to_jsonable
 
 __all__ = [
@@ -52,9 +74,17 @@ __all__ = [
     "SweepUnit",
     "SweepSummary",
     "RunOutcome",
+    "RunFileError",
+    "RunFileWarning",
+    "LoadedResults",
+    "SweepTerminated",
     "run_sweep",
     "run_unit",
     "unit_state",
+    "read_run_result",
+    "read_unit_file",
+    "read_status_file",
+    "read_done_marker",
     "load_results",
     "remove_run",
     "ensure_writable_directory",
@@ -69,8 +99,49 @@ ERROR_FILE = "error.txt"
 SUMMARY_FILE = "sweep.json"
 #: Lines of each failed run's traceback copied into ``sweep.json``.
 TRACEBACK_LINES_IN_SUMMARY = 40
+#: Suffix of a damaged run file set aside before its run is redone (``result.json.damaged``).
+DAMAGED_SUFFIX = ".damaged"
+RUN_STATES = ("running", "done", "failed")
+#: Signals that stop a sweep as Ctrl-C does (where the platform has them).
+TERMINATION_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name))
+#: How often a pool worker's watchdog checks that its parent is still the sweep process (seconds).
+PARENT_WATCH_INTERVAL_S = 0.5
+#: How long an orphaned worker gives its run to end on SIGTERM before it exits regardless (seconds).
+ORPHAN_GRACE_S = 10.0
 
 RunFunction = Callable[["SweepUnit", Path], Mapping[str, Any] | None]
+ResultValidator = Callable[[Any], None]
+
+
+class RunFileError(ValueError):
+    """A file of a run directory is missing, unreadable, or does not hold what the sweep wrote there.
+
+    The message is one line: the file, then what is wrong with it.
+
+    :param path: the file
+    :param problem: what is wrong (``"is not valid JSON (...)"``, ``"holds null, ..."``)
+    """
+
+    def __init__(self, path: str | os.PathLike, problem: str) -> None:
+        self.path = Path(path)
+        self.problem = problem
+        super().__init__(f"{self.path}: {problem}")
+
+
+class RunFileWarning(UserWarning):
+    """A damaged run file was found: its run is redone (:func:`run_sweep`) or left out (:func:`load_results`)."""
+
+
+class SweepTerminated(KeyboardInterrupt):
+    """The sweep process got SIGTERM or SIGHUP and stopped as on Ctrl-C: its workers are stopped, the runs they held
+    stay unfinished (the same command resumes them), and ``sweep.json`` says ``interrupted``.
+
+    :param signum: the signal received
+    """
+
+    def __init__(self, signum: int) -> None:
+        self.signum = signum
+        super().__init__(f"the sweep received {signal.Signals(signum).name}")
 
 
 @dataclass(frozen=True)
@@ -217,9 +288,155 @@ def unit_state(run_dir: str | os.PathLike) -> str:
     return "new"
 
 
-def _read_json(path: Path) -> Any:
-    with open(path, encoding="utf-8") as handle:
-        return json.load(handle)
+def _describe_json(value: Any) -> str:
+    """``null``, ``an empty list``, ``a number``...: what a JSON file holds, for error messages."""
+    if value is None:
+        return "null"
+    if isinstance(value, dict):
+        return "an empty object" if not value else "an object"
+    if isinstance(value, list):
+        return "an empty list" if not value else "a list"
+    if isinstance(value, bool):
+        return "a boolean"
+    if isinstance(value, int | float):
+        return "a number"
+    return "a string"
+
+
+def _load_json(path: Path) -> Any:
+    """The JSON in ``path``, or :class:`RunFileError` naming the file (missing, unreadable, empty, truncated)."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise RunFileError(path, "is missing") from None
+    except UnicodeDecodeError:
+        raise RunFileError(path, "is not UTF-8 text (damaged)") from None
+    except OSError as error:
+        raise RunFileError(path, f"cannot be read: {error.strerror or error}") from None
+    if not text.strip():
+        raise RunFileError(path, "is empty (truncated?)")
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as error:
+        raise RunFileError(
+            path, f"is not valid JSON ({error.msg} at line {error.lineno} column {error.colno}); it may be truncated"
+        ) from None
+
+
+def read_unit_file(run_dir: str | os.PathLike) -> dict[str, Any]:
+    """The validated ``unit.json`` of a run directory: an object with a ``run_id`` string and a ``config`` object.
+
+    :param run_dir: the run directory
+    :raises RunFileError: the file is missing or damaged
+    """
+    path = Path(run_dir) / UNIT_FILE
+    stored = _load_json(path)
+    if not isinstance(stored, dict) or not isinstance(stored.get("run_id"), str) or not isinstance(stored.get("config"), dict):
+        raise RunFileError(
+            path, f"holds {_describe_json(stored)}, not a run unit (an object with a 'run_id' string and a 'config' object)"
+        )
+    return stored
+
+
+def read_status_file(run_dir: str | os.PathLike) -> dict[str, Any] | None:
+    """The validated ``status.json`` of a run directory (``None`` when there is none yet).
+
+    :param run_dir: the run directory
+    :raises RunFileError: the file is damaged (not an object, an unknown ``state``, an ``attempt`` that is not a
+        positive integer)
+    """
+    path = Path(run_dir) / STATUS_FILE
+    if not path.exists():
+        return None
+    status = _load_json(path)
+    if not isinstance(status, dict):
+        raise RunFileError(path, f"holds {_describe_json(status)}, not a run status (an object)")
+    if status.get("state") not in RUN_STATES:
+        raise RunFileError(path, f"has state {status.get('state')!r}, not one of {RUN_STATES}")
+    attempt = status.get("attempt")
+    if not isinstance(attempt, int) or isinstance(attempt, bool) or attempt < 1:
+        raise RunFileError(path, f"has attempt {attempt!r}, not a positive integer")
+    return status
+
+
+def read_done_marker(run_dir: str | os.PathLike) -> dict[str, Any]:
+    """The validated ``done`` marker of a run directory.
+
+    Markers written before they recorded the result's shape hold the finishing time alone; they are read as
+    ``{"finished": time}``, and a result under such a marker is checked for its type only.
+
+    :param run_dir: the run directory
+    :return: ``finished`` and, for markers that record it, ``result_type`` (``"object"`` or ``"null"``) and
+        ``result_keys`` (the result's top-level keys)
+    :raises RunFileError: the marker is missing (the run did not finish) or damaged
+    """
+    path = Path(run_dir) / DONE_MARKER
+    if not path.is_file():
+        raise RunFileError(path, "is missing: the run has not finished")
+    marker = _load_json(path)
+    if isinstance(marker, int | float) and not isinstance(marker, bool):
+        return {"finished": float(marker)}
+    if (
+        isinstance(marker, dict)
+        and isinstance(marker.get("finished"), int | float)
+        and marker.get("result_type") in ("object", "null")
+        and isinstance(marker.get("result_keys"), list)
+        and all(isinstance(key, str) for key in marker["result_keys"])
+    ):
+        return marker
+    raise RunFileError(
+        path,
+        f"holds {_describe_json(marker)}, not a completion marker (an object with 'finished', 'result_type', 'result_keys')",
+    )
+
+
+def _done_marker(result: Mapping[str, Any] | None) -> dict[str, Any]:
+    return {
+        "finished": time.time(),
+        "result_type": "null" if result is None else "object",
+        "result_keys": [] if result is None else sorted(result),
+    }
+
+
+def read_run_result(run_dir: str | os.PathLike, *, validate: ResultValidator | None = None) -> Any:
+    """The result of a finished run, read safely: its ``done`` marker, ``unit.json`` and ``result.json`` are checked.
+
+    For table and report code: a damaged run raises one line naming the file, to be listed as skipped, instead of
+    a traceback or a silent omission.
+
+    :param run_dir: the run directory
+    :param validate: ``validate(result)`` raises ``ValueError`` for a result the caller cannot use (e.g. a record
+        without its ``method``); its message becomes the :class:`RunFileError`'s
+    :return: the contents of ``result.json`` (an object, or ``None`` for a run function that returned nothing)
+    :raises RunFileError: the run is not finished, or one of those files is missing or damaged
+    """
+    run_dir = Path(run_dir)
+    marker = read_done_marker(run_dir)
+    read_unit_file(run_dir)
+    path = run_dir / RESULT_FILE
+    if not path.exists():
+        raise RunFileError(path, "is missing, although the run's done marker says that it finished")
+    result = _load_json(path)
+    if result is not None and not isinstance(result, dict):
+        raise RunFileError(path, f"holds {_describe_json(result)}, not a run result (an object, or null)")
+    expected = marker.get("result_type")
+    if expected == "null" and result is not None:
+        raise RunFileError(path, "holds an object, but the run returned null (according to its done marker)")
+    if expected == "object":
+        if result is None:
+            raise RunFileError(path, "holds null, but the run returned an object (according to its done marker)")
+        missing = [key for key in marker["result_keys"] if key not in result]
+        if missing:
+            shown = ", ".join(map(repr, missing[:5])) + (f" and {len(missing) - 5} more" if len(missing) > 5 else "")
+            raise RunFileError(
+                path, f"holds {_describe_json(result)} without the keys {shown} that the run returned (damaged or edited)"
+            )
+    if validate is not None:
+        try:
+            validate(result)
+        except ValueError as error:
+            raise RunFileError(path, str(error)) from error
+    return result
 
 
 def cpu_model() -> str:
@@ -235,47 +452,111 @@ def cpu_model() -> str:
 
 
 def _read_status(run_dir: Path) -> dict[str, Any]:
+    """The run's status, or ``{}`` (none yet, or damaged: then with a warning, and the attempt count starts again)."""
     try:
-        status = _read_json(run_dir / STATUS_FILE)
-        return status if isinstance(status, dict) else {}
-    except (OSError, ValueError):
+        return read_status_file(run_dir) or {}
+    except RunFileError as error:
+        warnings.warn(f"{error}; it is ignored (the attempt count starts again)", RunFileWarning, stacklevel=2)
         return {}
 
 
-def load_results(output_dir: str | os.PathLike) -> dict[str, Any]:
-    """``run_id -> result`` for every finished run under ``output_dir`` (the contents of their ``result.json``)."""
+class LoadedResults(dict):
+    """``run_id -> result`` of the finished runs, as :func:`load_results` returns it (a ``dict``), plus ``skipped``:
+    the finished runs left out because a file of theirs is damaged, ``run directory -> one-line reason``."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.skipped: dict[str, str] = {}
+
+
+def load_results(output_dir: str | os.PathLike, *, validate: ResultValidator | None = None) -> LoadedResults:
+    """``run_id -> result`` for every finished run under ``output_dir`` (the contents of their ``result.json``).
+
+    A finished run whose files are damaged (see :func:`read_run_result`) is not dropped in silence: it is left out
+    with a :class:`RunFileWarning`, and listed in the returned mapping's ``skipped`` attribute, for the caller to
+    show. So is a second run directory that claims a run id already read, and one whose ``unit.json`` names a run
+    id that is not its own path.
+
+    :param output_dir: the sweep's output directory (or a directory above it)
+    :param validate: checks each result as in :func:`read_run_result`
+    """
     output_dir = Path(output_dir)
-    results = {}
+    results = LoadedResults()
+    where: dict[str, Path] = {}
     for marker in sorted(output_dir.rglob(DONE_MARKER)):
         run_dir = marker.parent
-        if not (run_dir / UNIT_FILE).is_file():
+        if not marker.is_file():
             continue
-        run_id = _read_json(run_dir / UNIT_FILE)["run_id"]
-        result_path = run_dir / RESULT_FILE
-        results[run_id] = _read_json(result_path) if result_path.is_file() else None
+        try:
+            result = read_run_result(run_dir, validate=validate)
+            run_id = read_unit_file(run_dir)["run_id"]
+            if not run_dir.as_posix().endswith("/" + run_id) and run_dir.as_posix() != run_id:
+                raise RunFileError(run_dir / UNIT_FILE, f"names run {run_id!r}, which is not this directory's path")
+            if run_id in where:
+                raise RunFileError(run_dir / UNIT_FILE, f"names run {run_id!r}, which {where[run_id]} holds already")
+        except RunFileError as error:
+            results.skipped[str(run_dir)] = str(error)
+            warnings.warn(f"{error}; this run is left out", RunFileWarning, stacklevel=2)
+            continue
+        where[run_id] = run_dir
+        results[run_id] = result
     return results
 
 
 def _check_unit_file(unit: SweepUnit, run_dir: Path) -> None:
-    """Refuse to reuse a run directory that was made for a different configuration."""
-    stored_path = run_dir / UNIT_FILE
-    if not stored_path.is_file():
+    """Refuse to reuse a run directory that was made for a different configuration (a damaged ``unit.json`` is
+    left to :func:`_damaged_file`)."""
+    if not (run_dir / UNIT_FILE).exists():
         return
     try:
-        stored = _read_json(stored_path)
-    except ValueError:
-        return  # unreadable (cannot happen with atomic writes; be lenient and overwrite it)
+        stored = read_unit_file(run_dir)
+    except RunFileError:
+        return
     expected = json.loads(json.dumps(unit.to_json()))
     if stored != expected:
         differing = sorted(
             key
-            for key in set(stored.get("config", {})) | set(expected["config"])
-            if stored.get("config", {}).get(key) != expected["config"].get(key)
+            for key in set(stored["config"]) | set(expected["config"])
+            if stored["config"].get(key) != expected["config"].get(key)
         )
         raise ValueError(
             f"run directory {run_dir} was made for a different configuration of run {unit.run_id!r} "
             f"(differs in {differing or 'run_id'}); use another output directory or delete that run directory"
         )
+
+
+def _damaged_file(run_dir: Path, validate: ResultValidator | None) -> RunFileError | None:
+    """What is damaged in a run directory that :func:`run_sweep` is about to skip or (re)start, if anything."""
+    if (run_dir / UNIT_FILE).exists():
+        try:
+            read_unit_file(run_dir)
+        except RunFileError as error:
+            return error
+    if (run_dir / DONE_MARKER).exists():
+        try:
+            read_run_result(run_dir, validate=validate)
+        except RunFileError as error:
+            return error
+    return None
+
+
+def _set_aside(run_dir: Path, error: RunFileError) -> str:
+    """Make a run with a damaged file unfinished, so that it runs again; the damaged file is kept beside.
+
+    The ``done`` marker goes first: a crash in between leaves an unfinished run, never a finished one without its
+    files.
+    """
+    done = run_dir / DONE_MARKER
+    if error.path.name == DONE_MARKER and done.is_file():
+        kept = done.with_name(DONE_MARKER + DAMAGED_SUFFIX)
+        done.replace(kept)
+        return f"the damaged file is kept as {kept.name}"
+    done.unlink(missing_ok=True)
+    if error.path.is_file():
+        kept = error.path.with_name(error.path.name + DAMAGED_SUFFIX)
+        error.path.replace(kept)
+        return f"the damaged file is kept as {kept.name}"
+    return "its done marker is removed"
 
 
 def run_unit(run_function: RunFunction, unit: SweepUnit, run_dir: str | os.PathLike) -> RunOutcome:
@@ -321,7 +602,7 @@ def run_unit(run_function: RunFunction, unit: SweepUnit, run_dir: str | os.PathL
         return RunOutcome(unit.run_id, "failed", elapsed, message, str(error_path), traceback=text)
     elapsed = time.time() - started
     atomic_write_json(run_dir / STATUS_FILE, {**status, "state": "done", "finished": time.time(), "elapsed_s": elapsed})
-    atomic_write_text(run_dir / DONE_MARKER, f"{time.time()}\n")
+    atomic_write_json(run_dir / DONE_MARKER, _done_marker(result))
     return RunOutcome(unit.run_id, "done", elapsed, result=result)
 
 
@@ -353,8 +634,12 @@ def run_sweep(
     ray_init_kwargs: Mapping[str, Any] | None = None,
     progress: bool = True,
     description: str = "sweep",
+    validate_result: ResultValidator | None = None,
 ) -> SweepSummary:
     """Run every unit not finished yet; skip the finished ones; report failures without stopping.
+
+    The output directory is locked for the sweep (one writer per directory). A unit whose files are damaged is run
+    again, with a :class:`RunFileWarning` naming the file. SIGTERM and SIGHUP stop the sweep as Ctrl-C does.
 
     :param units: the units (run ids must be unique)
     :param run_function: ``run_function(unit, run_dir) -> mapping | None``; module-level (picklable) for
@@ -369,10 +654,15 @@ def run_sweep(
     :param ray_init_kwargs: extra keyword arguments for ``ray.init`` (e.g. ``num_cpus``, ``include_dashboard``)
     :param progress: show a progress bar over runs
     :param description: the progress bar's label
+    :param validate_result: ``validate_result(result)`` raises ``ValueError`` for a stored result the caller
+        cannot use: such a finished run counts as damaged and runs again (see :func:`read_run_result`)
     :return: the summary, also written to ``output_dir/sweep.json``
     :raises ValueError: for an unknown backend, ``workers < 1``, duplicate run ids, an unwritable output
         directory, or a run directory that holds a run of a different configuration
-    :raises KeyboardInterrupt: after writing the summary, when interrupted
+    :raises ~sb3_driqn.common.dirlock.DirectoryLockedError: another process is writing into ``output_dir`` (a
+        ``ValueError`` whose one-line message names it)
+    :raises KeyboardInterrupt: after writing the summary, when interrupted (:class:`SweepTerminated` for SIGTERM
+        and SIGHUP)
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend={backend!r} is not one of {BACKENDS}")
@@ -390,17 +680,45 @@ def run_sweep(
         seen.add(unit.run_id)
     output_dir = Path(output_dir)
     ensure_writable_directory(output_dir)
+    with lock_directory(output_dir):  # one writer per directory: a second sweep into it is refused here
+        return _sweep_locked_directory(
+            units,
+            run_function,
+            output_dir,
+            backend=backend,
+            workers=int(workers),
+            ray_options=(ray_address, num_cpus_per_run, dict(ray_init_kwargs or {})),
+            validate_result=validate_result,
+            progress=progress,
+            description=description,
+        )
 
+
+def _sweep_locked_directory(
+    units: Sequence[SweepUnit],
+    run_function: RunFunction,
+    output_dir: Path,
+    *,
+    backend: str,
+    workers: int,
+    ray_options: tuple[str | None, float, dict[str, Any]],
+    validate_result: ResultValidator | None,
+    progress: bool,
+    description: str,
+) -> SweepSummary:
+    """:func:`run_sweep` once the output directory is locked."""
     started = time.time()
     outcomes: dict[str, RunOutcome] = {}
     pending: list[SweepUnit] = []
     for unit in units:
         run_dir = output_dir / unit.run_id
         _check_unit_file(unit, run_dir)
+        damaged = _damaged_file(run_dir, validate_result)
+        if damaged is not None:
+            kept = _set_aside(run_dir, damaged)
+            warnings.warn(f"{damaged}; run {unit.run_id!r} is run again ({kept})", RunFileWarning, stacklevel=3)
         if unit_state(run_dir) == "done":
-            result_path = run_dir / RESULT_FILE
-            result = _read_json(result_path) if result_path.is_file() else None
-            outcomes[unit.run_id] = RunOutcome(unit.run_id, "skipped", result=result)
+            outcomes[unit.run_id] = RunOutcome(unit.run_id, "skipped", result=read_run_result(run_dir))
         else:
             pending.append(unit)
 
@@ -416,25 +734,72 @@ def run_sweep(
         if outcome.status == "failed":
             bar.write(f"run {outcome.run_id} failed: {outcome.error} (traceback in {outcome.traceback_path})")
 
+    stop_signals = _TerminationSignals()
     try:
+        stop_signals.install()
         if not pending:
             pass
         elif backend == "ray":
-            _run_on_ray(pending, run_function, output_dir, ray_address, num_cpus_per_run, ray_init_kwargs or {}, record)
+            _run_on_ray(pending, run_function, output_dir, *ray_options, record, stop_signals)
         elif workers == 1:
             for unit in pending:
                 record(run_unit(run_function, unit, output_dir / unit.run_id))
         else:
-            _run_on_process_pool(pending, run_function, output_dir, int(workers), record)
-    except KeyboardInterrupt:
+            _run_on_process_pool(pending, run_function, output_dir, workers, record)
+    except KeyboardInterrupt:  # Ctrl-C, or SweepTerminated (SIGTERM, SIGHUP)
         interrupted = True
         raise
     finally:
-        bar.close()
-        ordered = [outcomes.get(unit.run_id, RunOutcome(unit.run_id, "not_run")) for unit in units]
-        summary = SweepSummary(output_dir, ordered, interrupted=interrupted, elapsed_s=time.time() - started)
-        atomic_write_json(output_dir / SUMMARY_FILE, summary.to_json())
+        try:
+            bar.close()
+            ordered = [outcomes.get(unit.run_id, RunOutcome(unit.run_id, "not_run")) for unit in units]
+            summary = SweepSummary(output_dir, ordered, interrupted=interrupted, elapsed_s=time.time() - started)
+            atomic_write_json(output_dir / SUMMARY_FILE, summary.to_json())
+        finally:
+            stop_signals.restore()
     return summary
+
+
+class _TerminationSignals:
+    """While installed, SIGTERM and SIGHUP raise :class:`SweepTerminated` in the main thread, so that the sweep stops
+    its workers and writes its summary as on Ctrl-C. A second such signal ends the process at once, as the signal's
+    default does (the workers then end by themselves, see :func:`_init_worker`).
+
+    Only signals left at their default are taken: a handler of the caller's, or ``SIG_IGN`` (``nohup``), is kept.
+    Signal handlers can only be set in the main thread; elsewhere nothing is installed.
+    """
+
+    def __init__(self) -> None:
+        self._previous: dict[int, Any] = {}
+        self._received = False
+
+    def install(self) -> None:
+        """Take the signals that are at their default; again (re-install) those taken before and replaced since
+        (``ray.init`` sets its own SIGTERM handler)."""
+        if threading.current_thread() is not threading.main_thread():
+            return
+        for signum in TERMINATION_SIGNALS:
+            current = signal.getsignal(signum)
+            if signum in self._previous:
+                if current != self._handle:
+                    signal.signal(signum, self._handle)
+            elif current == signal.SIG_DFL:
+                self._previous[signum] = current
+                signal.signal(signum, self._handle)
+
+    def restore(self) -> None:
+        """Put back the handlers found by :meth:`install`."""
+        for signum, previous in self._previous.items():
+            signal.signal(signum, previous)
+        self._previous.clear()
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self._received:  # stopping takes too long for the sender: die now, as without the handler
+            signal.signal(signum, signal.SIG_DFL)
+            os.kill(os.getpid(), signum)
+            return
+        self._received = True
+        raise SweepTerminated(signum)
 
 
 def ensure_writable_directory(output_dir: str | os.PathLike) -> Path:
@@ -472,7 +837,12 @@ def _run_on_process_pool(
     while queue or alone:
         batch = queue if queue else [alone.pop(0)]
         # spawn, not fork: the parent may hold torch/OpenMP thread pools, which a forked child can deadlock on.
-        executor = ProcessPoolExecutor(max_workers=min(workers, len(batch)), mp_context=get_context("spawn"))
+        executor = ProcessPoolExecutor(
+            max_workers=min(workers, len(batch)),
+            mp_context=get_context("spawn"),
+            initializer=_init_worker,
+            initargs=(os.getpid(),),
+        )
         round_started = time.time()
         futures: dict[Future, tuple[SweepUnit, float]] = {}
         not_started: list[SweepUnit] = []
@@ -527,6 +897,50 @@ def _run_on_process_pool(
                 record(_record_lost_worker(unit, output_dir / unit.run_id, description, 0.0))
             not_started = []
         queue = retry + not_started  # (a batch from `alone` is taken only once the queue is empty)
+
+
+def _init_worker(parent_pid: int) -> None:
+    """Initializer of the pool's workers: each one ends when the sweep process ``parent_pid`` dies.
+
+    A sweep that dies without running any code (SIGKILL, the out-of-memory killer) cannot stop its workers; left
+    alone, they are re-parented and go on with their runs, then wait on the pool's pipe forever. Two guards: the
+    kernel's parent-death signal (Linux ``prctl(PR_SET_PDEATHSIG)``; it fires when the thread that started the
+    worker ends, and the pool starts its workers from the thread that runs the sweep), and, on every platform, a
+    watchdog thread that ends the worker once its parent process is no longer ``parent_pid``. Both send SIGTERM
+    (the run may stop in its own way); the watchdog then exits after :data:`ORPHAN_GRACE_S` regardless. The run
+    stays unfinished, to be resumed by the next sweep.
+    """
+    _set_parent_death_signal(signal.SIGTERM)
+    if os.getppid() != parent_pid:  # the parent died before the signal was set: nothing would send it now
+        _end_orphan()
+    threading.Thread(target=_watch_parent, args=(parent_pid,), name="sweep-parent-watchdog", daemon=True).start()
+
+
+def _set_parent_death_signal(signum: int) -> bool:
+    """Ask the kernel to send ``signum`` to this process when its parent ends (Linux); whether that was done."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        pr_set_pdeathsig = 1  # <linux/prctl.h>
+        return libc.prctl(pr_set_pdeathsig, int(signum), 0, 0, 0) == 0
+    except (OSError, AttributeError):  # no libc symbol: the watchdog still guards
+        return False
+
+
+def _watch_parent(parent_pid: int) -> None:
+    while os.getppid() == parent_pid:
+        time.sleep(PARENT_WATCH_INTERVAL_S)
+    _end_orphan()
+
+
+def _end_orphan() -> None:
+    """End this worker, whose sweep process is gone: SIGTERM first (as the parent-death signal), then exit."""
+    os.kill(os.getpid(), signal.SIGTERM)
+    time.sleep(ORPHAN_GRACE_S)
+    os._exit(128 + int(signal.SIGTERM))
 
 
 def _wake_pool_manager(executor: ProcessPoolExecutor) -> None:
@@ -591,13 +1005,26 @@ def _run_on_ray(
     num_cpus_per_run: float,
     ray_init_kwargs: Mapping[str, Any],
     record: Callable[[RunOutcome], None],
+    stop_signals: _TerminationSignals,
 ) -> None:
+    """One Ray task per run.
+
+    A Ray instance started here (no ``ray_address``, Ray not initialised yet) is shut down when the sweep ends,
+    also on Ctrl-C, SIGTERM and SIGHUP: ``ray.init`` sets its own SIGTERM handler, which is replaced by the
+    sweep's, so that both signals stop the sweep as Ctrl-C does; the tasks are cancelled and ``ray.shutdown()``
+    stops the local cluster. What cannot be done: when the driver (the sweep process) is killed with SIGKILL, no
+    code of ours runs. Ray's own fate sharing then ends what ``ray.init`` started with the kernel's parent-death
+    signal (the raylet and the GCS, and with them the task workers), and the runs they held stay unfinished, but
+    some of Ray's helper processes (its dashboard and runtime-env agents) can stay: ``ray stop`` ends them. An
+    existing cluster (``ray_address``) is not ours to stop: its tasks end with the driver's job as Ray decides.
+    """
     ray = _import_ray()
     started_here = False
     if not ray.is_initialized():
         init_kwargs = {"include_dashboard": False, **ray_init_kwargs}
         ray.init(address=ray_address, **init_kwargs)
         started_here = True
+        stop_signals.install()  # take SIGTERM back from ray.init's handler
     # max_retries=0: a run that crashes its worker is reported, not silently retried by Ray.
     remote_run_unit = ray.remote(num_cpus=num_cpus_per_run, max_retries=0)(run_unit)
     references = {}

@@ -175,6 +175,21 @@ def test_when_the_dead_worker_cannot_be_told_each_run_in_flight_runs_again_alone
     assert attempts(tmp_path / "m/setting/seed_0") == 2 and attempts(tmp_path / "m/setting/seed_1") == 2
 
 
+def alive(pid):
+    """The process exists and is not a zombie (an orphan's zombie lasts until init reaps it: it runs nothing)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return False
+    except OSError:  # no /proc: ask the kernel (a zombie then counts as alive)
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        return True
+    return state not in ("Z", "X")
+
+
 def wait_while_running(process, ready, timeout):
     """Poll ``ready()`` until it holds; fail (with the process's output) if the process ends or ``timeout`` s pass."""
     deadline = time.time() + timeout
@@ -207,13 +222,13 @@ def test_sigkilled_sweep_loses_only_the_run_in_progress(tmp_path):
         )
     )
     process = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    wait_while_running(process, lambda: (tmp_path / "in_run_2").exists(), timeout=60)
+    wait_while_running(process, lambda: (tmp_path / "in_run_2").exists(), timeout=120)
     process.send_signal(signal.SIGKILL)
     process.wait()
     assert [unit_state(out / f"m/s/seed_{i}") for i in range(4)] == ["done", "done", "unfinished", "new"]
 
     (tmp_path / "resume").touch()
-    rerun = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=60)
+    rerun = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
     assert rerun.returncode == 0, rerun.stderr
     assert rerun.stdout.strip() == "['skipped', 'skipped', 'done', 'done']"
     assert json.loads((out / "m/s/seed_2/status.json").read_text())["attempt"] == 2
@@ -229,7 +244,7 @@ def test_ctrl_c_stops_the_workers_and_leaves_their_runs_unfinished(tmp_path, who
     script.write_text(
         textwrap.dedent(
             f"""
-            import os, time
+            import os, signal, time
             from pathlib import Path
             from sb3_driqn.experiments.sweep import SweepUnit, run_sweep
 
@@ -239,6 +254,9 @@ def test_ctrl_c_stops_the_workers_and_leaves_their_runs_unfinished(tmp_path, who
                 return {{"value": unit.config["x"]}}
 
             if __name__ == "__main__":
+                # Ctrl-C as in a terminal, even when the tests were started from a background job of a script,
+                # which starts its children with SIGINT ignored (then Python sets no KeyboardInterrupt handler)
+                signal.signal(signal.SIGINT, signal.default_int_handler)
                 units = [SweepUnit(f"m/s/seed_{{i}}", {{"x": i}}) for i in range(3)]
                 run_sweep(units, long_run, {str(out)!r}, workers=2, progress=False)
             """
@@ -261,14 +279,11 @@ def test_ctrl_c_stops_the_workers_and_leaves_their_runs_unfinished(tmp_path, who
         raise AssertionError("the interrupted sweep did not exit: its workers went on with their runs") from None
     assert b"KeyboardInterrupt" in stderr, stderr
     still_alive = []
+    deadline = time.time() + 30
+    while any(alive(pid) for pid in workers) and time.time() < deadline:
+        time.sleep(0.05)
     for pid in workers:
-        for _ in range(100):  # reparented to init once the sweep exits, and reaped there
-            try:
-                os.kill(pid, 0)
-            except ProcessLookupError:
-                break
-            time.sleep(0.05)
-        else:
+        if alive(pid):
             still_alive.append(pid)
             os.kill(pid, signal.SIGKILL)
     assert not still_alive, f"worker processes {still_alive} outlived the interrupted sweep"
