@@ -746,8 +746,11 @@ def _sweep_locked_directory(
                 record(run_unit(run_function, unit, output_dir / unit.run_id))
         else:
             _run_on_process_pool(pending, run_function, output_dir, workers, record)
-    except KeyboardInterrupt:  # Ctrl-C, or SweepTerminated (SIGTERM, SIGHUP)
+    except KeyboardInterrupt as error:  # Ctrl-C, or SweepTerminated (SIGTERM, SIGHUP)
         interrupted = True
+        if stop_signals.received is not None and not isinstance(error, SweepTerminated):
+            # Ray's wait turns any exception of a signal handler into a plain KeyboardInterrupt: say which signal
+            raise SweepTerminated(stop_signals.received) from error
         raise
     finally:
         try:
@@ -771,7 +774,8 @@ class _TerminationSignals:
 
     def __init__(self) -> None:
         self._previous: dict[int, Any] = {}
-        self._received = False
+        #: the signal received, if any
+        self.received: int | None = None
 
     def install(self) -> None:
         """Take the signals that are at their default; again (re-install) those taken before and replaced since
@@ -794,11 +798,11 @@ class _TerminationSignals:
         self._previous.clear()
 
     def _handle(self, signum: int, frame: Any) -> None:
-        if self._received:  # stopping takes too long for the sender: die now, as without the handler
+        if self.received is not None:  # stopping takes too long for the sender: die now, as without the handler
             signal.signal(signum, signal.SIG_DFL)
             os.kill(os.getpid(), signum)
             return
-        self._received = True
+        self.received = signum
         raise SweepTerminated(signum)
 
 

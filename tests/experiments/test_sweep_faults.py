@@ -387,3 +387,51 @@ def test_fault_injection_a_killed_worker_and_a_truncated_result_end_as_an_undist
     assert load_results(out) == load_results(tmp_path / "calm")
     stored, calm = json.loads((out / "sweep.json").read_text()), json.loads((tmp_path / "calm/sweep.json").read_text())
     assert (stored["total"], stored["complete"], stored["failed"]) == (calm["total"], calm["complete"], calm["failed"])
+
+
+RAY_SWEEP_SCRIPT = textwrap.dedent(
+    """
+    import os, signal, sys, time
+    from pathlib import Path
+    from sb3_driqn.experiments.sweep import SweepUnit, run_sweep
+
+    def long_run(unit, run_dir):
+        (Path(run_dir) / "pid").write_text(str(os.getpid()))
+        time.sleep(300)
+        return {"value": unit.config["x"]}
+
+    if __name__ == "__main__":
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        units = [SweepUnit(f"m/s/seed_{i}", {"x": i}) for i in range(2)]
+        init = {"num_cpus": 2, "include_dashboard": False, "log_to_driver": False}
+        run_sweep(units, long_run, sys.argv[1], backend="ray", ray_init_kwargs=init, progress=False)
+    """
+)
+
+
+@pytest.mark.slow  # starts a local Ray instance
+def test_sigterm_to_a_ray_sweep_shuts_down_the_ray_instance_it_started(tmp_path):
+    pytest.importorskip("ray")
+    out = tmp_path / "out"
+    script = tmp_path / "ray_sweep.py"
+    script.write_text(RAY_SWEEP_SCRIPT)
+    process = subprocess.Popen(
+        [sys.executable, str(script), str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
+    )
+    pid_files = [out / f"m/s/seed_{i}/pid" for i in range(2)]
+    try:
+        wait_for(lambda: all(p.is_file() and p.read_text() for p in pid_files), 180, process, "both Ray tasks started")
+        tasks = [int(p.read_text()) for p in pid_files]
+        process.send_signal(signal.SIGTERM)
+        _, stderr = process.communicate(timeout=90)
+        deadline = time.time() + 30
+        while any(alive(pid) for pid in tasks) and time.time() < deadline:
+            time.sleep(0.1)
+        assert not [pid for pid in tasks if alive(pid)], "Ray task workers outlived the terminated sweep"
+        assert b"SweepTerminated: the sweep received SIGTERM" in stderr, stderr[-3000:]
+        assert [unit_state(out / f"m/s/seed_{i}") for i in range(2)] == ["unfinished", "unfinished"]
+        assert json.loads((out / "sweep.json").read_text())["interrupted"]
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+        end_if_alive([int(p.read_text()) for p in pid_files if p.is_file() and p.read_text()])
