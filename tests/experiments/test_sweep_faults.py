@@ -435,3 +435,32 @@ def test_sigterm_to_a_ray_sweep_shuts_down_the_ray_instance_it_started(tmp_path)
         if process.poll() is None:
             os.killpg(process.pid, signal.SIGKILL)
         end_if_alive([int(p.read_text()) for p in pid_files if p.is_file() and p.read_text()])
+
+
+def test_reproduce_into_a_directory_in_use_is_refused_with_one_line(tmp_path, capsys):
+    """The command line: a second `reproduce` on one --output gets one line naming the first, exit status 2."""
+    from sb3_driqn.cli import main
+
+    out = tmp_path / "results"
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import sys, time; from sb3_driqn.common.dirlock import lock_directory\n"
+            f"with lock_directory({str(out / 'runs')!r}):\n    print('held', flush=True); time.sleep(120)",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        argv = ["reproduce", "--table", "1", "--levels", "0.6", "--methods", "DQN", "--seeds", "1"]
+        status = main([*argv, "--timesteps", "100", "--output", str(out), "--no-progress", "--no-figures"])
+    finally:
+        holder.kill()
+        holder.wait()
+    stderr = capsys.readouterr().err.strip().splitlines()
+    assert status == 2 and len(stderr) == 1, stderr
+    assert stderr[0].startswith(f"sb3-driqn reproduce: error: directory {out / 'runs'} is in use by another writer: ")
+    assert f"pid {holder.pid} on host" in stderr[0]
+    assert not list((out / "runs").glob("*/*/seed_*")), "no run may start"
