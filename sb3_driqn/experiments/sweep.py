@@ -362,8 +362,9 @@ def read_status_file(run_dir: str | os.PathLike) -> dict[str, Any] | None:
 def read_done_marker(run_dir: str | os.PathLike) -> dict[str, Any]:
     """The validated ``done`` marker of a run directory.
 
-    Markers written before they recorded the result's shape hold the finishing time alone; they are read as
-    ``{"finished": time}``, and a result under such a marker is checked for its type only.
+    Markers written before they recorded the result's shape hold the finishing time alone, or nothing (the file's
+    existence was the whole marker); they are read as ``{"finished": time or None}``, and a result under such a
+    marker is checked for its type only.
 
     :param run_dir: the run directory
     :return: ``finished`` and, for markers that record it, ``result_type`` (``"object"`` or ``"null"``) and
@@ -373,6 +374,11 @@ def read_done_marker(run_dir: str | os.PathLike) -> dict[str, Any]:
     path = Path(run_dir) / DONE_MARKER
     if not path.is_file():
         raise RunFileError(path, "is missing: the run has not finished")
+    try:
+        if path.stat().st_size == 0:
+            return {"finished": None}  # an older marker: an empty file
+    except OSError as error:
+        raise RunFileError(path, f"cannot be read: {error.strerror or error}") from None
     marker = _load_json(path)
     if isinstance(marker, int | float) and not isinstance(marker, bool):
         return {"finished": float(marker)}

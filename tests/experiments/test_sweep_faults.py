@@ -271,12 +271,13 @@ def test_a_damaged_unit_file_of_an_unfinished_run_is_set_aside_and_the_run_resta
 
 
 def test_markers_of_older_sweeps_still_count_and_a_validator_refuses_what_they_cannot(tmp_path):
-    """Markers written before they recorded the result's shape hold a time alone: their runs still count, with
+    """Markers written before they recorded the result's shape hold a time or nothing: their runs still count, with
     the type of the result checked; a caller's validator catches what the marker cannot (an emptied record)."""
     out = tmp_path / "out"
     units = two_finished_runs(out)
-    for i in range(2):
-        (out / f"m/s/seed_{i}/done").write_text(f"{time.time()}\n")
+    (out / "m/s/seed_0/done").write_text(f"{time.time()}\n")  # the finishing time alone
+    (out / "m/s/seed_1/done").write_text("")  # or an empty file, as tests and older tools wrote it
+    assert set(load_results(out)) == {"m/s/seed_0", "m/s/seed_1"}
     (out / "m/s/seed_0/result.json").write_text("{}")
 
     def needs_value(result):
