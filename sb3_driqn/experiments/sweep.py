@@ -202,7 +202,7 @@ class SweepSummary:
 
     :param output_dir: the sweep's output directory
     :param outcomes: one :class:`RunOutcome` per unit, in the order of the units
-    :param interrupted: the sweep was stopped (Ctrl-C) before every run finished
+    :param interrupted: the sweep was stopped (Ctrl-C, SIGTERM, SIGHUP) before every run finished
     :param elapsed_s: wall time of this invocation
     """
 
