@@ -310,11 +310,12 @@ class DirectoryLock:
         raise DirectoryLockedError(self.directory, read_lock_holder(self.directory), self.lock_path)
 
     def _holder_of(self, fd: int) -> LockHolder | None:
-        # the holder writes its record just after locking: give it a moment when the file is still empty
+        # The holder writes its record just after locking: while the file is empty, or still names a dead holder
+        # whose stale lock is being taken over, give it a moment.
         deadline = time.monotonic() + 1.0
         while True:
             holder = _parse_holder(_read_fd(fd))
-            if holder is not None or time.monotonic() > deadline:
+            if (holder is not None and not holder.is_dead_here()) or time.monotonic() > deadline:
                 return holder
             time.sleep(0.05)
 
