@@ -35,9 +35,11 @@ from usv_nav.scenario import save_scenarios
 
 from sb3_driqn.common.io import atomic_output_path, atomic_save_npz, atomic_write_csv, atomic_write_json
 from sb3_driqn.navigation.evaluation import (
+    VALUE_DIAGNOSTICS,
     NavigationEvaluation,
     evaluate_navigation,
     make_evaluation_env,
+    start_value_diagnostics,
     wrapper_attribute,
 )
 from sb3_driqn.navigation.metrics import HIGHER_IS_BETTER, METRIC_NAMES, OUTCOMES, format_metric, metric_score
@@ -69,7 +71,9 @@ class EvaluationHistory:
     Saved as ``.npz`` with the keys ``timesteps`` (E,), ``strategies`` (S,), ``scenario_ids`` (N,),
     ``format_version``, and per strategy ``s``: ``s_SR``, ``s_CR``, ``s_TR``, ``s_FCR``, ``s_AT``, ``s_AE`` (E,)
     (NaN where undefined), ``s_outcomes`` (E, N) (0 success, 1 collision, 2 timeout), ``s_lengths``,
-    ``s_returns`` (discounted), ``s_energies``, ``s_times``, ``s_noise_groups`` (-1 without noise). The keys
+    ``s_returns`` (discounted), ``s_energies``, ``s_times``, ``s_noise_groups`` (-1 without noise), and the value
+    diagnostics ``s_value_bias``, ``s_start_value``, ``s_action_gap`` (E,) (NaN for a policy without a Q-function,
+    and in files written before they existed). The keys
     ``results`` and ``ep_lengths`` (of the first strategy) follow SB3's ``EvalCallback`` file, so rl_zoo3's plot
     scripts read it too.
 
@@ -84,6 +88,8 @@ class EvaluationHistory:
         self.scenario_ids = [str(scenario_id) for scenario_id in scenario_ids]
         self.timesteps: list[int] = []
         self.metrics: dict[str, dict[str, list[float]]] = {s: {m: [] for m in METRIC_NAMES} for s in self.strategies}
+        #: value diagnostics per strategy and evaluation (see :func:`~sb3_driqn.navigation.evaluation.start_value_diagnostics`)
+        self.values: dict[str, dict[str, list[float]]] = {s: {v: [] for v in VALUE_DIAGNOSTICS} for s in self.strategies}
         self.episodes: dict[str, dict[str, list[np.ndarray]]] = {
             s: {f: [] for f in _PER_EPISODE_FIELDS} for s in self.strategies
         }
@@ -91,8 +97,14 @@ class EvaluationHistory:
     def __len__(self) -> int:
         return len(self.timesteps)
 
-    def append(self, timestep: int, evaluations: Mapping[str, NavigationEvaluation]) -> None:
-        """Add one evaluation (all strategies) made at ``timestep``."""
+    def append(
+        self,
+        timestep: int,
+        evaluations: Mapping[str, NavigationEvaluation],
+        values: Mapping[str, Mapping[str, float] | None] | None = None,
+    ) -> None:
+        """Add one evaluation (all strategies) made at ``timestep``, with its value diagnostics per strategy
+        (``None`` or missing: NaN)."""
         missing = set(self.strategies) - set(evaluations)
         if missing:
             raise ValueError(f"evaluation at {timestep} lacks strategies {sorted(missing)}")
@@ -118,6 +130,9 @@ class EvaluationHistory:
             columns["noise_groups"].append(
                 np.array([-1 if e.noise_group is None else e.noise_group for e in episodes], dtype=np.int64)
             )
+            diagnostics = (values or {}).get(strategy) or {}
+            for name in VALUE_DIAGNOSTICS:
+                self.values[strategy][name].append(float(diagnostics.get(name, math.nan)))
         self.timesteps.append(int(timestep))
 
     def truncate(self, max_timestep: int) -> None:
@@ -125,7 +140,7 @@ class EvaluationHistory:
         keep = sum(1 for timestep in self.timesteps if timestep <= max_timestep)
         self.timesteps = self.timesteps[:keep]
         for strategy in self.strategies:
-            for values in self.metrics[strategy].values():
+            for values in (*self.metrics[strategy].values(), *self.values[strategy].values()):
                 del values[keep:]
             for values in self.episodes[strategy].values():
                 del values[keep:]
@@ -150,6 +165,8 @@ class EvaluationHistory:
         for strategy in self.strategies:
             for metric in METRIC_NAMES:
                 arrays[f"{strategy}_{metric}"] = self.metric(strategy, metric)
+            for name in VALUE_DIAGNOSTICS:
+                arrays[f"{strategy}_{name}"] = np.asarray(self.values[strategy][name], dtype=np.float64)
             for name, rows in self.episodes[strategy].items():
                 dtype = np.int8 if name == "outcomes" else (np.int64 if name in ("lengths", "noise_groups") else np.float64)
                 arrays[f"{strategy}_{name}"] = np.stack(rows) if rows else np.zeros((0, n_scenarios), dtype=dtype)
@@ -171,6 +188,9 @@ class EvaluationHistory:
                 row["n_episodes"] = int(outcomes.size)
                 row["n_success"] = int(np.sum(outcomes == 0))
                 row["mean_length"] = repr(float(np.mean(self.episodes[strategy]["lengths"][position])))
+                for name in VALUE_DIAGNOSTICS:
+                    value = self.values[strategy][name][position]
+                    row[name] = "n/a" if math.isnan(value) else repr(value)
                 rows.append(row)
         return rows
 
@@ -178,7 +198,7 @@ class EvaluationHistory:
         """Write the ``.npz`` (and the ``.csv``) atomically."""
         atomic_save_npz(npz_path, **self.to_arrays())
         if csv_path is not None:
-            fieldnames = ["timesteps", "strategy", *METRIC_NAMES, "n_episodes", "n_success", "mean_length"]
+            fieldnames = ["timesteps", "strategy", *METRIC_NAMES, "n_episodes", "n_success", "mean_length", *VALUE_DIAGNOSTICS]
             atomic_write_csv(csv_path, self.csv_rows(), fieldnames=fieldnames)
 
     @classmethod
@@ -201,6 +221,12 @@ class EvaluationHistory:
                             f"{where}: {strategy}_{metric} has shape {values.shape}, expected ({n_evaluations},)"
                         )
                     history.metrics[strategy][metric] = values.tolist()
+                for name in VALUE_DIAGNOSTICS:  # absent from files written before the value diagnostics: NaN
+                    key = f"{strategy}_{name}"
+                    values = np.asarray(arrays[key], dtype=np.float64) if key in arrays else np.full(n_evaluations, np.nan)
+                    if values.shape != (n_evaluations,):
+                        raise EvaluationFileError(f"{where}: {key} has shape {values.shape}, expected ({n_evaluations},)")
+                    history.values[strategy][name] = values.tolist()
                 for name in _PER_EPISODE_FIELDS:
                     values = np.asarray(arrays[f"{strategy}_{name}"])
                     if values.shape != (n_evaluations, n_scenarios):
@@ -478,16 +504,22 @@ class NavigationEvalCallback(EventCallback):
         started = time.perf_counter()
         evaluations = self.evaluate()
         self.last_evaluations = evaluations
-        self.history.append(self.num_timesteps, evaluations)
+        values = {strategy: start_value_diagnostics(self.model, evaluation) for strategy, evaluation in evaluations.items()}
+        self.history.append(self.num_timesteps, evaluations, values)
         if self.log_path is not None:
             self.history.save(self.evaluations_path, self.csv_path)
 
+        reference = "greedy" if "greedy" in evaluations else self.strategies[0]  # the one logged as eval/value_bias
         for strategy, evaluation in evaluations.items():
             summary = evaluation.summary
             for metric in METRIC_NAMES:
                 if summary[metric] is not None:  # AT/AE are undefined without a success: nothing to plot
                     self.logger.record(f"eval/{strategy}/{metric}", float(summary[metric]))
             self.logger.record(f"eval/{strategy}/mean_ep_length", float(summary["mean_length"]))
+            for name, value in (values[strategy] or {}).items():
+                self.logger.record(f"eval/{strategy}/{name}", value)
+                if strategy == reference:
+                    self.logger.record(f"eval/{name}", value)
             if self.verbose >= 1:
                 print(
                     f"Eval num_timesteps={self.num_timesteps} {strategy}: "

@@ -28,6 +28,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from sb3_driqn.common.value_diagnostics import greedy_values, value_bias
 from sb3_driqn.navigation.metrics import (
     EpisodeRecord,
     discounted_return,
@@ -47,6 +48,7 @@ __all__ = [
     "NOISE_GROUP_ASSIGNMENTS",
     "SONAR_RELIANCE_NOISE",
     "STRATEGIES",
+    "VALUE_DIAGNOSTICS",
     "NavigationEvaluation",
     "assign_noise_groups",
     "evaluate_navigation",
@@ -58,6 +60,7 @@ __all__ = [
     "resolve_strategy",
     "scenario_seed",
     "sonar_reliance",
+    "start_value_diagnostics",
 ]
 
 #: The noise of the sonar-reliance diagnostic: clean observations and a blanked sonar (every beam "no reflection").
@@ -165,6 +168,8 @@ class NavigationEvaluation:
     :param noise_groups: the noise group of every episode (``None`` entries without noise)
     :param noise_assignment: how the conditions were assigned: ``"all"`` (the grid), ``"round_robin"``,
         ``"random"``, ``"explicit"`` (a list), or ``None`` without noise
+    :param start_observations: the first observation of every episode, in the order of ``episodes`` (what the
+        value diagnostics read; not part of :meth:`to_dict`)
     """
 
     episodes: list[EpisodeRecord]
@@ -175,6 +180,7 @@ class NavigationEvaluation:
     noise: dict[str, Any] | None = None
     noise_groups: list[int | None] = field(default_factory=list)
     noise_assignment: str | None = None
+    start_observations: list[Any] = field(default_factory=list, repr=False)
 
     @property
     def summary_by_noise_group(self) -> dict[int | None, dict[str, Any]]:
@@ -349,6 +355,7 @@ def evaluate_navigation(
         duration = _action_duration(envs[0])
 
         records: list[EpisodeRecord | None] = [None] * len(plan)
+        start_observations: list[Any] = [None] * len(plan)
         pending = deque(range(len(plan)))
         running: dict[int, _Episode] = {}
 
@@ -359,6 +366,7 @@ def evaluate_navigation(
             if group is not None:
                 options["noise_group"] = group
             observation, info = envs[env_index].reset(seed=reset_seed, options=options)
+            start_observations[position] = observation
             running[env_index] = _Episode(
                 position, _scenario_id(scenarios[index], index), reset_seed, observation, info, return_trajectories
             )
@@ -399,7 +407,43 @@ def evaluate_navigation(
         noise=noise_options,
         noise_groups=groups,
         noise_assignment=assignment,
+        start_observations=[observation for observation, record in zip(start_observations, records) if record is not None],
     )
+
+
+#: The value diagnostics of an evaluation (:func:`start_value_diagnostics`), logged as ``eval/<name>``.
+VALUE_DIAGNOSTICS = ("value_bias", "start_value", "action_gap")
+
+
+def start_value_diagnostics(model: Any, evaluation: NavigationEvaluation) -> dict[str, float] | None:
+    """What the model predicted at the start of the evaluation's episodes against what it then realised.
+
+    ``start_value``: the mean over episodes of the value of the greedy action at the first observation (the
+    risk-neutral value: the mean over the K evenly spaced fractions for IQN and DRIQN, ``max_a Q`` for DQN);
+    ``value_bias``: the mean of that value minus the episode's discounted return (positive: the model expects
+    more than it gets); ``action_gap``: the mean gap between the best and the second-best action value there.
+
+    :param model: the evaluated model
+    :param evaluation: its evaluation (with ``start_observations``)
+    :return: the three numbers, or ``None`` for a policy without a Q-function (a planner)
+    """
+    observations = evaluation.start_observations
+    if not observations or len(observations) != len(evaluation.episodes):
+        return None
+    if isinstance(observations[0], Mapping):
+        batch: Any = {key: np.stack([observation[key] for observation in observations]) for key in observations[0]}
+    else:
+        batch = np.stack(observations)
+    try:
+        values, gaps = greedy_values(model, batch)
+    except ValueError:  # no Q-function: nothing to diagnose
+        return None
+    realised = [episode.discounted_return for episode in evaluation.episodes]
+    return {
+        "value_bias": value_bias(values, realised),
+        "start_value": float(np.mean(values)),
+        "action_gap": float(np.mean(gaps)),
+    }
 
 
 def sonar_reliance(
