@@ -57,7 +57,8 @@ def test_the_wheel_holds_the_packages_and_their_data(distributions):
     names = set(zipfile.ZipFile(distributions["wheel"]).namelist())
     missing = [path for path in package_data() if path not in names]
     assert not missing, f"not in the wheel: {missing}"
-    for module in ("sb3_driqn/iqn/iqn.py", "sb3_driqn/driqn/driqn.py", "sb3_driqn/cli.py", "usv_nav/env.py", "usv_nav/noise.py"):
+    modules = ("sb3_driqn/iqn/iqn.py", "sb3_driqn/driqn/driqn.py", "sb3_driqn/navigation/evaluation.py", "sb3_driqn/cli.py")
+    for module in (*modules, "usv_nav/env.py", "usv_nav/noise.py", "usv_nav/history.py"):
         assert module in names
     assert not any(name.startswith(("tests/", "benchmarks/", "results/")) for name in names)
     entry_points = next(name for name in names if name.endswith(".dist-info/entry_points.txt"))

@@ -66,8 +66,7 @@ def planners() -> None:
 def learning_curves(timesteps: int = 20_000, seeds: tuple[int, ...] = (0, 1, 2)) -> None:
     import torch
     from stable_baselines3 import DQN
-    from usv_nav import MarineNavEnv
-    from usv_nav.scenario import make_eval_suite
+    from usv_nav import MarineNavEnv, make_eval_suite
 
     from sb3_driqn import IQN
     from sb3_driqn.experiments.plots import plot_learning_curves, save_figure

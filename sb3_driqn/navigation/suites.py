@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from usv_nav.scenario import make_eval_suite
+from usv_nav import make_eval_suite
 
 __all__ = [
     "DEFAULT_EVAL_SUITE_SEED",

@@ -3,8 +3,8 @@
 import matplotlib.pyplot as plt
 import numpy as np
 import pytest
+from usv_nav import make_eval_suite
 from usv_nav.planners import APFPlanner, BugPlanner
-from usv_nav.scenario import make_eval_suite
 
 from sb3_driqn.experiments.plots import (
     compare_trajectories,

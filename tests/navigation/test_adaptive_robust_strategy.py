@@ -3,8 +3,8 @@ evaluation callback and the command line; and it acts on the robust level, not o
 
 import numpy as np
 import pytest
+from usv_nav import make_eval_suite
 from usv_nav.env import MarineNavEnv
-from usv_nav.scenario import make_eval_suite
 
 from sb3_driqn import IQN
 from sb3_driqn.common.risk import adaptive_cvar, robust_adaptive_cvar

@@ -8,8 +8,8 @@ import pytest
 from stable_baselines3 import DQN
 from stable_baselines3.common.callbacks import StopTrainingOnNoModelImprovement, StopTrainingOnRewardThreshold
 from stable_baselines3.common.logger import configure
+from usv_nav import make_eval_suite
 from usv_nav.env import MarineNavEnv
-from usv_nav.scenario import make_eval_suite
 
 from sb3_driqn.navigation.callbacks import EvaluationFileError, EvaluationHistory, NavigationEvalCallback, load_evaluations
 

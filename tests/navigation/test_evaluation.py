@@ -5,9 +5,9 @@ import json
 import gymnasium as gym
 import numpy as np
 import pytest
+from usv_nav import make_eval_suite
 from usv_nav.env import MarineNavEnv
 from usv_nav.planners import APFPlanner, BugPlanner
-from usv_nav.scenario import make_eval_suite
 
 from sb3_driqn.navigation.evaluation import (
     assign_noise_groups,
