@@ -22,7 +22,7 @@ from usv_nav.scenario import (
 )
 from usv_nav.suite import make_eval_suite
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 __all__ = [
     "MapConfig",
