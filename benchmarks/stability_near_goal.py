@@ -22,11 +22,11 @@ import numpy as np
 import torch as th
 import usv_nav
 
-from sb3_driqn.common.evaluation import evaluation_episodes
 from sb3_driqn.common.io import atomic_write_json
-from sb3_driqn.common.metrics import discounted_return
 from sb3_driqn.common.value_diagnostics import action_values
-from sb3_driqn.experiments.runner import load_model
+from sb3_driqn.experiments.models import load_model
+from sb3_driqn.navigation.metrics import discounted_return
+from sb3_driqn.navigation.suites import evaluation_episodes
 
 ACCELERATE = (6, 7, 8)  # action index 3 * i_a + i_w with a = +0.4
 
