@@ -35,6 +35,7 @@ from tqdm.auto import tqdm
 from usv_nav.planners import make_planner
 
 from sb3_driqn import __version__
+from sb3_driqn.common.dirlock import lock_directory
 from sb3_driqn.common.io import atomic_write_json
 from sb3_driqn.experiments.models import (
     load_model,
@@ -419,7 +420,9 @@ def _resume(args: argparse.Namespace) -> int:
 
 def _train(args: argparse.Namespace) -> int:
     if args.resume is not None:
-        return _resume(args)
+        # one writer per run directory: a second train --resume of it is refused with one line naming the holder
+        with lock_directory(args.resume) if args.resume.is_dir() else contextlib.nullcontext():
+            return _resume(args)
     if args.algo is None:
         raise CommandError("--algo is required (or --resume DIR to continue a run)")
     algo = "driqn" if args.algo in ("driqn-w", "driqn-qp-only") else args.algo
@@ -437,14 +440,14 @@ def _train(args: argparse.Namespace) -> int:
         raise CommandError(f"hyperparameter file {args.hyperparams_file} does not exist")
 
     suite_seed = args.suite_seed if args.suite_seed is not None else get_preset("paper").eval_suite_seed
-    total, learning_starts = training_budget(
-        algo, args.env, total_timesteps=args.timesteps, hyperparams_file=args.hyperparams_file, overrides=overrides
-    )
-    warned = _warn_no_gradient_step(total, learning_starts, f"learning_starts={learning_starts}")
-    with _said_once(warned):
-        record = _train_new(args, algo, output, overrides, suite_seed)
-
-    atomic_write_json(output / "train_summary.json", record)
+    with lock_directory(output):  # one writer per run directory, refused before anything else is said
+        total, learning_starts = training_budget(
+            algo, args.env, total_timesteps=args.timesteps, hyperparams_file=args.hyperparams_file, overrides=overrides
+        )
+        warned = _warn_no_gradient_step(total, learning_starts, f"learning_starts={learning_starts}")
+        with _said_once(warned):
+            record = _train_new(args, algo, output, overrides, suite_seed)
+        atomic_write_json(output / "train_summary.json", record)
     _print(_train_summary(args.algo.upper(), record, output))
     return 0
 
@@ -718,18 +721,19 @@ def _report(args: argparse.Namespace) -> int:
         get_table(table)
     except ValueError as error:
         raise CommandError(f"--table {args.table}: {error}") from None
-    written = write_report(
-        args.results,
-        page,
-        figures,
-        paper_results=args.paper,
-        notes=args.notes,
-        summary=args.summary,
-        command=args.sweep_command,
-        title=args.title,
-        table=table,
-        level=args.level,
-    )
+    with lock_directory(figures):  # one writer of a report's figures at a time
+        written = write_report(
+            args.results,
+            page,
+            figures,
+            paper_results=args.paper,
+            notes=args.notes,
+            summary=args.summary,
+            command=args.sweep_command,
+            title=args.title,
+            table=table,
+            level=args.level,
+        )
     _print(f"page: {written}")
     _print(f"figures: {figures}")
     return 0
