@@ -298,6 +298,7 @@ def write_report(
     results, page, figures_dir = Path(results), Path(page), Path(figures_dir)
     runs_dir = results / "runs" if (results / "runs").is_dir() else results
     records = load_results(runs_dir)
+    skipped = dict(records.skipped)  # damaged runs: named on the page, never left out in silence
     if not records:
         raise ValueError(f"no finished runs under {runs_dir}; run `sb3-driqn reproduce` first")
     setting = _page_setting(records, runs_dir, level)
@@ -322,7 +323,7 @@ def write_report(
     figures = _page_figures(runs_dir, figures_dir, setting, methods)
     best_records = best_heldout_records(runs_dir, setting, methods)
 
-    lines = _header_section(title, summary, setting, records, interval)
+    lines = _header_section(title, summary, setting, records, interval) + _skipped_section(skipped, runs_dir)
     lines += _table_sections(suite_tables, heldout_tables, best_records, paper_rows, spec, setting, table)
     lines += _interval_section(records, best_records, has_heldout, paper_rows, interval, table)
     lines += _condition_section(records, best_records, setting, has_heldout, table)
@@ -363,6 +364,21 @@ def _page_figures(runs_dir: Path, figures_dir: Path, setting: NoiseSetting, meth
         figures += plots.save_figure(figure, figures_dir / f"{stem}_group_weights_{setting.name}")
         plt.close(figure)
     return figures
+
+
+def _skipped_section(skipped: dict[str, str], runs_dir: Path) -> list[str]:
+    """A notice naming the finished runs left out because a file of theirs is damaged (nothing when none is)."""
+    if not skipped:
+        return []
+    lines = [
+        f"> **{len(skipped)} finished run(s) left out**: a file of theirs is damaged, so the tables below do not count "
+        "them. `sb3-driqn reproduce` with the same arguments runs them again.",
+        ">",
+    ]
+    for run_dir, reason in sorted(skipped.items()):
+        name = Path(run_dir).relative_to(runs_dir) if Path(run_dir).is_relative_to(runs_dir) else run_dir
+        lines.append(f"> - `{name}`: {reason}")
+    return [*lines, ""]
 
 
 def _header_section(

@@ -12,13 +12,14 @@ These names are those of every run directory written so far: runs made by earlie
 
 from __future__ import annotations
 
-import json
+import warnings
 from collections.abc import Collection
 from pathlib import Path
 from typing import Any
 
 from sb3_driqn.common.io import read_json
 from sb3_driqn.experiments.presets import NoiseSetting
+from sb3_driqn.experiments.sweep import RunFileError, RunFileWarning, read_run_result
 
 __all__ = [
     "CHECKPOINT_DIR",
@@ -53,22 +54,35 @@ def read_run_config(run_dir: Path) -> dict[str, Any]:
     return read_json(path) if path.is_file() else {}
 
 
+def _reproduction_record(result: Any) -> None:
+    """The check :func:`finished_runs` gives :func:`~sb3_driqn.experiments.sweep.read_run_result`."""
+    if not isinstance(result, dict) or "method" not in result or "setting" not in result:
+        raise ValueError("holds no reproduction record (an object with 'method' and 'setting')")
+
+
 def finished_runs(
-    results_dir: Path, setting: NoiseSetting | None = None, methods: Collection[str] | None = None
+    results_dir: Path,
+    setting: NoiseSetting | None = None,
+    methods: Collection[str] | None = None,
 ) -> list[tuple[Path, dict[str, Any], dict[str, Any]]]:
     """``(run directory, unit config, result)`` of every finished run under ``results_dir`` (of ``setting`` and of
-    ``methods`` alone when they are given), in the order of their paths."""
+    ``methods`` alone when they are given), in the order of their paths.
+
+    A run whose files are damaged (:func:`~sb3_driqn.experiments.sweep.read_run_result`) is left out with a
+    :class:`~sb3_driqn.experiments.sweep.RunFileWarning` naming the file, never silently (the report's page lists
+    such runs from :func:`~sb3_driqn.experiments.sweep.load_results`'s ``skipped``).
+    """
     runs = []
     for marker in sorted(Path(results_dir).rglob("done")):
         run_dir = marker.parent
         try:
-            unit = json.loads((run_dir / "unit.json").read_text())
-            result = json.loads((run_dir / "result.json").read_text())
-        except (OSError, ValueError):
+            result = read_run_result(run_dir, validate=_reproduction_record)
+            unit = read_json(run_dir / "unit.json")
+        except RunFileError as error:
+            warnings.warn(f"run left out: {error}", RunFileWarning, stacklevel=2)
             continue
-        if isinstance(result, dict) and "method" in result and "setting" in result:
-            if methods is not None and result["method"] not in methods:
-                continue
-            if setting is None or NoiseSetting.from_json(result["setting"]) == setting:
-                runs.append((run_dir, unit.get("config", {}), result))
+        if methods is not None and result["method"] not in methods:
+            continue
+        if setting is None or NoiseSetting.from_json(result["setting"]) == setting:
+            runs.append((run_dir, unit.get("config", {}), result))
     return runs

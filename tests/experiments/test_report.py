@@ -219,7 +219,7 @@ def test_resumed_runs_are_counted_but_left_out_of_the_run_times_and_the_machines
         (run / "status.json").write_text(json.dumps({"elapsed_s": elapsed} | machine))
         setting = {"conditions": ["gaussian", "poisson"], "level": 0.6}
         (run / "result.json").write_text(json.dumps({"method": method, "setting": setting, "resumed_from": resumed_from}))
-        (run / "unit.json").write_text(json.dumps({"config": {}}))
+        (run / "unit.json").write_text(json.dumps({"run_id": name, "config": {}}))  # as every sweep writes it
         (run / "done").write_text("")
     times, resumed, machines = _run_times(tmp_path)
     assert times == {"IQN": [800.0], "DQN": [90.0]} and resumed == {"IQN": 1}
@@ -332,3 +332,23 @@ def test_a_page_covers_its_tables_methods_alone_when_the_directory_holds_another
     with pytest.raises(ValueError, match=r"no finished runs of Table 3's methods \(DRIQN, DRIQN-W\)"):
         write_report(planners, tmp_path / "none.md", tmp_path / "figures_none", table=3)
     assert not (tmp_path / "none.md").exists()
+
+
+def test_a_damaged_run_is_named_on_the_page_and_left_out_of_the_tables(sweep, tmp_path):
+    """A finished run whose result.json is damaged: a notice on the page names it, and the tables count the others."""
+    import shutil
+    import warnings
+
+    from sb3_driqn.experiments.sweep import RunFileWarning
+
+    copy = tmp_path / "copy"
+    shutil.copytree(sweep, copy)
+    damaged = copy / "runs" / "DQN" / "gaussian+poisson-0.6" / "seed_1" / "result.json"
+    damaged.write_text(damaged.read_text()[:40])  # truncated
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        page = write_report(copy, tmp_path / "page.md", tmp_path / "figures").read_text()
+    assert any(issubclass(warning.category, RunFileWarning) for warning in caught)
+    assert "> **1 finished run(s) left out**" in page
+    assert "`DQN/gaussian+poisson-0.6/seed_1`:" in page and "result.json" in page
+    assert "Runs: APF 1, DQN 1, DRIQN 1" in page
