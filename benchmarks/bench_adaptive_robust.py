@@ -135,8 +135,8 @@ def evaluate_unit(model: Any, env_id: str, env_kwargs: dict, strategy: str, n_sc
     """Part 2, one unit: one model and strategy on the paired held-out grid; summary and per-episode successes."""
     import usv_nav
 
-    from sb3_driqn.common.evaluation import evaluate_navigation
-    from sb3_driqn.experiments.runner import make_env_factory
+    from sb3_driqn.experiments.models import make_env_factory
+    from sb3_driqn.navigation.evaluation import evaluate_navigation
 
     scenarios = usv_nav.make_eval_suite(n_scenarios, seed=HELDOUT_SUITE_SEED)
     start = time.perf_counter()
@@ -161,7 +161,7 @@ def evaluate_unit(model: Any, env_id: str, env_kwargs: dict, strategy: str, n_sc
 
 def paired_episodes(first: dict[str, Any], second: dict[str, Any]) -> dict[str, Any]:
     """Per-episode paired comparison of two units of the same model (same scenario and condition)."""
-    from sb3_driqn.common.metrics import sign_flip_p_value
+    from sb3_driqn.experiments.stats import sign_flip_p_value
 
     a = {(s, c): v for s, c, v in first["episodes"]}
     b = {(s, c): v for s, c, v in second["episodes"]}
@@ -200,7 +200,7 @@ def summarise(units: dict[str, dict[str, Any]], seed_labels: dict[str, list[str]
 def _over_seeds(units: dict[str, dict[str, Any]], complete: list[str]) -> dict[str, Any]:
     """One method at one noise setting over its seeds: per strategy the SR and the worst-condition SR per seed, their
     mean and Student-t interval; the paired differences of the strategies (``paired``: SR, ``paired_SR_worst``)."""
-    from sb3_driqn.common.metrics import paired_difference, t_interval
+    from sb3_driqn.experiments.stats import paired_difference, t_interval
 
     over: dict[str, Any] = {"seeds": complete}
     pairs = (("adaptive_robust", "adaptive"), ("adaptive_robust", "greedy"), ("adaptive", "greedy"))
@@ -262,7 +262,7 @@ def main(argv: list[str] | None = None) -> int:
         for name, row in rows.items():
             print(f"eta {rule:>15} {name:>8}: " + ", ".join(f"{k} {v:.3f}" for k, v in row.items()))
 
-    from sb3_driqn.experiments.runner import load_model
+    from sb3_driqn.experiments.models import load_model
     from sb3_driqn.pretrained import available_models, pretrained_path
 
     jobs: list[tuple[str, Path, str, str, dict]] = []  # label, path, algo, env_id, env_kwargs

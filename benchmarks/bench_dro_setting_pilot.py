@@ -169,8 +169,8 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     import usv_nav
 
-    from sb3_driqn.common.evaluation import evaluate_navigation, sonar_reliance
     from sb3_driqn.common.io import atomic_write_json
+    from sb3_driqn.navigation.evaluation import evaluate_navigation, sonar_reliance
 
     suite_id = {"seed": PILOT_SUITE_SEED, "n_scenarios": int(args.scenarios), "env_id": "usv_nav/MarineNav-v0"}
     results: dict[str, Any] = {}
@@ -243,7 +243,7 @@ def mixture_phase(results: dict[str, Any], models: dict[str, Any], suite: list, 
     import gymnasium as gym
     import numpy as np
 
-    from sb3_driqn.common.evaluation import evaluate_navigation
+    from sb3_driqn.navigation.evaluation import evaluate_navigation
 
     if SETTING2_ENV_ID not in gym.registry:
         raise ValueError(f"{SETTING2_ENV_ID} is not registered (import usv_nav first, or register the setting)")

@@ -57,7 +57,7 @@ def grouping_diagnostics(run_dir: Path) -> dict:
 
 
 def comparison(runs: dict) -> dict:
-    from sb3_driqn.common.metrics import paired_difference
+    from sb3_driqn.experiments.stats import paired_difference
 
     result = {}
     for metric in METRICS:
@@ -80,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch as th
 
     from sb3_driqn.common.io import atomic_write_json, to_jsonable
-    from sb3_driqn.experiments.runner import train_and_evaluate
+    from sb3_driqn.experiments.training import train_and_evaluate
 
     th.set_num_threads(1)
     summary_path = args.output / "summary.json"

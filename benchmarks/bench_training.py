@@ -96,7 +96,7 @@ def work_train_eval(algo: str, steps: int, learning_starts: int, seed: int) -> d
     final evaluation), timed from start to end; ``learning_starts`` is the only override of the packaged entry."""
     import tempfile
 
-    from sb3_driqn.experiments.runner import train_and_evaluate
+    from sb3_driqn.experiments.training import train_and_evaluate
 
     with tempfile.TemporaryDirectory() as directory:
         start = time.perf_counter()

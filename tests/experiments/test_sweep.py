@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
+from process_status import alive
 
 from sb3_driqn.experiments.sweep import SweepUnit, load_results, run_sweep, unit_state
 
@@ -173,21 +174,6 @@ def test_when_the_dead_worker_cannot_be_told_each_run_in_flight_runs_again_alone
     assert [o.status for o in summary.outcomes] == ["failed", "done"]
     assert "died without a result: killed by SIGTERM" in (tmp_path / "m/setting/seed_0/error.txt").read_text()
     assert attempts(tmp_path / "m/setting/seed_0") == 2 and attempts(tmp_path / "m/setting/seed_1") == 2
-
-
-def alive(pid):
-    """The process exists and is not a zombie (an orphan's zombie lasts until init reaps it: it runs nothing)."""
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except FileNotFoundError:
-        return False
-    except OSError:  # no /proc: ask the kernel (a zombie then counts as alive)
-        try:
-            os.kill(pid, 0)
-        except ProcessLookupError:
-            return False
-        return True
-    return state not in ("Z", "X")
 
 
 def wait_while_running(process, ready, timeout):

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from process_status import alive
 
 from sb3_driqn.common.dirlock import DirectoryLockedError, lock_directory
 from sb3_driqn.experiments import sweep
@@ -37,21 +38,6 @@ def wait_for(ready, timeout, process=None, what="the condition"):
             raise AssertionError(f"the process ended before {what}: {process.communicate()}")
         assert time.time() < deadline, f"{what} did not happen within {timeout} s"
         time.sleep(0.05)
-
-
-def alive(pid):
-    """The process exists and is not a zombie (a reaped orphan or a zombie counts as ended)."""
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except FileNotFoundError:
-        return False
-    except OSError:  # no /proc: ask the kernel (a zombie then counts as alive)
-        try:
-            os.kill(pid, 0)
-        except ProcessLookupError:
-            return False
-        return True
-    return state not in ("Z", "X")
 
 
 def end_if_alive(pids):
