@@ -91,7 +91,6 @@ def plot_scenario(
     :param dpi: resolution of the saved PNG
     :return: the axes drawn on (``ax.figure`` is the figure)
     """
-    from matplotlib.lines import Line2D
     from matplotlib.patches import Circle
 
     geometry = resolve_map_config(map_config, width=width, height=height, core_radius=core_radius)
@@ -103,62 +102,9 @@ def plot_scenario(
     handles: list[Any] = []
 
     if flow:
-        xs = np.linspace(0.0, width, flow_grid)
-        ys = np.linspace(0.0, height, flow_grid)
-        grid_x, grid_y = np.meshgrid(xs, ys)
-        velocity_x, velocity_y = flow_field(grid_x, grid_y, cores, core_radius)
-        speed = np.hypot(velocity_x, velocity_y)
-        image = ax.imshow(
-            speed,
-            origin="lower",
-            extent=(0.0, width, 0.0, height),
-            cmap="Blues",
-            vmin=0.0,
-            vmax=max(float(np.percentile(speed, 99)), 1e-9),
-            alpha=0.6,
-            zorder=0,
-        )
-        # arrows show the direction only (the background shows the speed): unit vectors on a coarse grid
-        step = max(1, flow_grid // 20)
-        arrow_x, arrow_y = velocity_x[::step, ::step], velocity_y[::step, ::step]
-        length = np.hypot(arrow_x, arrow_y)
-        length = np.where(length > 0.0, length, 1.0)
-        ax.quiver(
-            grid_x[::step, ::step],
-            grid_y[::step, ::step],
-            arrow_x / length,
-            arrow_y / length,
-            color="steelblue",
-            alpha=0.6,
-            zorder=1,
-            width=0.0025,
-            scale=45.0,
-        )
-        colourbar = ax.figure.colorbar(image, ax=ax, fraction=0.046, pad=0.04)
-        colourbar.set_label("flow speed (m/s)")
+        _draw_flow(ax, cores, width, height, core_radius, flow_grid)
 
-    for core in scenario.cores:
-        colour = "tab:red" if core.clockwise else "tab:green"
-        ax.add_patch(Circle((core.x, core.y), core_radius, color=colour, alpha=0.8, zorder=2))
-        ax.annotate(
-            "\u21bb" if core.clockwise else "\u21ba",
-            (core.x, core.y),
-            color=colour,
-            ha="center",
-            va="center",
-            fontsize=12,
-            xytext=(0, 9),
-            textcoords="offset points",
-            zorder=2,
-        )
-    if scenario.cores:
-        handles.append(Line2D([], [], marker="o", color="tab:red", ls="", label="vortex core (clockwise)"))
-        handles.append(Line2D([], [], marker="o", color="tab:green", ls="", label="vortex core (counter-clockwise)"))
-
-    for obstacle in scenario.obstacles:
-        ax.add_patch(Circle((obstacle.x, obstacle.y), obstacle.radius, color="dimgray", zorder=3))
-    if scenario.obstacles:
-        handles.append(Line2D([], [], marker="o", color="dimgray", ls="", markersize=10, label="obstacle"))
+    handles += _draw_cores_and_obstacles(ax, scenario, core_radius)
 
     ax.add_patch(Circle(scenario.goal, goal_radius, fill=False, ls="--", color="goldenrod", zorder=4))
     (goal_handle,) = ax.plot(*scenario.goal, marker="*", color="goldenrod", markersize=16, ls="", zorder=5, label="goal")
@@ -208,6 +154,74 @@ def plot_scenario(
     if save_path is not None:
         save_figure(ax.figure, save_path, dpi=dpi)
     return ax
+
+
+def _draw_flow(ax: Axes, cores: list, width: float, height: float, core_radius: float, flow_grid: int) -> None:
+    """The flow speed as a background (with its colour bar) and the flow direction as unit arrows."""
+    xs = np.linspace(0.0, width, flow_grid)
+    ys = np.linspace(0.0, height, flow_grid)
+    grid_x, grid_y = np.meshgrid(xs, ys)
+    velocity_x, velocity_y = flow_field(grid_x, grid_y, cores, core_radius)
+    speed = np.hypot(velocity_x, velocity_y)
+    image = ax.imshow(
+        speed,
+        origin="lower",
+        extent=(0.0, width, 0.0, height),
+        cmap="Blues",
+        vmin=0.0,
+        vmax=max(float(np.percentile(speed, 99)), 1e-9),
+        alpha=0.6,
+        zorder=0,
+    )
+    # arrows show the direction only (the background shows the speed): unit vectors on a coarse grid
+    step = max(1, flow_grid // 20)
+    arrow_x, arrow_y = velocity_x[::step, ::step], velocity_y[::step, ::step]
+    length = np.hypot(arrow_x, arrow_y)
+    length = np.where(length > 0.0, length, 1.0)
+    ax.quiver(
+        grid_x[::step, ::step],
+        grid_y[::step, ::step],
+        arrow_x / length,
+        arrow_y / length,
+        color="steelblue",
+        alpha=0.6,
+        zorder=1,
+        width=0.0025,
+        scale=45.0,
+    )
+    colourbar = ax.figure.colorbar(image, ax=ax, fraction=0.046, pad=0.04)
+    colourbar.set_label("flow speed (m/s)")
+
+
+def _draw_cores_and_obstacles(ax: Axes, scenario: Scenario, core_radius: float) -> list[Any]:
+    """The vortex cores (colour and arrow by spin) and the obstacles; returns their legend handles."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Circle
+
+    handles: list[Any] = []
+    for core in scenario.cores:
+        colour = "tab:red" if core.clockwise else "tab:green"
+        ax.add_patch(Circle((core.x, core.y), core_radius, color=colour, alpha=0.8, zorder=2))
+        ax.annotate(
+            "\u21bb" if core.clockwise else "\u21ba",
+            (core.x, core.y),
+            color=colour,
+            ha="center",
+            va="center",
+            fontsize=12,
+            xytext=(0, 9),
+            textcoords="offset points",
+            zorder=2,
+        )
+    if scenario.cores:
+        handles.append(Line2D([], [], marker="o", color="tab:red", ls="", label="vortex core (clockwise)"))
+        handles.append(Line2D([], [], marker="o", color="tab:green", ls="", label="vortex core (counter-clockwise)"))
+
+    for obstacle in scenario.obstacles:
+        ax.add_patch(Circle((obstacle.x, obstacle.y), obstacle.radius, color="dimgray", zorder=3))
+    if scenario.obstacles:
+        handles.append(Line2D([], [], marker="o", color="dimgray", ls="", markersize=10, label="obstacle"))
+    return handles
 
 
 def _draw_sonar(
