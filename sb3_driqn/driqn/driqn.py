@@ -151,6 +151,61 @@ def default_body_learning_rate() -> LinearSchedule:
     return LinearSchedule(1e-4, 1e-6, 1.0)
 
 
+def _check_dro_arguments(
+    *,
+    n_groups: Any,
+    group_batch_size: Any,
+    qp_backend: Any,
+    qp_eta: Any,
+    substitution: Any,
+    body_loss: Any,
+    body_grad_scale: Any,
+    body_learning_rate: Any,
+    n_steps: Any,
+) -> None:
+    """DRIQN's own arguments, checked at the boundary (``ValueError`` naming the argument and what is allowed)."""
+    if n_groups is not None and not (isinstance(n_groups, int | np.integer) and n_groups >= 1):
+        raise ValueError(f"n_groups={n_groups!r} must be None (grow on first sight) or a positive integer")
+    if (
+        group_batch_size is not None
+        and group_batch_size != GROUP_BATCH_SPLIT
+        and not (
+            isinstance(group_batch_size, int | np.integer) and not isinstance(group_batch_size, bool) and group_batch_size >= 1
+        )
+    ):
+        raise ValueError(
+            f"group_batch_size={group_batch_size!r} must be None (batch_size per group), a positive integer, or "
+            f"{GROUP_BATCH_SPLIT!r} (batch_size in all, split over the groups)"
+        )
+    if qp_backend not in QP_BACKENDS:
+        raise ValueError(f"qp_backend={qp_backend!r} is not supported; choose one of {QP_BACKENDS}")
+    if qp_eta != AUTO_ETA and not (
+        isinstance(qp_eta, int | float) and not isinstance(qp_eta, bool) and np.isfinite(qp_eta) and qp_eta > 0
+    ):
+        raise ValueError(f"qp_eta={qp_eta!r} must be a finite number > 0 or {AUTO_ETA!r} (the optimizer's step)")
+    if substitution not in SUBSTITUTIONS:
+        raise ValueError(f"substitution={substitution!r} is not supported; choose one of {SUBSTITUTIONS}")
+    if body_loss not in BODY_LOSSES:
+        raise ValueError(f"body_loss={body_loss!r} is not supported; choose one of {BODY_LOSSES}")
+    if not (isinstance(body_grad_scale, int | float) and np.isfinite(body_grad_scale) and body_grad_scale >= 0):
+        raise ValueError(f"body_grad_scale={body_grad_scale!r} must be a finite number >= 0")
+    if isinstance(body_learning_rate, str) and body_learning_rate not in BODY_LEARNING_RATE_NAMES:
+        raise ValueError(
+            f"body_learning_rate={body_learning_rate!r}: use a float, a schedule, {SAME_AS_LEARNING_RATE!r} (the "
+            f"body follows learning_rate) or {PAPER_BODY_DECAY!r} (linear 1e-4 -> 1e-6, the paper's)"
+        )
+    if (
+        body_learning_rate is not None
+        and not isinstance(body_learning_rate, str | int | float)
+        and not callable(body_learning_rate)
+    ):
+        raise ValueError(f"body_learning_rate={body_learning_rate!r} must be a float, a schedule, a string or None")
+    if n_steps != 1:
+        raise ValueError(
+            f"n_steps={n_steps!r}: DRIQN samples per-group one-step transitions; n-step returns are not supported"
+        )
+
+
 class DRIQN(IQN):
     """
     Distributionally robust IQN (DRIQN): IQN with gradient substitution from the dual QP over noise groups.
@@ -250,48 +305,17 @@ class DRIQN(IQN):
                 "with grouping (the groups come from the observations); in a hyperparameter file or --hyperparams: "
                 "replay_buffer_class:InferredGroupReplayBuffer"
             )
-        if n_groups is not None and not (isinstance(n_groups, int | np.integer) and n_groups >= 1):
-            raise ValueError(f"n_groups={n_groups!r} must be None (grow on first sight) or a positive integer")
-        if (
-            group_batch_size is not None
-            and group_batch_size != GROUP_BATCH_SPLIT
-            and not (
-                isinstance(group_batch_size, int | np.integer)
-                and not isinstance(group_batch_size, bool)
-                and group_batch_size >= 1
-            )
-        ):
-            raise ValueError(
-                f"group_batch_size={group_batch_size!r} must be None (batch_size per group), a positive integer, or "
-                f"{GROUP_BATCH_SPLIT!r} (batch_size in all, split over the groups)"
-            )
-        if qp_backend not in QP_BACKENDS:
-            raise ValueError(f"qp_backend={qp_backend!r} is not supported; choose one of {QP_BACKENDS}")
-        if qp_eta != AUTO_ETA and not (
-            isinstance(qp_eta, int | float) and not isinstance(qp_eta, bool) and np.isfinite(qp_eta) and qp_eta > 0
-        ):
-            raise ValueError(f"qp_eta={qp_eta!r} must be a finite number > 0 or {AUTO_ETA!r} (the optimizer's step)")
-        if substitution not in SUBSTITUTIONS:
-            raise ValueError(f"substitution={substitution!r} is not supported; choose one of {SUBSTITUTIONS}")
-        if body_loss not in BODY_LOSSES:
-            raise ValueError(f"body_loss={body_loss!r} is not supported; choose one of {BODY_LOSSES}")
-        if not (isinstance(body_grad_scale, int | float) and np.isfinite(body_grad_scale) and body_grad_scale >= 0):
-            raise ValueError(f"body_grad_scale={body_grad_scale!r} must be a finite number >= 0")
-        if isinstance(body_learning_rate, str) and body_learning_rate not in BODY_LEARNING_RATE_NAMES:
-            raise ValueError(
-                f"body_learning_rate={body_learning_rate!r}: use a float, a schedule, {SAME_AS_LEARNING_RATE!r} (the "
-                f"body follows learning_rate) or {PAPER_BODY_DECAY!r} (linear 1e-4 -> 1e-6, the paper's)"
-            )
-        if (
-            body_learning_rate is not None
-            and not isinstance(body_learning_rate, str | int | float)
-            and not callable(body_learning_rate)
-        ):
-            raise ValueError(f"body_learning_rate={body_learning_rate!r} must be a float, a schedule, a string or None")
-        if n_steps != 1:
-            raise ValueError(
-                f"n_steps={n_steps!r}: DRIQN samples per-group one-step transitions; n-step returns are not supported"
-            )
+        _check_dro_arguments(
+            n_groups=n_groups,
+            group_batch_size=group_batch_size,
+            qp_backend=qp_backend,
+            qp_eta=qp_eta,
+            substitution=substitution,
+            body_loss=body_loss,
+            body_grad_scale=body_grad_scale,
+            body_learning_rate=body_learning_rate,
+            n_steps=n_steps,
+        )
         if replay_buffer_class is not None and not (
             isinstance(replay_buffer_class, type) and issubclass(replay_buffer_class, GroupedReplayBuffer)
         ):

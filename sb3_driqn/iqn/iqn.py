@@ -270,37 +270,19 @@ class IQN(OffPolicyAlgorithm):
             exploration_final_eps=exploration_final_eps,
             max_grad_norm=max_grad_norm,
         )
-        for name, value in (
-            ("n_quantiles", n_quantiles),
-            ("n_target_quantiles", n_target_quantiles),
-            ("n_policy_quantiles", n_policy_quantiles),
-            ("n_cosines", n_cosines),
-        ):
-            if not isinstance(value, (int, np.integer)) or value < 1:
-                raise ValueError(f"{name}={value!r} must be a positive integer")
-        if not huber_kappa >= 0:
-            raise ValueError(f"huber_kappa={huber_kappa!r} must be >= 0 (0: plain quantile regression loss)")
-        if next_action not in NEXT_ACTIONS:
-            raise ValueError(f"next_action={next_action!r}; allowed: {', '.join(repr(name) for name in NEXT_ACTIONS)}")
-        if isinstance(advantage_learning, bool) or not (
-            isinstance(advantage_learning, int | float | np.floating) and 0 <= advantage_learning < 1
-        ):
-            raise ValueError(f"advantage_learning={advantage_learning!r} must be a number in [0, 1) (0: IQN's target)")
         # Work on a copy: the caller's dict is not ours to change.
         self.policy_kwargs = dict(self.policy_kwargs)
-        for name in ("n_quantiles", "n_target_quantiles"):
-            if name in self.policy_kwargs:  # QR-DQN takes n_quantiles in policy_kwargs; IQN's loss, not its policy, uses it
-                raise ValueError(
-                    f"policy_kwargs[{name!r}]: {name} is an argument of {type(self).__name__} itself, not of its policy "
-                    f"(QR-DQN's n_quantiles lives in policy_kwargs); pass {type(self).__name__}(..., {name}="
-                    f"{self.policy_kwargs[name]!r})"
-                )
-        for name, value in (("n_cosines", n_cosines), ("n_policy_quantiles", n_policy_quantiles)):
-            if name in self.policy_kwargs and self.policy_kwargs[name] != value:
-                raise ValueError(
-                    f"policy_kwargs[{name!r}]={self.policy_kwargs[name]!r} contradicts {name}={value!r}; "
-                    f"pass {name} to IQN only"
-                )
+        _check_quantile_arguments(
+            type(self).__name__,
+            self.policy_kwargs,
+            n_quantiles=n_quantiles,
+            n_target_quantiles=n_target_quantiles,
+            n_policy_quantiles=n_policy_quantiles,
+            n_cosines=n_cosines,
+            huber_kappa=huber_kappa,
+            next_action=next_action,
+            advantage_learning=advantage_learning,
+        )
 
         self.n_quantiles = int(n_quantiles)
         self.n_target_quantiles = int(n_target_quantiles)
@@ -670,6 +652,49 @@ class IQN(OffPolicyAlgorithm):
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts = ["policy", "policy.optimizer"]
         return state_dicts, []
+
+
+def _check_quantile_arguments(
+    algorithm: str,
+    policy_kwargs: dict[str, Any],
+    *,
+    n_quantiles: Any,
+    n_target_quantiles: Any,
+    n_policy_quantiles: Any,
+    n_cosines: Any,
+    huber_kappa: Any,
+    next_action: Any,
+    advantage_learning: Any,
+) -> None:
+    """IQN's own arguments, checked at the boundary (``ValueError`` naming the argument and what is allowed)."""
+    for name, value in (
+        ("n_quantiles", n_quantiles),
+        ("n_target_quantiles", n_target_quantiles),
+        ("n_policy_quantiles", n_policy_quantiles),
+        ("n_cosines", n_cosines),
+    ):
+        if not isinstance(value, (int, np.integer)) or value < 1:
+            raise ValueError(f"{name}={value!r} must be a positive integer")
+    if not huber_kappa >= 0:
+        raise ValueError(f"huber_kappa={huber_kappa!r} must be >= 0 (0: plain quantile regression loss)")
+    if next_action not in NEXT_ACTIONS:
+        raise ValueError(f"next_action={next_action!r}; allowed: {', '.join(repr(name) for name in NEXT_ACTIONS)}")
+    if isinstance(advantage_learning, bool) or not (
+        isinstance(advantage_learning, int | float | np.floating) and 0 <= advantage_learning < 1
+    ):
+        raise ValueError(f"advantage_learning={advantage_learning!r} must be a number in [0, 1) (0: IQN's target)")
+    for name in ("n_quantiles", "n_target_quantiles"):
+        if name in policy_kwargs:  # QR-DQN takes n_quantiles in policy_kwargs; IQN's loss, not its policy, uses it
+            raise ValueError(
+                f"policy_kwargs[{name!r}]: {name} is an argument of {algorithm} itself, not of its policy "
+                f"(QR-DQN's n_quantiles lives in policy_kwargs); pass {algorithm}(..., {name}="
+                f"{policy_kwargs[name]!r})"
+            )
+    for name, value in (("n_cosines", n_cosines), ("n_policy_quantiles", n_policy_quantiles)):
+        if name in policy_kwargs and policy_kwargs[name] != value:
+            raise ValueError(
+                f"policy_kwargs[{name!r}]={policy_kwargs[name]!r} contradicts {name}={value!r}; pass {name} to IQN only"
+            )
 
 
 def _check_off_policy_arguments(**arguments: Any) -> None:
