@@ -18,7 +18,13 @@ from typing import Any
 import numpy as np
 import torch as th
 
-__all__ = ["action_values", "greedy_values", "value_bias"]
+__all__ = ["action_values", "greedy_values", "has_q_function", "value_bias"]
+
+
+def has_q_function(model: Any) -> bool:
+    """Whether :func:`action_values` can read ``model`` (an IQN/DRIQN, DQN or QR-DQN model; a planner cannot)."""
+    policy = getattr(model, "policy", None)
+    return policy is not None and (hasattr(policy, "quantile_net") or hasattr(policy, "q_net"))
 
 
 def action_values(model: Any, observations: Any) -> np.ndarray:

@@ -28,7 +28,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from sb3_driqn.common.value_diagnostics import greedy_values, value_bias
+from sb3_driqn.common.value_diagnostics import greedy_values, has_q_function, value_bias
 from sb3_driqn.navigation.metrics import (
     EpisodeRecord,
     discounted_return,
@@ -428,16 +428,13 @@ def start_value_diagnostics(model: Any, evaluation: NavigationEvaluation) -> dic
     :return: the three numbers, or ``None`` for a policy without a Q-function (a planner)
     """
     observations = evaluation.start_observations
-    if not observations or len(observations) != len(evaluation.episodes):
+    if not has_q_function(model) or not observations or len(observations) != len(evaluation.episodes):
         return None
     if isinstance(observations[0], Mapping):
         batch: Any = {key: np.stack([observation[key] for observation in observations]) for key in observations[0]}
     else:
         batch = np.stack(observations)
-    try:
-        values, gaps = greedy_values(model, batch)
-    except ValueError:  # no Q-function: nothing to diagnose
-        return None
+    values, gaps = greedy_values(model, batch)
     realised = [episode.discounted_return for episode in evaluation.episodes]
     return {
         "value_bias": value_bias(values, realised),

@@ -79,3 +79,12 @@ def test_dict_observations_are_read_like_predict_reads_them():
     values, gaps = greedy_values(model, observations)
     assert values.shape == (3,) and gaps.shape == (3,)
     np.testing.assert_allclose(values, values[0])
+
+
+def test_has_q_function_tells_models_from_planners():
+    from usv_nav.planners import APFPlanner
+
+    from sb3_driqn.common.value_diagnostics import has_q_function
+
+    assert has_q_function(IQN("MlpPolicy", "CartPole-v1")) and has_q_function(DQN("MlpPolicy", "CartPole-v1"))
+    assert not has_q_function(APFPlanner()) and not has_q_function(object())
