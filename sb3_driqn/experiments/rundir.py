@@ -19,7 +19,7 @@ from typing import Any
 
 from sb3_driqn.common.io import read_json
 from sb3_driqn.experiments.presets import NoiseSetting
-from sb3_driqn.experiments.sweep import RunFileError, RunFileWarning, read_run_result
+from sb3_driqn.experiments.sweep import RunFileError, RunFileWarning, read_run_result, read_unit_file
 
 __all__ = [
     "CHECKPOINT_DIR",
@@ -77,12 +77,12 @@ def finished_runs(
         run_dir = marker.parent
         try:
             result = read_run_result(run_dir, validate=_reproduction_record)
-            unit = read_json(run_dir / "unit.json")
+            unit = read_unit_file(run_dir)  # validated (read_run_result checked it too)
         except RunFileError as error:
             warnings.warn(f"run left out: {error}", RunFileWarning, stacklevel=2)
             continue
         if methods is not None and result["method"] not in methods:
             continue
         if setting is None or NoiseSetting.from_json(result["setting"]) == setting:
-            runs.append((run_dir, unit.get("config", {}), result))
+            runs.append((run_dir, unit["config"], result))
     return runs
