@@ -622,6 +622,18 @@ def _reproduce(args: argparse.Namespace) -> int:
     if args.study is not None and args.table is not None:
         raise CommandError(f"give --table or --study, not both (--table {args.table}, --study {args.study})")
     tables = [args.study] if args.study is not None else (args.table or [1])
+    if args.study is not None and STUDIES[args.study].final_suite is not None:
+        given = [
+            flag
+            for flag, value in (("--heldout-scenarios", args.heldout_scenarios), ("--heldout-seed", args.heldout_seed))
+            if value is not None
+        ]
+        if given:
+            n_scenarios, seed = STUDIES[args.study].final_suite
+            raise CommandError(
+                f"study {args.study} evaluates its final models on its own grid ({n_scenarios} scenarios from seed {seed}); "
+                f"drop {' and '.join(given)}"
+            )
     if args.dry_run:
         return _list_units(tables, preset, output, args)
     _writable_directory(output)

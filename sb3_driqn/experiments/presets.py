@@ -21,6 +21,7 @@ from usv_nav.noise import NOISY_ENV_PRESETS
 
 from sb3_driqn.experiments.sweep import SweepUnit
 from sb3_driqn.navigation.strategies import DEFAULT_RISK_STRATEGIES, PLANNER_LABELS
+from sb3_driqn.navigation.suites import DEFAULT_HELDOUT_SUITE_SEED, STABILITY_SCREEN_SUITE_SEED
 
 __all__ = [
     "MAIN_CONDITIONS",
@@ -34,6 +35,7 @@ __all__ = [
     "RARE_HARD_ENV_ID",
     "DRO_STUDY_METHODS",
     "RARE_HARD_STUDY_METHODS",
+    "STABILITY_SCREEN_METHODS",
     "NoiseSetting",
     "MethodSpec",
     "TableSpec",
@@ -308,6 +310,36 @@ METHODS: dict[str, MethodSpec] = {
             algo_kwargs={**_QP_ONLY, "qp_eta": "auto"},
             description="the control with qp_eta='auto'",
         ),
+        # the arms of the stability screen (issue 33): IQN with one change each, greedy only (the screen asks whether
+        # the final greedy policy holds, not how the risk-aware strategies act)
+        MethodSpec(
+            "IQN-double",
+            "iqn",
+            ("greedy",),
+            algo_kwargs={"next_action": "online"},
+            description="IQN whose target takes the next action from the online network (double Q-learning)",
+        ),
+        MethodSpec(
+            "IQN-even",
+            "iqn",
+            ("greedy",),
+            algo_kwargs={"next_action": "evenly_spaced"},
+            description="IQN whose target takes the next action from K evenly spaced fractions (not random ones)",
+        ),
+        MethodSpec(
+            "IQN-AL",
+            "iqn",
+            ("greedy",),
+            algo_kwargs={"advantage_learning": 0.9},
+            description="IQN with the advantage-learning operator, alpha 0.9 (widens the action gap)",
+        ),
+        MethodSpec(
+            "IQN-soft",
+            "iqn",
+            ("greedy",),
+            algo_kwargs={"tau": 0.005, "target_update_interval": 4},
+            description="IQN with a soft (Polyak) target update, tau 0.005 at every gradient step",
+        ),
     )
 }
 
@@ -325,6 +357,9 @@ class TableSpec:
     :param paper_key: the table's key in ``paper_results.json`` (``""``: no paper counterpart)
     :param key: the name of a study's table (:data:`STUDIES`), ``None`` for the paper's tables
     :param extra_rows: how many of the last ``rows`` the paper does not have (Table 2's adaptive rows)
+    :param final_suite: ``(n_scenarios, seed)`` of a study's own grid for the final models, which then replaces the
+        held-out suite of the preset (the stability screen chooses among its arms, so it must never see the
+        held-out suite); ``None``: the preset's held-out suite
     """
 
     number: int
@@ -335,6 +370,7 @@ class TableSpec:
     paper_key: str
     key: str | None = None
     extra_rows: int = 0
+    final_suite: tuple[int, int] | None = None
 
     @property
     def stem(self) -> str:
@@ -452,9 +488,21 @@ DRO_STUDY_METHODS = ("IQN", "DRIQN", "DRIQN-auto", "DRIQN-QP-only")
 RARE_HARD_STUDY_METHODS = (*DRO_STUDY_METHODS, "IQN-balanced")
 
 
-def _study(key: str, title: str, setting: NoiseSetting, methods: tuple[str, ...] = DRO_STUDY_METHODS) -> TableSpec:
-    rows = tuple((method, strategy) for method in methods for strategy in STRATEGIES)
-    return TableSpec(0, title, (setting,), rows, TABLES[1].columns, "", key=key)
+#: The new arms of the stability screen (issue 33; its control is Table 1's IQN at 0.4, reused, not a unit here).
+STABILITY_SCREEN_METHODS = ("IQN-double", "IQN-even", "IQN-AL", "IQN-soft")
+#: The screen's own grid: 100 scenarios from a seed that no other suite uses, each under both conditions.
+STABILITY_SCREEN_SUITE = (100, STABILITY_SCREEN_SUITE_SEED)
+
+
+def _study(
+    key: str,
+    title: str,
+    setting: NoiseSetting,
+    methods: tuple[str, ...] = DRO_STUDY_METHODS,
+    final_suite: tuple[int, int] | None = None,
+) -> TableSpec:
+    rows = tuple((method, strategy) for method in methods for strategy in METHODS[method].strategies)
+    return TableSpec(0, title, (setting,), rows, TABLES[1].columns, "", key=key, final_suite=final_suite)
 
 
 #: The studies beyond the paper, by name: ``sb3-driqn reproduce --study <name>`` runs their arms on their setting.
@@ -473,6 +521,13 @@ STUDIES: dict[str, TableSpec] = {
             f"DRO study, setting 2: one rare, hard condition ({RARE_HARD.label})",
             RARE_HARD,
             RARE_HARD_STUDY_METHODS,
+        ),
+        _study(
+            "stability-screen",
+            "Stability screen: IQN with one change per arm, gaussian + poisson at 0.4, on the screening grid",
+            NoiseSetting(MAIN_CONDITIONS, 0.4),
+            STABILITY_SCREEN_METHODS,
+            final_suite=STABILITY_SCREEN_SUITE,
         ),
     )
 }
@@ -606,6 +661,24 @@ def run_id(method: str, setting: NoiseSetting, seed: int) -> str:
     return f"{method}/{setting.name}/seed_{seed}"
 
 
+def _final_suite(spec: TableSpec, preset: ProtocolPreset) -> tuple[int, int]:
+    """``(n_scenarios, seed)`` of the grid the final models of ``spec`` are evaluated on: the study's own grid if it
+    has one, else the preset's held-out suite."""
+    if spec.final_suite is None:
+        return preset.n_heldout_scenarios, preset.heldout_suite_seed
+    n_scenarios, seed = spec.final_suite
+    if preset.n_heldout_scenarios not in (0, n_scenarios) or preset.heldout_suite_seed not in (
+        DEFAULT_HELDOUT_SUITE_SEED,
+        seed,
+    ):
+        raise ValueError(
+            f"{spec.caption_name} evaluates its final models on its own grid ({n_scenarios} scenarios from seed {seed}), "
+            f"not on a held-out suite of {preset.n_heldout_scenarios} from seed {preset.heldout_suite_seed}; "
+            "drop the held-out suite arguments"
+        )
+    return n_scenarios, seed
+
+
 def build_units(
     tables: Iterable[int | str | TableSpec],
     preset: ProtocolPreset,
@@ -641,6 +714,7 @@ def build_units(
 
     units: dict[str, SweepUnit] = {}
     for spec in specs:
+        n_heldout, heldout_seed = _final_suite(spec, preset)
         for setting in spec.settings:
             methods_here = [get_method(name) for name in spec.methods if wanted is None or name in wanted]
             # seed-major (every method's seed 0, then every method's seed 1, ...): a sweep cut short leaves
@@ -666,8 +740,8 @@ def build_units(
                         "eval_freq": preset.eval_freq,
                         "n_eval_scenarios": preset.n_eval_scenarios,
                         "eval_suite_seed": preset.eval_suite_seed,
-                        "n_heldout_scenarios": preset.n_heldout_scenarios,
-                        "heldout_suite_seed": preset.heldout_suite_seed,
+                        "n_heldout_scenarios": n_heldout,
+                        "heldout_suite_seed": heldout_seed,
                         # every strategy the method has, so that any table can reuse the run
                         "strategies": list(method.strategies),
                         "hyperparam_overrides": dict(preset.hyperparam_overrides.get(method.algo, {})),

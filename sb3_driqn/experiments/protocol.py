@@ -32,7 +32,7 @@ from sb3_driqn.experiments.rundir import (
     finished_runs,
 )
 from sb3_driqn.navigation.callbacks import NavigationEvalCallback
-from sb3_driqn.navigation.evaluation import SONAR_RELIANCE_NOISE, evaluate_navigation
+from sb3_driqn.navigation.evaluation import SONAR_RELIANCE_NOISE, evaluate_navigation, start_value_diagnostics
 from sb3_driqn.navigation.suites import DEFAULT_EVAL_SUITE_SEED, DEFAULT_HELDOUT_SUITE_SEED, evaluation_suite
 
 __all__ = [
@@ -187,6 +187,13 @@ def final_and_heldout(
         )
         write_evaluations(output_dir / HELDOUT_EVALUATION_FILE, heldout, trajectories=False)
         record["heldout"] = {summary_key(strategy): evaluation.summary for strategy, evaluation in heldout.items()}
+        # what the final model predicted at the held-out start states against what it realised (issue 33's end
+        # value bias); a planner has no values
+        values = {
+            summary_key(strategy): start_value_diagnostics(policy, evaluation) for strategy, evaluation in heldout.items()
+        }
+        if any(value is not None for value in values.values()):
+            record["heldout_values"] = values
         if sonar_env_factory is not None:
             sonar = heldout_sonar_reliance(
                 policy, strategies, sonar_env_factory, n_heldout_scenarios, heldout_suite_seed, n_envs

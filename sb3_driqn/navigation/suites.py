@@ -18,6 +18,7 @@ from usv_nav import make_eval_suite
 __all__ = [
     "DEFAULT_EVAL_SUITE_SEED",
     "DEFAULT_HELDOUT_SUITE_SEED",
+    "STABILITY_SCREEN_SUITE_SEED",
     "NOISE_GROUP_ASSIGNMENTS",
     "assign_noise_groups",
     "evaluation_episodes",
@@ -31,6 +32,9 @@ __all__ = [
 DEFAULT_EVAL_SUITE_SEED = 20_240_601
 #: The seed of the held-out suite (scenarios never seen by the periodic evaluations that pick the best checkpoint).
 DEFAULT_HELDOUT_SUITE_SEED = 90_210_357
+#: The seed of the stability screen's grid (issue 33): the screen chooses among its arms, so it has a suite of its own
+#: that neither training, the periodic evaluations, the held-out suite nor any pilot uses.
+STABILITY_SCREEN_SUITE_SEED = 47_110_733
 #: How scenarios get their noise condition: "all" (every scenario under every condition: the paired grid),
 #: "round_robin" (scenario i -> i mod J) or "random" (drawn once from the seed); or an explicit list.
 NOISE_GROUP_ASSIGNMENTS = ("all", "round_robin", "random")

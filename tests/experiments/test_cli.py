@@ -212,3 +212,14 @@ def test_reproduce_dry_run_lists_the_study_units_and_their_state(tmp_path, capsy
     assert "cannot change the setting of a study" in capsys.readouterr().err
     assert main(["reproduce", "--table", "1", "--methods", "DRIQN-auto", "--dry-run"]) == 2
     assert "no runs: the methods ['DRIQN-auto'] are not in 1" in capsys.readouterr().err
+
+
+def test_the_stability_screen_refuses_a_heldout_suite(tmp_path, capsys):
+    arguments = ["reproduce", "--study", "stability-screen", "--preset", "paper", "--seeds", "3", "--dry-run"]
+    assert main([*arguments, "--output", str(tmp_path / "screen")]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].split()[:2] == ["new", "IQN-double/gaussian+poisson-0.4/seed_0"] and len(lines) == 12 + 1
+    assert main([*arguments, "--heldout-seed", "90210357"]) == 2
+    error = capsys.readouterr().err
+    assert "study stability-screen evaluates its final models on its own grid (100 scenarios from seed 47110733)" in error
+    assert "drop --heldout-seed" in error

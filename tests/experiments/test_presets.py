@@ -11,6 +11,7 @@ from sb3_driqn.experiments.presets import (
     RARE_HARD,
     RARE_HARD_ENV_ID,
     RARE_HARD_STUDY_METHODS,
+    STABILITY_SCREEN_METHODS,
     STUDIES,
     NoiseSetting,
     build_units,
@@ -18,6 +19,7 @@ from sb3_driqn.experiments.presets import (
     get_preset,
     get_table,
 )
+from sb3_driqn.navigation.suites import DEFAULT_EVAL_SUITE_SEED, DEFAULT_HELDOUT_SUITE_SEED, STABILITY_SCREEN_SUITE_SEED
 
 
 def test_paper_preset_is_the_protocol_of_method_section_6(shared_reference):
@@ -127,6 +129,7 @@ def test_wrong_names_are_refused_with_the_allowed_values():
         "DRIQN-QP-only",
         "DRIQN-QP-only-auto",
         "IQN-balanced",
+        *STABILITY_SCREEN_METHODS,
     }
 
 
@@ -194,8 +197,36 @@ def test_studies_run_their_arms_on_their_setting():
     assert get_table(1).stem == "table1" and get_table(1).caption_name == "Table 1"
     with pytest.raises(ValueError, match="cannot change the setting of a study"):
         build_units(["dro-rare-hard"], preset, levels=[0.4])
-    with pytest.raises(ValueError, match=r"or a study: \['dro-gp0.6', 'dro-rare-hard'\]"):
+    with pytest.raises(ValueError, match=r"or a study: \['dro-gp0.6', 'dro-rare-hard', 'stability-screen'\]"):
         get_table("dro-study")
+
+
+def test_the_stability_screen_evaluates_on_its_own_grid_never_the_heldout_suite():
+    preset = get_preset("paper").with_overrides(n_seeds=3, total_timesteps=500_000)
+    spec = get_table("stability-screen")
+    assert spec.methods == STABILITY_SCREEN_METHODS and spec.settings == (NoiseSetting(("gaussian", "poisson"), 0.4),)
+    assert set(spec.rows) == {(method, "greedy") for method in STABILITY_SCREEN_METHODS}
+    units = build_units(["stability-screen"], preset)
+    assert [unit.run_id for unit in units] == [
+        f"{method}/gaussian+poisson-0.4/seed_{seed}" for seed in range(3) for method in STABILITY_SCREEN_METHODS
+    ]
+    # the grid of the final models is the screen's, whatever the preset's held-out suite (here none)
+    assert {(unit.config["n_heldout_scenarios"], unit.config["heldout_suite_seed"]) for unit in units} == {
+        (100, STABILITY_SCREEN_SUITE_SEED)
+    }
+    assert STABILITY_SCREEN_SUITE_SEED not in (DEFAULT_HELDOUT_SUITE_SEED, DEFAULT_EVAL_SUITE_SEED)
+    kwargs = {unit.config["method"]: unit.config["algo_kwargs"] for unit in units}
+    assert kwargs == {
+        "IQN-double": {"next_action": "online"},
+        "IQN-even": {"next_action": "evenly_spaced"},
+        "IQN-AL": {"advantage_learning": 0.9},
+        "IQN-soft": {"tau": 0.005, "target_update_interval": 4},
+    }
+    assert {unit.config["strategies"] == ["greedy"] for unit in units} == {True}
+    with pytest.raises(ValueError, match="its own grid .*drop the held-out suite arguments"):
+        build_units(["stability-screen"], preset.with_overrides(n_heldout_scenarios=100, heldout_suite_seed=5))
+    # the DRO studies keep the preset's held-out suite
+    assert {unit.config["heldout_suite_seed"] for unit in build_units(["dro-gp0.6"], preset)} == {DEFAULT_HELDOUT_SUITE_SEED}
 
 
 def test_setting_1_of_the_study_reuses_the_committed_table_1_runs():

@@ -131,6 +131,12 @@ def test_sweep_of_table_units_gives_tables_and_figures(tmp_path):
         (f"eval_{index}", condition) for index in (0, 1) for condition in ("gaussian", "poisson")
     }
     assert set(dqn["heldout"]["greedy"]["SR_by_condition"]) == {"gaussian", "poisson"}
+    # the end value bias: the final model's predicted start values against the realised returns, per strategy
+    values = dqn["heldout_values"]["greedy"]
+    realised = np.mean([e["discounted_return"] for e in heldout_file["greedy"]["episodes"]])
+    assert values["value_bias"] == pytest.approx(values["start_value"] - realised)
+    assert values["action_gap"] >= 0.0
+    assert "heldout_values" not in results["APF/gaussian+poisson-0.6/seed_0"], "a planner has no values"
     sonar = dqn["heldout_sonar"]["greedy"]
     assert sonar["SR_drop"] == pytest.approx(sonar["SR_clean"] - sonar["SR_blanked"])
     sonar_file = json.loads((tmp_path / "runs/DQN/gaussian+poisson-0.6/seed_1/heldout_sonar_reliance.json").read_text())
