@@ -38,6 +38,7 @@ __all__ = [
     "paired_difference",
     "sign_flip_p_value",
     "t_interval",
+    "welch_difference",
 ]
 
 
@@ -153,6 +154,57 @@ def paired_difference(
         "high": high,
         "p_value": sign_flip_p_value(differences),
         "confidence": float(confidence),
+    }
+
+
+def welch_difference(
+    first: Sequence[float] | np.ndarray, second: Sequence[float] | np.ndarray, confidence: float = 0.95
+) -> dict[str, Any]:
+    """The comparison of two groups of runs that share no randomness: the difference of their means ``first -
+    second``, Welch's t-interval (``scipy.stats.ttest_ind(equal_var=False)``) and the two-sided permutation test of
+    the absolute difference in means over runs (``scipy.stats.permutation_test``: exact, every split of the pooled runs, when
+    there are at most 10,000 of them).
+
+    :param first: one value per run of the first group (at least 2)
+    :param second: the same for the second group
+    :param confidence: the interval's confidence level
+    :return: ``{"n_first", "n_second", "mean", "low", "high", "p_value", "confidence"}``; the interval is NaN when
+        both groups have no spread (Welch's interval is undefined then), the p-value is still exact
+    """
+    from scipy import stats  # imported here so that the module loads fast
+
+    confidence = _check_confidence(confidence)
+    first_sample = _finite_sample(first, "first")
+    second_sample = _finite_sample(second, "second")
+    if first_sample.size < 2 or second_sample.size < 2:
+        raise ValueError(
+            f"Welch's interval needs at least 2 runs per group (first has {first_sample.size}, second {second_sample.size})"
+        )
+    difference = float(first_sample.mean() - second_sample.mean())
+    if first_sample.std() == 0.0 and second_sample.std() == 0.0:
+        low = high = math.nan
+    else:
+        interval = stats.ttest_ind(first_sample, second_sample, equal_var=False).confidence_interval(confidence)
+        low, high = float(interval.low), float(interval.high)
+    test = stats.permutation_test(
+        (first_sample, second_sample),
+        # two-sided as |difference| >= |observed| (scipy's "two-sided" doubles the smaller tail instead, which differs
+        # when the groups' sizes make the null distribution asymmetric)
+        lambda x, y, axis: np.abs(np.mean(x, axis=axis) - np.mean(y, axis=axis)),
+        permutation_type="independent",
+        alternative="greater",
+        n_resamples=10_000,
+        vectorized=True,
+        random_state=0,
+    )
+    return {
+        "n_first": int(first_sample.size),
+        "n_second": int(second_sample.size),
+        "mean": difference,
+        "low": low,
+        "high": high,
+        "p_value": float(test.pvalue),
+        "confidence": confidence,
     }
 
 

@@ -113,3 +113,32 @@ def test_paired_difference_pairs_by_seed_and_writes_the_sentence():
         paired_difference({0: 1.0}, {1: 1.0})
     with pytest.raises(ValueError, match="align"):
         paired_difference([0.1, 0.2], [0.3])
+
+
+def test_welch_difference_is_welchs_interval_and_an_exact_permutation_test_over_runs():
+    from itertools import combinations
+
+    from scipy.stats import t
+
+    from sb3_driqn.experiments.stats import welch_difference
+
+    first, second = [0.9, 0.7, 0.8], [0.5, 0.9, 0.2, 0.4, 0.6]
+    result = welch_difference(first, second)
+    a, b = np.asarray(first), np.asarray(second)
+    va, vb = a.var(ddof=1) / a.size, b.var(ddof=1) / b.size
+    dof = (va + vb) ** 2 / (va**2 / (a.size - 1) + vb**2 / (b.size - 1))  # Welch-Satterthwaite
+    half = t.ppf(0.975, dof) * math.sqrt(va + vb)
+    assert result["mean"] == pytest.approx(a.mean() - b.mean())
+    assert (result["low"], result["high"]) == pytest.approx((a.mean() - b.mean() - half, a.mean() - b.mean() + half))
+    # exact: every way of choosing which 3 of the 8 pooled runs are "first"
+    pooled = np.concatenate([a, b])
+    observed = abs(a.mean() - b.mean())
+    splits = [abs(pooled[list(index)].mean() - np.delete(pooled, list(index)).mean()) for index in combinations(range(8), 3)]
+    assert result["p_value"] == pytest.approx(np.mean(np.asarray(splits) >= observed - 1e-12))
+    assert (result["n_first"], result["n_second"]) == (3, 5)
+    same = welch_difference([0.0, 0.0], [0.0, 0.0, 0.0])
+    assert same["mean"] == 0.0 and math.isnan(same["low"]) and same["p_value"] == 1.0
+    with pytest.raises(ValueError, match="at least 2 runs per group"):
+        welch_difference([0.5], [0.1, 0.2])
+    with pytest.raises(ValueError, match="must be finite"):
+        welch_difference([0.5, float("nan")], [0.1, 0.2])
