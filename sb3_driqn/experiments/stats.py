@@ -11,6 +11,7 @@ exponential moving average (:func:`exponential_moving_average`).
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -184,7 +185,9 @@ def welch_difference(
     if first_sample.std() == 0.0 and second_sample.std() == 0.0:
         low = high = math.nan
     else:
-        interval = stats.ttest_ind(first_sample, second_sample, equal_var=False).confidence_interval(confidence)
+        with warnings.catch_warnings():  # scipy's note on nearly identical values in one group: the interval stands
+            warnings.simplefilter("ignore", RuntimeWarning)
+            interval = stats.ttest_ind(first_sample, second_sample, equal_var=False).confidence_interval(confidence)
         low, high = float(interval.low), float(interval.high)
     test = stats.permutation_test(
         (first_sample, second_sample),
