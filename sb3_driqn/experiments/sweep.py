@@ -86,6 +86,8 @@ __all__ = [
     "read_status_file",
     "read_done_marker",
     "load_results",
+    "previous_attempts",
+    "total_elapsed",
     "remove_run",
     "ensure_writable_directory",
 ]
@@ -457,6 +459,35 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+#: What each entry of ``status.json["attempts"]`` keeps of an earlier attempt.
+ATTEMPT_FIELDS = ("attempt", "state", "started", "finished", "elapsed_s", "host", "cpu", "pid")
+
+
+def previous_attempts(status: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """Every attempt a run's ``status.json`` records, the one it describes last: its ``attempts`` list (written since
+    0.2.0) plus its own fields. A status written before 0.2.0 describes only its last attempt; an attempt still
+    ``running`` in it was lost (its process died without a word) and is recorded so, with no end time."""
+    if not status:
+        return []
+    earlier = [dict(entry) for entry in status.get("attempts", []) if isinstance(entry, Mapping)]
+    last = {key: status[key] for key in ATTEMPT_FIELDS if key in status}
+    if last.get("state") == "running":
+        last["state"] = "lost"
+    return [*earlier, last]
+
+
+def total_elapsed(status: Mapping[str, Any]) -> float | None:
+    """The wall time of all of a finished run's attempts, in seconds (``None`` when an attempt's time is unknown,
+    e.g. a lost one, or a status written before 0.2.0 for a run that took more than one attempt)."""
+    attempts = previous_attempts(status)
+    if not attempts or int(status.get("attempt", 1)) != len(attempts):
+        return None
+    times = [entry.get("elapsed_s") for entry in attempts]
+    if any(not isinstance(value, int | float) for value in times):
+        return None
+    return float(sum(times))
+
+
 def _read_status(run_dir: Path) -> dict[str, Any]:
     """The run's status, or ``{}`` (none yet, or damaged: then with a warning, and the attempt count starts again)."""
     try:
@@ -593,6 +624,7 @@ def run_unit(run_function: RunFunction, unit: SweepUnit, run_dir: str | os.PathL
         "host": os.uname().nodename,
         "cpu": cpu_model(),
         "pid": os.getpid(),
+        "attempts": previous_attempts(previous),
     }
     atomic_write_json(run_dir / STATUS_FILE, status)
     try:

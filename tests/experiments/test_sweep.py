@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 from process_status import alive
 
-from sb3_driqn.experiments.sweep import SweepUnit, load_results, run_sweep, unit_state
+from sb3_driqn.experiments.sweep import SweepUnit, load_results, previous_attempts, run_sweep, total_elapsed, unit_state
 
 
 def double_or_fail(unit, run_dir):
@@ -82,8 +82,28 @@ def test_sequential_sweep_records_results_failures_and_resumes(tmp_path):
     assert again.complete and again.results()["m/setting/seed_1"]["value"] == 2
     assert unit_state(run1) == "done" and not (run1 / "error.txt").exists()
     assert "boom" in (run1 / "error.attempt1.txt").read_text()
-    assert json.loads((run1 / "status.json").read_text())["attempt"] == 2
+    status = json.loads((run1 / "status.json").read_text())
+    assert status["attempt"] == 2
+    # every attempt's time is kept, not just the last one's
+    attempts = previous_attempts(status)
+    assert [(entry["attempt"], entry["state"]) for entry in attempts] == [(1, "failed"), (2, "done")]
+    assert all(entry["elapsed_s"] >= 0 for entry in attempts)
+    assert total_elapsed(status) == pytest.approx(sum(entry["elapsed_s"] for entry in attempts))
     assert set(load_results(tmp_path / "out")) == {u.run_id for u in units}
+
+
+def test_attempts_of_a_status_written_before_they_were_kept():
+    # a 0.1.0 status describes only its last attempt: the run's total time is unknown after several attempts
+    old = {"state": "done", "attempt": 3, "started": 10.0, "finished": 20.0, "elapsed_s": 10.0, "host": "vm", "pid": 7}
+    assert previous_attempts(old) == [
+        {"attempt": 3, "state": "done", "started": 10.0, "finished": 20.0, "elapsed_s": 10.0, "host": "vm", "pid": 7}
+    ]
+    assert total_elapsed(old) is None and total_elapsed({**old, "attempt": 1}) == 10.0
+    # an attempt left "running" was lost with its process
+    lost = previous_attempts({"state": "running", "attempt": 1, "started": 5.0})
+    assert lost == [{"attempt": 1, "state": "lost", "started": 5.0}]
+    assert total_elapsed({"state": "done", "attempt": 2, "elapsed_s": 3.0, "attempts": lost}) is None
+    assert previous_attempts({}) == []
 
 
 def test_interrupted_run_stays_unfinished_and_is_restarted(tmp_path):
