@@ -45,6 +45,7 @@ from sb3_driqn.experiments.models import (
     training_budget,
 )
 from sb3_driqn.experiments.presets import PRESETS, STUDIES, TABLES, build_units, get_preset, get_table
+from sb3_driqn.experiments.scheduling import ORDERS, start_order
 from sb3_driqn.experiments.sweep import BACKENDS, ensure_writable_directory, unit_state
 from sb3_driqn.experiments.tables import results_table
 from sb3_driqn.experiments.training import plan_resume, resume_run, train_and_evaluate
@@ -255,6 +256,12 @@ def _add_reproduce_command(commands: Any) -> None:
         "--dry-run", action="store_true", help="list the runs (and which are finished) without running anything"
     )
     reproduce.add_argument("--workers", type=_positive_int, default=1, help="parallel runs, local backend (default 1)")
+    reproduce.add_argument(
+        "--order",
+        choices=ORDERS,
+        help="the order the runs start in (default: longest-first, by a cost model of measured wall times, when runs go "
+        "in parallel; seed-major, which leaves complete seeds when a sweep is cut short, when they go one by one)",
+    )
     reproduce.add_argument("--backend", choices=BACKENDS, default="local", help="local process pool or Ray")
     reproduce.add_argument("--ray-address", help="address of a running Ray cluster (default: start Ray locally)")
     reproduce.add_argument("--cpus-per-run", type=float, default=1.0, help="CPUs Ray reserves per run (default 1)")
@@ -649,6 +656,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         num_cpus_per_run=args.cpus_per_run,
         progress=not args.no_progress,
         figures=not args.no_figures,
+        order=args.order,
     )
     for number in sorted(result.tables):
         _print()
@@ -672,6 +680,8 @@ def _list_units(tables: list, preset: Any, output: Path, args: argparse.Namespac
     units = build_units(tables, preset, methods=args.methods, levels=args.levels)
     if not units:
         raise CommandError(f"no runs: the methods {args.methods} are not in {', '.join(map(str, tables))}")
+    # in the order the sweep would start them
+    units = start_order(units, output, args.order, parallel=args.backend == "ray" or args.workers > 1)
     states: dict[str, int] = {}
     for unit in units:
         run_dir = output / "runs" / unit.run_id

@@ -24,7 +24,7 @@ def package_data() -> list[str]:
     """The files the code reads from the installed package, as paths inside it."""
     data = [f"sb3_driqn/hyperparams/{path.name}" for path in sorted((ROOT / "sb3_driqn" / "hyperparams").glob("*.yml"))]
     data += [f"sb3_driqn/models/{path.name}" for path in sorted((ROOT / "sb3_driqn" / "models").iterdir())]
-    data += ["sb3_driqn/data/paper_results.json"]
+    data += ["sb3_driqn/data/paper_results.json", "sb3_driqn/data/run_costs.json"]
     return data
 
 

@@ -21,6 +21,7 @@ from sb3_driqn.common.io import atomic_write_text
 from sb3_driqn.experiments import plots
 from sb3_driqn.experiments.presets import METHODS, NoiseSetting, ProtocolPreset, TableSpec, build_units, get_table
 from sb3_driqn.experiments.rundir import FINAL_EVALUATION_FILE, finished_runs
+from sb3_driqn.experiments.scheduling import start_order
 from sb3_driqn.experiments.sweep import SweepSummary, load_results, run_sweep
 from sb3_driqn.experiments.tables import (
     results_table,
@@ -246,6 +247,7 @@ def reproduce(
     num_cpus_per_run: float = 1.0,
     progress: bool = True,
     figures: bool = True,
+    order: str | None = None,
 ) -> ReproductionResult:
     """Run (or resume) the sweep of ``tables`` (paper table numbers, or study names of
     :data:`~sb3_driqn.experiments.presets.STUDIES`) under ``preset``, then write the tables and the figures.
@@ -254,9 +256,18 @@ def reproduce(
     :mod:`sb3_driqn.experiments.sweep`), ``runs/sweep.json``, ``tables/table<N>.{md,tex}``,
     ``figures/*.png``; with a held-out suite (``preset.n_heldout_scenarios > 0``) also
     ``tables/table<N>_heldout.{md,tex}``. Re-running the same call skips the finished runs.
+
+    ``order`` is the order the units start in (:data:`~sb3_driqn.experiments.scheduling.ORDERS`); by default
+    longest first when runs go in parallel (``workers > 1`` or Ray), which shortens the sweep, and seed-major when
+    they go one by one, so that a sweep cut short leaves complete seeds.
     """
     output_dir = Path(output_dir)
-    units = build_units(tables, preset, methods=methods, levels=levels)
+    units = start_order(
+        build_units(tables, preset, methods=methods, levels=levels),
+        output_dir,
+        order,
+        parallel=backend == "ray" or workers > 1,
+    )
     summary = run_sweep(
         units,
         execute_run,
