@@ -255,6 +255,11 @@ def _add_reproduce_command(commands: Any) -> None:
     reproduce.add_argument(
         "--dry-run", action="store_true", help="list the runs (and which are finished) without running anything"
     )
+    reproduce.add_argument(
+        "--first-seed",
+        type=_non_negative_int,
+        help="the first training seed (default 0): seeds N .. N + --seeds - 1, fresh seeds for a confirmatory study",
+    )
     reproduce.add_argument("--workers", type=_positive_int, default=1, help="parallel runs, local backend (default 1)")
     reproduce.add_argument(
         "--order",
@@ -619,6 +624,7 @@ def _reproduce(args: argparse.Namespace) -> int:
 
     preset = get_preset(args.preset).with_overrides(
         n_seeds=args.seeds,
+        first_seed=args.first_seed,
         total_timesteps=args.timesteps,
         eval_freq=args.eval_freq,
         n_eval_scenarios=args.eval_scenarios,

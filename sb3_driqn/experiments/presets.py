@@ -539,7 +539,7 @@ class ProtocolPreset:
 
     :param name: ``"paper"`` or ``"quick"`` (or your own)
     :param total_timesteps: training steps per run
-    :param n_seeds: number of training seeds (``0 .. n_seeds - 1``)
+    :param n_seeds: number of training seeds (``first_seed .. first_seed + n_seeds - 1``)
     :param eval_freq: evaluate every this many training steps
     :param n_eval_scenarios: size of the fixed evaluation suite
     :param eval_suite_seed: seed the suite's scenarios (and their noise) are drawn from
@@ -549,6 +549,7 @@ class ProtocolPreset:
     :param hyperparam_overrides: per algorithm (``"dqn"``, ``"iqn"``, ``"driqn"``), values replacing those of
         the packaged hyperparameter files (e.g. a shorter warm-up for short runs); empty for the paper preset
     :param description: one line for listings
+    :param first_seed: the first training seed (a confirmatory study takes seeds no earlier run used)
     """
 
     name: str
@@ -561,12 +562,15 @@ class ProtocolPreset:
     heldout_suite_seed: int = 90_210_357
     hyperparam_overrides: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     description: str = ""
+    first_seed: int = 0
 
     def __post_init__(self) -> None:
         for argument in ("total_timesteps", "n_seeds", "eval_freq", "n_eval_scenarios"):
             value = getattr(self, argument)
             if int(value) != value or value < 1:
                 raise ValueError(f"{argument}={value!r} must be a positive integer (preset {self.name!r})")
+        if isinstance(self.first_seed, bool) or int(self.first_seed) != self.first_seed or self.first_seed < 0:
+            raise ValueError(f"first_seed={self.first_seed!r} must be a non-negative integer")
         if int(self.n_heldout_scenarios) != self.n_heldout_scenarios or self.n_heldout_scenarios < 0:
             raise ValueError(f"n_heldout_scenarios={self.n_heldout_scenarios!r} must be a non-negative integer")
         if self.heldout_suite_seed == self.eval_suite_seed:
@@ -574,7 +578,7 @@ class ProtocolPreset:
 
     @property
     def seeds(self) -> tuple[int, ...]:
-        return tuple(range(self.n_seeds))
+        return tuple(range(int(self.first_seed), int(self.first_seed) + self.n_seeds))
 
     def with_overrides(
         self,
@@ -585,6 +589,7 @@ class ProtocolPreset:
         n_eval_scenarios: int | None = None,
         n_heldout_scenarios: int | None = None,
         heldout_suite_seed: int | None = None,
+        first_seed: int | None = None,
     ) -> ProtocolPreset:
         """A copy with some fields replaced (``None`` keeps the preset's value)."""
         changes = {
@@ -596,6 +601,7 @@ class ProtocolPreset:
                 "n_eval_scenarios": n_eval_scenarios,
                 "n_heldout_scenarios": n_heldout_scenarios,
                 "heldout_suite_seed": heldout_suite_seed,
+                "first_seed": first_seed,
             }.items()
             if value is not None
         }

@@ -242,3 +242,19 @@ def test_setting_1_of_the_study_reuses_the_committed_table_1_runs():
     assert len(reused) == 10
     for unit in reused:
         assert json.loads((runs / unit.run_id / "unit.json").read_text()) == json.loads(json.dumps(unit.to_json()))
+
+
+def test_first_seed_gives_fresh_seeds_and_leaves_the_unit_configs_as_they_were():
+    preset = get_preset("paper").with_overrides(n_seeds=2, total_timesteps=500_000, first_seed=10)
+    assert preset.seeds == (10, 11)
+    units = build_units([1], preset, methods=["APF", "IQN"], levels=[0.6])
+    assert [unit.run_id for unit in units] == [
+        "APF/gaussian+poisson-0.6/seed_0",  # a planner has one run, at seed 0, whatever the seeds
+        "IQN/gaussian+poisson-0.6/seed_10",
+        "IQN/gaussian+poisson-0.6/seed_11",
+    ]
+    earlier = build_units([1], preset.with_overrides(first_seed=0, n_seeds=12), methods=["IQN"], levels=[0.6])
+    assert units[1].config == earlier[10].config, "a seed's unit is the same whichever first seed listed it"
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="first_seed=.* must be a non-negative integer"):
+            preset.with_overrides(first_seed=bad)
