@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed
 # An index to take torch from (empty: pip's configured index), e.g. https://download.pytorch.org/whl/cpu
 TORCH_INDEX ?=
 
-.PHONY: venv demo test wheel-check lint docs screenshots bench clean
+.PHONY: venv demo test wheel-check floors-check lint docs screenshots bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -44,6 +44,24 @@ wheel-check: $(STAMP)
 		$$venv/bin/sb3-driqn train --algo iqn --env CartPole-v1 --timesteps 512 --hyperparams learning_starts:256 --output $$outside/run && \
 		test -f $$outside/run/model.zip && rm -rf $$outside
 	@echo "wheel-check: the wheel installs in a fresh venv and its CLI runs outside the repository"
+
+# The lowest supported versions: a second venv with the floors of pyproject.toml installed exactly (.ci/floors.txt;
+# torch is the CI machine's 2.13.0, see that file) runs a fast subset of the suite: the API, save/load, the buffers,
+# the QP, the environment checks and a few hundred training steps.
+FLOORS := build/floors-venv
+FLOORS_TESTS := tests/iqn/test_iqn_save_load.py tests/iqn/test_iqn_loss.py tests/iqn/test_iqn_policies.py \
+	tests/iqn/test_iqn_run.py tests/iqn/test_iqn_argument_errors.py tests/driqn/test_driqn.py tests/driqn/test_dro_step.py \
+	tests/common/test_qp.py tests/common/test_buffers.py tests/common/test_grouped_dict_buffer.py \
+	tests/common/test_bootstrap_targets.py tests/envs/test_conformance.py tests/envs/test_env.py \
+	tests/envs/test_noise_env.py tests/test_determinism.py tests/peer/test_peer_save_load.py
+floors-check:
+	rm -rf $(FLOORS)
+	$(PYTHON) -m venv $(FLOORS)
+	$(FLOORS)/bin/python -m pip install --quiet --upgrade pip
+	$(FLOORS)/bin/python -m pip install --quiet torch==2.13.0 $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX) --retries 1 --timeout 30)
+	$(FLOORS)/bin/python -m pip install --quiet -r .ci/floors.txt pytest pytest-xdist hypothesis tensorboard
+	PYTHONPATH=$(CURDIR):$(CURDIR)/envs $(FLOORS)/bin/python -m pytest -n 2 -q -p no:cacheprovider $(FLOORS_TESTS)
+	@echo "floors-check: the subset passes at the floors of pyproject.toml"
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check sb3_driqn envs tests benchmarks examples

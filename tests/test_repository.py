@@ -65,3 +65,30 @@ def test_tests_without_shared_reference_say_what_they_skip(tmp_path):
     assert any("not checked here: 'paper preset is the protocol of method section 6'" in line for line in skipped)
     for line in skipped:
         assert "it compares with the paper's tables" in line and str(tmp_path / "absent") in line
+
+
+def test_the_floors_check_installs_exactly_the_floors_of_pyproject():
+    import re
+
+    block = (REPO_ROOT / "pyproject.toml").read_text().split("\ndependencies = [", 1)[1].split("\n]", 1)[0]
+    floors = {}
+    for name, floor in re.findall(r'"([A-Za-z0-9_.-]+)>=([0-9.]+)"', block):
+        floors[name.lower().replace("_", "-")] = floor
+    pinned = {}
+    for line in (REPO_ROOT / ".ci/floors.txt").read_text().splitlines():
+        if line.strip() and not line.startswith("#"):
+            name, version = line.split("==")
+            pinned[name.lower()] = version
+    assert floors.pop("torch") == "2.3", "torch's floor is declared; the CI machine can only test its own 2.13.0"
+    # every floor pinned exactly (a floor like 2.0 is pinned as its first release, 2.0.0)
+    assert set(pinned) == set(floors)
+    for name, floor in floors.items():
+        parts = floor.split(".")
+        assert pinned[name].split(".") == parts + ["0"] * (3 - len(parts)) or pinned[name] == floor, (name, floor)
+    recipe = subprocess.run(["make", "-n", "floors-check"], cwd=REPO_ROOT, capture_output=True, text=True)
+    assert (
+        recipe.returncode == 0
+        and "-r .ci/floors.txt" in recipe.stdout
+        and "pip install --quiet torch==2.13.0" in recipe.stdout
+    )
+    assert "make floors-check" in (REPO_ROOT / ".ci/run").read_text()
