@@ -60,6 +60,7 @@ _register("usv_nav/MarineNavOriginal-v0", num_cores=8, num_obstacles=5, min_star
 from usv_nav.noise import (  # noqa: E402
     NOISE_CONDITIONS,
     NOISY_ENV_PRESETS,
+    DeadSectorNoise,
     GaussianNoise,
     NoiseMixture,
     NoNoise,
@@ -76,6 +77,7 @@ from usv_nav.noise import (  # noqa: E402
 __all__ += [
     "NOISE_CONDITIONS",
     "NOISY_ENV_PRESETS",
+    "DeadSectorNoise",
     "GaussianNoise",
     "NoiseMixture",
     "NoNoise",

@@ -2,8 +2,8 @@
 
 Natural sensor noise differs between environmental conditions and stays the same within one episode. This module
 gives one Gymnasium ``ObservationWrapper`` per noise condition (``gaussian``, ``poisson``, ``poisson_shot``,
-``salt_and_pepper``, ``occlusion``, ``none``, and the diagnostic ``sonar_blanked``), a registry so that users can add
-conditions, and :class:`NoiseMixture`, which draws ONE condition per episode and labels every ``info`` with
+``salt_and_pepper``, ``occlusion``, ``dead_sector``, ``none``, and the diagnostic ``sonar_blanked``), a registry so
+that users can add conditions, and :class:`NoiseMixture`, which draws ONE condition per episode and labels every ``info`` with
 ``noise_group`` (the index of the condition in the configured list) and ``noise_condition`` (its name), so that a
 grouped replay buffer can file each transition under its subgroup. The formulas are those of ``METHOD.md`` section 2;
 ``docs/noise.md`` is the manual.
@@ -27,6 +27,7 @@ __all__ = [
     "NOISE_CONDITIONS",
     "NOISE_SEED_SALT",
     "NOISY_ENV_PRESETS",
+    "DeadSectorNoise",
     "EpisodeNoiseStreams",
     "GaussianNoise",
     "NoNoise",
@@ -405,6 +406,43 @@ class OcclusionNoise(ObservationNoise):
         return self.clip_to_space(corrupted)
 
 
+class DeadSectorNoise(ObservationNoise):
+    """The ``dead_sector`` condition, a sensor failure: for a whole episode, a contiguous sector of the sonar reads
+    "no reflection" ``(0, 0)``. The sector covers ``round(level * num_beams)`` beams (at least one for a positive
+    level), at a position drawn uniformly when the episode starts; the other beams and channels are left as they are.
+
+    Unlike the per-step conditions, a history of frames cannot average it away: the same beams are dark at every
+    step. It acts on the sonar channel only, which must be selected; ``corrupt_empty_beams`` does not apply (a dead
+    beam reads like an empty one). ``level`` must be in ``[0, 1]``; 0 is no failure.
+    """
+
+    condition_name = "dead_sector"
+    max_level = 1.0
+    level_meaning = "the share of the sonar's beams in the dead sector, in [0, 1]"
+
+    def __init__(
+        self,
+        env: gymnasium.Env,
+        level: float = 0.6,
+        channels: Sequence[str] | None = None,
+        corrupt_empty_beams: bool = True,
+    ) -> None:
+        super().__init__(env, level=level, channels=channels, corrupt_empty_beams=corrupt_empty_beams)
+        self._require_sonar_channel("add 'sonar' to channels or drop 'dead_sector'")
+        self.num_beams = len(self.sonar_indices)
+        self.sector_size = 0 if self.level == 0.0 else min(self.num_beams, max(1, round(self.level * self.num_beams)))
+        self._dead: np.ndarray = np.zeros(0, dtype=np.int64)
+
+    def start_episode(self, rng: np.random.Generator) -> None:
+        first_beam = int(rng.integers(0, self.num_beams - self.sector_size + 1))
+        self._dead = self.sonar_indices[first_beam : first_beam + self.sector_size].ravel()
+
+    def corrupt(self, observation: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        corrupted = np.array(observation, dtype=np.float64)
+        corrupted[self._dead] = 0.0
+        return self.clip_to_space(corrupted)
+
+
 class SonarBlankedNoise(ObservationNoise):
     """The ``sonar_blanked`` condition (a diagnostic, in no preset): every sonar beam reads "no reflection" ``(0, 0)``
     at every step, the other channels are left as they are. Comparing a policy's success with clean observations and
@@ -464,6 +502,7 @@ for _condition in (
     PoissonShotNoise,
     SaltAndPepperNoise,
     OcclusionNoise,
+    DeadSectorNoise,
     SonarBlankedNoise,
     NoNoise,
 ):

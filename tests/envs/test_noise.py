@@ -275,6 +275,40 @@ def test_occlusion_needs_the_sonar_and_a_probability() -> None:
     assert np.all((corrupted[:, SONAR] == 0.0).sum(axis=1) == 6)
 
 
+def test_dead_sector_darkens_the_same_contiguous_beams_for_a_whole_episode() -> None:
+    from usv_nav.noise import NOISE_CONDITIONS, DeadSectorNoise
+
+    assert NOISE_CONDITIONS["dead_sector"] is DeadSectorNoise
+    env = DeadSectorNoise(FakeNavEnv(fixed_observation=all_hits_observation()), level=0.3)  # round(0.3 * 11) = 3 beams
+    starts = []
+    for episode in range(400):
+        observation, info = env.reset(seed=episode)
+        frames = [observation]
+        for _ in range(info["episode_length"]):
+            frames.append(env.step(0)[0])
+        beams = np.asarray(frames, dtype=np.float64)[:, SONAR].reshape(len(frames), NUM_BEAMS, 2)
+        dark = np.all(beams == 0.0, axis=2)
+        assert np.all(dark == dark[0]), "the same beams at every step of the episode"
+        (positions,) = np.nonzero(dark[0])
+        assert len(positions) == 3 and np.all(np.diff(positions) == 1), positions
+        np.testing.assert_array_equal(beams[~dark], np.tile([2.0, -5.0], ((~dark).sum(), 1)))
+        np.testing.assert_array_equal(np.asarray(frames)[:, :4], np.asarray(frames)[0:1, :4].repeat(len(frames), 0))
+        starts.append(positions[0])
+    # the sector's position is uniform over the 9 possible starts, drawn per episode
+    observed = np.bincount(starts, minlength=NUM_BEAMS - 2)
+    expected = np.full(NUM_BEAMS - 2, len(starts) / (NUM_BEAMS - 2))
+    assert ((observed - expected) ** 2 / expected).sum() < stats.chi2.ppf(1 - 1e-6, df=NUM_BEAMS - 3)
+    assert (
+        DeadSectorNoise(FakeNavEnv(), level=0.0).sector_size == 0
+        and DeadSectorNoise(FakeNavEnv(), level=1.0).sector_size == 11
+    )
+    assert DeadSectorNoise(FakeNavEnv(), level=0.01).sector_size == 1, "a positive level kills at least one beam"
+    with pytest.raises(ValueError, match="add 'sonar'"):
+        DeadSectorNoise(FakeNavEnv(), level=0.5, channels=("velocity", "goal"))
+    with pytest.raises(ValueError, match="at most 1"):
+        DeadSectorNoise(FakeNavEnv(), level=1.5)
+
+
 def test_sonar_blanked_reads_no_reflection_on_every_beam_and_leaves_the_rest() -> None:
     from usv_nav.noise import NOISE_CONDITIONS, SonarBlankedNoise
 
