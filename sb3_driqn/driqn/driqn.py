@@ -44,11 +44,13 @@ __all__ = [
     "AUTO_ETA",
     "BODY_LOSSES",
     "DRIQN",
+    "GROUPING_MODES",
     "GROUP_BATCH_SPLIT",
     "NO_SUBSTITUTION",
     "QP_ONLY_CONTROL",
     "SUBSTITUTIONS",
     "default_body_learning_rate",
+    "resolve_grouping",
 ]
 
 SelfDRIQN = TypeVar("SelfDRIQN", bound="DRIQN")
@@ -69,6 +71,12 @@ SAME_AS_LEARNING_RATE = "learning_rate"
 #: models saved before 0.2.0, whose default it was.
 PAPER_BODY_DECAY = "paper_decay"
 BODY_LEARNING_RATE_NAMES = (SAME_AS_LEARNING_RATE, PAPER_BODY_DECAY)
+#: ``grouping`` by name (the CLI's ``--grouping``, a hyperparameter file's ``grouping:``): ``"labels"`` reads each
+#: step's group from ``info[group_key]`` (the same as ``None``); ``"auto"`` infers the groups from the episodes'
+#: observations, their number chosen by BIC (``EpisodeGrouper()``). A positive integer N infers N groups.
+GROUPING_LABELS = "labels"
+GROUPING_AUTO = "auto"
+GROUPING_MODES = (GROUPING_LABELS, GROUPING_AUTO)
 
 
 #: The arguments that make DRIQN the ``driqn-qp-only`` control: IQN's body learning rate and IQN's number of
@@ -133,17 +141,63 @@ class _StepDiagnostics:
         if pairs:
             self._add("group_grad_cosine", float(np.mean([gram[i, j] / (norms[i] * norms[j]) for i, j in pairs])))
 
-    def means(self, n_groups: int) -> dict[str, float]:
-        """The means since the last reset (empty before the first step)."""
+    def means(self, labels: list[int]) -> dict[str, float]:
+        """The means since the last reset (empty before the first step), ``lambda_<k>`` for the group ``labels[k]``
+        (:func:`dense_group_labels`)."""
         if self.steps == 0:
             return {}
-        lambdas = np.zeros(max(n_groups, len(self.lambda_sums)))
+        lambdas = np.zeros(max(max(labels, default=-1) + 1, len(self.lambda_sums)))
         lambdas[: len(self.lambda_sums)] = self.lambda_sums / self.steps
-        result = {f"lambda_{group}": float(value) for group, value in enumerate(lambdas)}
+        result = {f"lambda_{index}": float(lambdas[label]) for index, label in enumerate(labels)}
         result |= {key: self.sums[key] / self.counts[key] for key in self.sums if self.counts[key]}
-        if self.highest_loss_groups:  # the most frequent highest-loss group of the window
-            result["highest_loss_group"] = int(np.bincount(self.highest_loss_groups).argmax())
+        if self.highest_loss_groups:  # the most frequent highest-loss group of the window, as its dense index
+            highest = int(np.bincount(self.highest_loss_groups).argmax())
+            result["highest_loss_group"] = labels.index(highest) if highest in labels else highest
         return result
+
+
+def dense_group_labels(fixed_n_groups: int | None, buffer_n_groups: int, seen: set[int]) -> list[int]:
+    """The group ids that the training log names, in the order of their columns (``train/lambda_<k>`` is the group
+    ``labels[k]``): ``0..J-1`` with a fixed ``n_groups`` J; else the ids seen so far, sorted. With the ids
+    ``0..J-1`` (every labelled env of usv_nav once each group has been seen) the column index is the id; sparse
+    ids (1000, 1001, 1002) get the dense columns 0, 1, 2 instead of one column per id up to the largest, and
+    DRIQN logs the map (``train/group_label_<k>``).
+
+    :param fixed_n_groups: the buffer's fixed number of groups (``None``: grown on first sight)
+    :param buffer_n_groups: the buffer's number of groups (the largest id seen plus one)
+    :param seen: the ids seen so far (in the buffer or sampled)
+    """
+    if fixed_n_groups is not None:
+        return list(range(int(fixed_n_groups)))
+    labels = sorted(int(label) for label in seen if 0 <= label < buffer_n_groups)
+    return labels if labels else list(range(buffer_n_groups))
+
+
+def resolve_grouping(grouping: Any) -> EpisodeGrouper | None:
+    """DRIQN's ``grouping`` argument as a grouper (``None``: labels from ``info``).
+
+    :param grouping: ``None`` or ``"labels"`` (labels from ``info[group_key]``), ``"auto"`` (inferred groups, their
+        number chosen by BIC), a positive integer N (N inferred groups), a dict of
+        :class:`~sb3_driqn.common.grouping.EpisodeGrouper` arguments, or an ``EpisodeGrouper``
+    :raises ValueError: any other value (naming the modes)
+    """
+    if grouping is None or grouping == GROUPING_LABELS:
+        return None
+    if grouping == GROUPING_AUTO:
+        return EpisodeGrouper()
+    if isinstance(grouping, int | np.integer) and not isinstance(grouping, bool):
+        if grouping < 1:
+            raise ValueError(f"grouping={grouping!r}: a number of inferred groups must be a positive integer")
+        return EpisodeGrouper(n_groups=int(grouping))
+    if isinstance(grouping, dict):  # keyword arguments (JSON- and YAML-friendly)
+        return EpisodeGrouper(**grouping)
+    if isinstance(grouping, EpisodeGrouper):
+        return grouping
+    raise ValueError(
+        f"grouping={grouping!r} must be None (labels from info), an EpisodeGrouper or a dict of its arguments, "
+        f"{GROUPING_LABELS!r} (the same as None), {GROUPING_AUTO!r} (groups inferred from the observations, their "
+        "number chosen by BIC) or a positive integer (that many inferred groups)"
+    )
 
 
 def default_body_learning_rate() -> LinearSchedule:
@@ -218,10 +272,11 @@ class DRIQN(IQN):
     :param env: The environment to learn from; its ``info[group_key]`` labels each step's noise group
     :param group_key: the ``info`` key of the noise-group id (``usv_nav.noise.NoiseMixture`` sets ``"noise_group"``);
         with ``grouping``, the key of true labels recorded for diagnostics only (``None``: none)
-    :param grouping: an :class:`~sb3_driqn.common.grouping.EpisodeGrouper`, or a dict of its keyword arguments (``{}``:
-        the defaults): the groups are inferred from each finished episode's observations
+    :param grouping: an :class:`~sb3_driqn.common.grouping.EpisodeGrouper`, a dict of its keyword arguments (``{}``:
+        the defaults), ``"auto"`` (the defaults: the number of groups chosen by BIC) or a positive integer (that
+        many groups): the groups are inferred from each finished episode's observations
         (:class:`~sb3_driqn.common.inferred_groups.InferredGroupReplayBuffer`), no label needed; ``None`` (default)
-        reads them from ``info[group_key]``
+        or ``"labels"`` reads them from ``info[group_key]``
     :param n_groups: number of groups J if known (ids ``0..J-1``; others raise); ``None`` grows on first sight
     :param group_batch_size: transitions sampled from each non-empty group per gradient step (``None``: ``batch_size``);
         ``"split"``: ``batch_size`` transitions in all, split as evenly as possible over the non-empty groups (at
@@ -287,12 +342,7 @@ class DRIQN(IQN):
         _init_setup_model: bool = True,
         **kwargs: Any,
     ):
-        if isinstance(grouping, dict):  # keyword arguments (JSON- and YAML-friendly)
-            grouping = EpisodeGrouper(**grouping)
-        if grouping is not None and not isinstance(grouping, EpisodeGrouper):
-            raise ValueError(
-                f"grouping={grouping!r} must be None (labels from info), an EpisodeGrouper or a dict of its arguments"
-            )
+        grouping = resolve_grouping(grouping)
         if not (isinstance(group_key, str) and group_key) and not (group_key is None and grouping is not None):
             raise ValueError(f"group_key={group_key!r} must be a non-empty string (an info key); None only with a grouping")
         if (
@@ -471,16 +521,32 @@ class DRIQN(IQN):
             self.logger.record("train/quantile_std", np.mean(quantile_stds))
         # lambda and the QP diagnostics: means over every step since the last dump (the same steps for every
         # group, a group not sampled in a step counting as lambda = 0), so the lambda means sum to 1
-        for key, value in diagnostics.means(self.replay_buffer.n_groups).items():
+        counts = self.replay_buffer.group_counts()
+        labels = self._logged_group_labels(counts, losses_by_group)
+        for key, value in diagnostics.means(labels).items():
             self.logger.record(f"train/{key}", value, exclude="stdout" if key == "highest_loss_group" else None)
+        index_of = {label: index for index, label in enumerate(labels)}
         for group in sorted(losses_by_group):
-            self.logger.record_mean(f"train/group_loss_{group}", float(np.mean(losses_by_group[group])))
-        for group, count in enumerate(self.replay_buffer.group_counts()):
-            self.logger.record(f"train/group_count_{group}", int(count))
+            self.logger.record_mean(f"train/group_loss_{index_of.get(group, group)}", float(np.mean(losses_by_group[group])))
+        for index, label in enumerate(labels):
+            self.logger.record(f"train/group_count_{index}", int(counts[label]) if label < len(counts) else 0)
+        if labels != list(range(len(labels))):  # sparse ids: which id each column index stands for
+            for index, label in enumerate(labels):
+                self.logger.record(f"train/group_label_{index}", int(label), exclude="stdout")
         self.logger.record_mean("train/qp_solve_time_ms", 1e3 * float(np.mean(solve_times)))
         self.logger.record("train/qp_fallbacks", self.n_qp_fallbacks)
         self.logger.record("train/qp_status", status, exclude="tensorboard")
         self.logger.record("train/skipped_steps", getattr(self, "n_skipped_steps", 0))
+
+    def _logged_group_labels(self, counts: np.ndarray, losses_by_group: dict[int, list[float]]) -> list[int]:
+        """The group ids of the log's columns (:func:`dense_group_labels`): the ids seen so far, kept across
+        logger windows so that a column keeps its id once every group has been seen."""
+        seen = self.__dict__.setdefault("_seen_group_ids", set())
+        seen.update(int(group) for group in np.flatnonzero(counts > 0))
+        seen.update(int(group) for group in losses_by_group)
+        labels = dense_group_labels(getattr(self.replay_buffer, "fixed_n_groups", None), len(counts), seen)
+        self.group_labels = labels
+        return labels
 
     def _sample(self, batch_size: int) -> tuple[list[int], list[int], Any]:
         """One mini-batch per non-empty group, concatenated: ``(group ids, sizes, samples)``."""
@@ -676,6 +742,7 @@ class DRIQN(IQN):
             "qp_solver",
             "body_lr_schedule",
             "_diagnostics",
+            "_seen_group_ids",
             "_last_group_gradients",
             "_last_qp_eta",
         ]
