@@ -38,6 +38,8 @@ from sb3_driqn import __version__
 from sb3_driqn.common.dirlock import lock_directory
 from sb3_driqn.common.io import atomic_write_json
 from sb3_driqn.experiments.models import (
+    import_gym_packages,
+    is_navigation_env_id,
     load_model,
     make_env_factory,
     model_file,
@@ -45,6 +47,7 @@ from sb3_driqn.experiments.models import (
     training_budget,
 )
 from sb3_driqn.experiments.presets import PRESETS, STUDIES, TABLES, build_units, get_preset, get_table
+from sb3_driqn.experiments.return_evaluation import return_evaluation
 from sb3_driqn.experiments.sweep import BACKENDS, ensure_writable_directory, unit_state
 from sb3_driqn.experiments.tables import results_table
 from sb3_driqn.experiments.training import plan_resume, resume_run, train_and_evaluate
@@ -66,6 +69,15 @@ _DRIQN_QP_ONLY_OVERRIDES = {"body_learning_rate": "learning_rate", "group_batch_
 
 class CommandError(Exception):
     """A mistake of the user (bad argument, missing file): reported in one line, exit status 2."""
+
+
+class OneLineErrorParser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose usage errors are one line on standard error (``<prog>: error: <message> (see
+    <prog> --help)``), exit status 2, as docs/cli.md promises, instead of argparse's usage block first. Every
+    subcommand's parser is one too (``add_subparsers`` makes them of the parent's class)."""
+
+    def error(self, message: str) -> Any:  # noqa: D102 - argparse's hook
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def parse_assignments(items: Sequence[str] | None, what: str) -> dict[str, Any]:
@@ -106,12 +118,33 @@ def _non_negative_int(text: str) -> int:
     return _integer_at_least(text, 0, "non-negative integer")
 
 
+def _grouping_mode(text: str) -> str | int:
+    """``--grouping``: ``labels``, ``auto`` or a positive number of groups, for argparse."""
+    if text in ("labels", "auto"):
+        return text
+    try:
+        value = _integer_at_least(text, 1, "positive integer")
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a grouping: use labels, auto or a positive number of groups"
+        ) from None
+    return value
+
+
 def _add_env_arguments(parser: argparse.ArgumentParser, env_default: str | None = DEFAULT_ENV_ID, env_help: str = "") -> None:
     group = parser.add_argument_group("environment")
     group.add_argument("--env", default=env_default, help=f"Gymnasium id ({env_help or f'default {DEFAULT_ENV_ID}'})")
     group.add_argument("--noise", help="noise conditions of the episode mixture, comma-separated (e.g. gaussian,poisson)")
     group.add_argument("--level", type=float, help="noise level (variance), e.g. 0.6")
     group.add_argument("--env-kwargs", nargs="+", metavar="KEY:VALUE", help="more keyword arguments of the environment")
+    group.add_argument(
+        "--gym-packages",
+        nargs="+",
+        default=[],
+        metavar="PKG",
+        help="packages to import before the environment is made (they register its id), as rl-zoo's; --env also "
+        "takes module:EnvId, as gymnasium.make does",
+    )
 
 
 def _add_suite_arguments(parser: argparse.ArgumentParser) -> None:
@@ -122,7 +155,7 @@ def _add_suite_arguments(parser: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``sb3-driqn`` (also used to document the commands): one function per subcommand."""
-    parser = argparse.ArgumentParser(
+    parser = OneLineErrorParser(
         prog="sb3-driqn", description="Train, evaluate and compare IQN, DRIQN, DQN and planners; reproduce the paper."
     )
     parser.add_argument("--debug", action="store_true", help="show full tracebacks instead of one-line errors")
@@ -164,6 +197,16 @@ def _add_train_command(commands: Any) -> None:
     train.add_argument("--hyperparams-file", type=Path, help="YAML file in rl-zoo format (default: the packaged one)")
     train.add_argument(
         "--hyperparams", nargs="+", metavar="KEY:VALUE", help="override hyperparameters, e.g. learning_starts:1000"
+    )
+    train.add_argument(
+        "--grouping",
+        type=_grouping_mode,
+        metavar="MODE",
+        help="DRIQN's noise groups: labels (from info[group_key], the default), auto (inferred from the episodes' "
+        "observations, their number chosen by BIC) or a number N (N inferred groups); see docs/grouping.md",
+    )
+    train.add_argument(
+        "--grouping-kwargs", nargs="+", metavar="KEY:VALUE", help="EpisodeGrouper arguments with --grouping auto or N"
     )
     train.add_argument("--eval-freq", type=_non_negative_int, default=10_000, help="evaluate every N steps (0: never)")
     _add_suite_arguments(train)
@@ -358,6 +401,17 @@ def _metrics_table(summaries: dict[str, dict[str, Any]], name: str, by_condition
     return results_table(rows, columns=columns, improvement=False, show_std=False, fmt="text")
 
 
+def _return_table(summaries: dict[str, dict[str, Any]], name: str) -> str:
+    """The mean and std of the return per strategy (the evaluation off the navigation task)."""
+    rows = [f"{'':<24} {'mean return':>12} {'std':>10} {'mean length':>12} {'episodes':>9}"]
+    for strategy, summary in summaries.items():
+        rows.append(
+            f"{name + '-' + strategy:<24} {summary['mean_reward']:>12.2f} {summary['std_reward']:>10.2f} "
+            f"{summary['mean_ep_length']:>12.1f} {summary['n_episodes']:>9d}"
+        )
+    return "\n".join(rows)
+
+
 def _print(text: str = "") -> None:
     print(text, flush=True)
 
@@ -431,7 +485,9 @@ def _train(args: argparse.Namespace) -> int:
         overrides = {**_DRIQN_W_OVERRIDES, **overrides}
     if args.algo == "driqn-qp-only":
         overrides = {**_DRIQN_QP_ONLY_OVERRIDES, **overrides}
-    env_name = args.env.replace("/", "-")
+    overrides = {**_grouping_overrides(args), **overrides}
+    import_gym_packages(args.gym_packages)
+    env_name = args.env.replace("/", "-").replace(":", "-")
     output = args.output or Path("runs") / "train" / f"{args.algo}-{env_name}-seed{args.seed}"
     _writable_directory(output)
     if args.tensorboard_log is not None:
@@ -475,14 +531,39 @@ def _train_new(
         verbose=args.verbose,
         checkpoint_freq=args.checkpoint_freq,
         keep_checkpoints=args.keep_checkpoints,
+        gym_packages=args.gym_packages,
     )
 
 
+def _grouping_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """The hyperparameters of ``--grouping`` (and ``--grouping-kwargs``): for ``auto`` or N, DRIQN's ``grouping``
+    and the buffer DRIQN picks for it (``replay_buffer_class`` None: the navigation entries name the labelled
+    buffer); ``group_key`` stays the entry's, whose labels, where the environment gives them, are only compared
+    with the inferred groups (``--hyperparams group_key:null`` drops them). ``--hyperparams`` still wins."""
+    if args.grouping is None and not args.grouping_kwargs:
+        return {}
+    if args.algo not in ("driqn", "driqn-w", "driqn-qp-only"):
+        raise CommandError(f"--grouping is an argument of DRIQN (--algo driqn, driqn-w or driqn-qp-only), not {args.algo}")
+    kwargs = parse_assignments(args.grouping_kwargs, "--grouping-kwargs")
+    if args.grouping in (None, "labels"):
+        if kwargs:
+            raise CommandError("--grouping-kwargs needs --grouping auto or a number of groups (labels need no grouper)")
+        return {"grouping": None}
+    if "n_groups" in kwargs and args.grouping != "auto":
+        raise CommandError(f"give the number of groups once: --grouping {args.grouping} or --grouping-kwargs n_groups:N")
+    grouping = {**kwargs, **({} if args.grouping == "auto" else {"n_groups": args.grouping})}
+    return {"grouping": grouping, "replay_buffer_class": None}
+
+
 def _train_summary(name: str, record: dict[str, Any], output: Path) -> str:
+    # a resumed or extended run trained only the steps since its checkpoint or model.zip in this process's time
+    started_at = record.get("resumed_from") if record.get("resumed_from") is not None else record.get("extended_from")
+    steps = record["total_timesteps"] - (started_at or 0)
+    segment = f" (steps {started_at} to {record['total_timesteps']})" if started_at is not None else ""
     lines = [
         "",
         f"== {name} on {record['env_id']} (seed {record['seed']}) ==",
-        f"trained {record['total_timesteps']} steps in {record['train_time_s']:.1f} s"
+        f"trained {steps} steps{segment} in {record['train_time_s']:.1f} s"
         + (f" ({record['steps_per_second']:.0f} steps/s)" if record.get("steps_per_second") else ""),
     ]
     if record.get("resumed_from") is not None:
@@ -498,7 +579,10 @@ def _train_summary(name: str, record: dict[str, Any], output: Path) -> str:
             f"numerical guard: {guard['skipped_steps']} of {guard['gradient_steps']} gradient steps skipped "
             "(non-finite loss or gradient)"
         )
-    if record.get("final"):
+    if record.get("final") and record.get("evaluation") == "return":
+        lines.append("final evaluation (greedy episodes, SB3's evaluate_policy):")
+        lines.append(_return_table(record["final"], name))
+    elif record.get("final"):
         lines.append("final evaluation on the suite:")
         lines.append(_metrics_table(record["final"], name))
     lines.append(f"model: {record['model']}   files: {output}")
@@ -509,6 +593,7 @@ def _evaluate(args: argparse.Namespace) -> int:
 
     if args.output is not None:
         _writable_directory(args.output.parent if str(args.output.parent) else Path("."))
+    import_gym_packages(args.gym_packages)
     trained_on = None  # (env_id, env_kwargs, where it was read)
     if args.planner is not None:
         policy, name = make_planner(args.planner), PLANNER_LABELS[args.planner]
@@ -530,23 +615,36 @@ def _evaluate(args: argparse.Namespace) -> int:
         found = trained_environment(path)
         if found is not None:
             trained_on = found[0], found[1], str(found[2])
+            import_gym_packages(_recorded_gym_packages(found[2]), what=f"gym_packages of {found[2]}:")
     env_id, env_kwargs, environment_note = _evaluation_environment(args, trained_on)
     supports_cvar = getattr(policy, "supports_cvar", False)
+    if args.cvar is not None and args.strategy is not None:
+        raise CommandError(
+            f"give --cvar or --strategy, not both: a fixed CVaR level (--cvar {args.cvar}) replaces the strategy"
+        )
     strategies = default_strategies(policy, None if args.strategy in (None, "both") else [args.strategy])
     if not supports_cvar and (strategies != ["greedy"] or args.cvar is not None):
         raise CommandError(f"{name} has no risk-aware action selection: use --strategy greedy and no --cvar")
-    env_factory = make_env_factory(env_id, env_kwargs)
+    if args.cvar is not None and not 0.0 < args.cvar <= 1.0:
+        raise CommandError(f"--cvar {args.cvar}: a CVaR level must lie in (0, 1]")
     suite_seed = args.suite_seed if args.suite_seed is not None else get_preset("paper").eval_suite_seed
+    if environment_note is not None:
+        _print(f"environment: {environment_note}")
+    if not is_navigation_env_id(env_id, env_kwargs):
+        return _evaluate_returns(args, policy, name, env_id, env_kwargs, strategies, suite_seed)
+    env_factory = make_env_factory(env_id, env_kwargs)
     if args.scenario_file is not None:
         if not args.scenario_file.is_file():
             raise CommandError(f"scenario file {args.scenario_file} does not exist")
         scenarios = usv_nav.load_scenarios(args.scenario_file)
     else:
         scenarios = evaluation_suite(args.eval_scenarios, seed=suite_seed)
+    # a fixed CVaR level replaces the strategy (IQN.predict): one evaluation, labelled by its level
+    runs = {_cvar_label(args.cvar): "greedy"} if args.cvar is not None else {strategy: strategy for strategy in strategies}
 
     evaluations = {}
-    for strategy in tqdm(strategies, desc="evaluate", unit="strategy", disable=args.no_progress, file=sys.stderr):
-        evaluations[strategy] = evaluate_navigation(
+    for label, strategy in tqdm(runs.items(), desc="evaluate", unit="strategy", disable=args.no_progress, file=sys.stderr):
+        evaluations[label] = evaluate_navigation(
             policy,
             scenarios,
             strategy=strategy,
@@ -558,8 +656,6 @@ def _evaluate(args: argparse.Namespace) -> int:
         )
     summaries = {("none" if args.planner else strategy): evaluation.summary for strategy, evaluation in evaluations.items()}
     noise = "" if not env_kwargs else " " + ", ".join(f"{key}={value}" for key, value in env_kwargs.items())
-    if environment_note is not None:
-        _print(f"environment: {environment_note}")
     episodes = len(next(iter(evaluations.values())).episodes)
     _print(f"{name} on {env_id}{noise}: {len(scenarios)} scenarios, {episodes} episodes (suite seed {suite_seed})")
     _print(_metrics_table(summaries, name, by_condition=args.noise_groups == "all"))
@@ -568,6 +664,56 @@ def _evaluate(args: argparse.Namespace) -> int:
             args.output,
             {strategy: evaluation.to_dict(include_trajectories=True) for strategy, evaluation in evaluations.items()},
         )
+        _print(f"written: {args.output}")
+    return 0
+
+
+def _cvar_label(cvar: float) -> str:
+    return f"cvar{cvar:g}"
+
+
+def _recorded_gym_packages(record_path: str | Path) -> list[str]:
+    """The ``gym_packages`` a run recorded in ``run_config.json`` (none for other records)."""
+    try:
+        record = json.loads(Path(record_path).read_text())
+    except (OSError, ValueError):
+        return []
+    packages = record.get("gym_packages") if isinstance(record, dict) else None
+    return [str(package) for package in packages] if isinstance(packages, list) else []
+
+
+def _evaluate_returns(
+    args: argparse.Namespace,
+    policy: Any,
+    name: str,
+    env_id: str,
+    env_kwargs: dict[str, Any] | None,
+    strategies: list[str],
+    seed: int,
+) -> int:
+    """``evaluate`` on an environment other than the navigation simulator: SB3's measure, the mean and std of the
+    return over ``--eval-scenarios`` greedy episodes (or at a fixed ``--cvar``) seeded from ``--suite-seed``."""
+    if args.planner is not None:
+        raise CommandError(f"the planners steer the navigation simulator; {env_id} is another environment")
+    if args.scenario_file is not None:
+        raise CommandError(f"--scenario-file holds navigation scenarios; {env_id} is another environment")
+    if strategies != ["greedy"] and args.strategy is not None:
+        raise CommandError(
+            f"--strategy {args.strategy} reads the navigation simulator's sonar; on {env_id} use greedy or a fixed --cvar"
+        )
+    label = "greedy" if args.cvar is None else _cvar_label(args.cvar)
+    saved = getattr(policy, "cvar", None)
+    if args.cvar is not None:
+        policy.cvar = float(args.cvar)  # IQN.predict's default level
+    try:
+        evaluation = return_evaluation(policy, make_env_factory(env_id, env_kwargs), args.eval_scenarios, seed)["greedy"]
+    finally:
+        if args.cvar is not None:
+            policy.cvar = saved
+    _print(f"{name} on {_describe_environment(env_id, env_kwargs)}: {args.eval_scenarios} episodes (seed {seed})")
+    _print(_return_table({label: evaluation["summary"]}, name))
+    if args.output is not None:
+        atomic_write_json(args.output, {label: evaluation})
         _print(f"written: {args.output}")
     return 0
 

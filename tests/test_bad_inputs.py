@@ -503,14 +503,14 @@ BAD_INPUTS: list[BadInput] = [
         "`sb3-driqn train --algo ppo`",
         "exit status 2",
         "sb3-driqn train: error: argument --algo: invalid choice: 'ppo' (choose from 'dqn', 'iqn', 'driqn', 'driqn-w', "
-        "'driqn-qp-only')",
+        "'driqn-qp-only') (see sb3-driqn train --help)",
         cli("train", "--algo", "ppo"),
     ),
     BadInput(
         "CLI",
         "`sb3-driqn train --algo iqn --timesteps 0`",
         "exit status 2",
-        "sb3-driqn train: error: argument --timesteps: '0' must be a positive integer",
+        "sb3-driqn train: error: argument --timesteps: '0' must be a positive integer (see sb3-driqn train --help)",
         cli(*TRAIN, "--timesteps", "0"),
     ),
     BadInput(
@@ -532,7 +532,8 @@ BAD_INPUTS: list[BadInput] = [
         "CLI",
         "`sb3-driqn reproduce --preset huge`",
         "exit status 2",
-        "sb3-driqn reproduce: error: argument --preset: invalid choice: 'huge' (choose from 'paper', 'quick')",
+        "sb3-driqn reproduce: error: argument --preset: invalid choice: 'huge' (choose from 'paper', 'quick') (see "
+        "sb3-driqn reproduce --help)",
         cli("reproduce", "--preset", "huge"),
     ),
     BadInput(
@@ -692,6 +693,125 @@ BAD_INPUTS: list[BadInput] = [
         "exit status 2",
         "sb3-driqn evaluate: error: directory <tmp> has no model.zip (it is not the directory of a finished run)",
         cli("evaluate", "--model", "{tmp}"),
+    ),
+    # -- label-free DRIQN groups and a user's own environment (issue 38) --------------------------------------------
+    BadInput(
+        "algorithm",
+        "`DRIQN('MlpPolicy', env, grouping='kmeans')`",
+        "ValueError",
+        "grouping='kmeans' must be None (labels from info), an EpisodeGrouper or a dict of its arguments, "
+        "'labels' (the same as None), 'auto' (groups inferred from the observations, their number chosen by "
+        "BIC) or a positive integer (that many inferred groups)",
+        make_algorithm("DRIQN", grouping="kmeans"),
+    ),
+    BadInput(
+        "algorithm",
+        "`DRIQN('MlpPolicy', env, grouping=0)`",
+        "ValueError",
+        "grouping=0: a number of inferred groups must be a positive integer",
+        make_algorithm("DRIQN", grouping=0),
+    ),
+    BadInput(
+        "algorithm",
+        "`DRIQN('MlpPolicy', env, grouping='labels', group_key=None)`",
+        "ValueError",
+        "group_key=None must be a non-empty string (an info key); None only with a grouping (inferred groups: "
+        "grouping='auto', a number of groups or an EpisodeGrouper)",
+        make_algorithm("DRIQN", grouping="labels", group_key=None),
+    ),
+    BadInput(
+        "YAML file",
+        "`grouping: kmeans` in a DRIQN file",
+        "exit status 2",
+        "sb3-driqn train: error: grouping='kmeans' must be None (labels from info), an EpisodeGrouper or a "
+        "dict of its arguments, 'labels' (the same as None), 'auto' (groups inferred from the observations, "
+        "their number chosen by BIC) or a positive integer (that many inferred groups)",
+        with_files(
+            {"g.yml": f"{NAVIGATION_ID}:\n  n_timesteps: 100\n  grouping: kmeans\n  group_key: null\n"},
+            cli("train", "--algo", "driqn", "--output", "{tmp}/out", "--no-progress", "--hyperparams-file", "{tmp}/g.yml"),
+        ),
+    ),
+    BadInput(
+        "YAML file",
+        "`grouping: auto` with `replay_buffer_class: GroupedReplayBuffer`",
+        "exit status 2",
+        "sb3-driqn train: error: replay_buffer_class=<class 'sb3_driqn.common.buffers.GroupedReplayBuffer'> "
+        "must be None or an InferredGroupReplayBuffer subclass with grouping (the groups come from the "
+        "observations); in a hyperparameter file or --hyperparams: "
+        "replay_buffer_class:InferredGroupReplayBuffer",
+        with_files(
+            {"g.yml": f"{NAVIGATION_ID}:\n  n_timesteps: 100\n  grouping: auto\n  replay_buffer_class: GroupedReplayBuffer\n"},
+            cli("train", "--algo", "driqn", "--output", "{tmp}/out", "--no-progress", "--hyperparams-file", "{tmp}/g.yml"),
+        ),
+    ),
+    BadInput(
+        "CLI",
+        "`sb3-driqn train --algo driqn --grouping kmeans`",
+        "exit status 2",
+        "sb3-driqn train: error: argument --grouping: 'kmeans' is not a grouping: use labels, auto or a "
+        "positive number of groups (see sb3-driqn train --help)",
+        cli("train", "--algo", "driqn", "--grouping", "kmeans"),
+    ),
+    BadInput(
+        "CLI",
+        "`sb3-driqn train --algo iqn --grouping auto`",
+        "exit status 2",
+        "sb3-driqn train: error: --grouping is an argument of DRIQN (--algo driqn, driqn-w or driqn-qp-only), not iqn",
+        cli(*TRAIN, "--grouping", "auto"),
+    ),
+    BadInput(
+        "CLI",
+        "`sb3-driqn train --algo driqn --grouping labels --grouping-kwargs n_groups:2`",
+        "exit status 2",
+        "sb3-driqn train: error: --grouping-kwargs needs --grouping auto or a number of groups (labels need no grouper)",
+        cli("train", "--algo", "driqn", "--output", "{tmp}/out", "--grouping", "labels", "--grouping-kwargs", "n_groups:2"),
+    ),
+    BadInput(
+        "CLI",
+        "`sb3-driqn train --algo driqn --grouping 3 --grouping-kwargs n_groups:2`",
+        "exit status 2",
+        "sb3-driqn train: error: give the number of groups once: --grouping 3 or --grouping-kwargs n_groups:N",
+        cli("train", "--algo", "driqn", "--output", "{tmp}/out", "--grouping", "3", "--grouping-kwargs", "n_groups:2"),
+    ),
+    BadInput(
+        "CLI",
+        "`sb3-driqn train --algo iqn --gym-packages no_such_package`",
+        "exit status 2",
+        "sb3-driqn train: error: --gym-packages no_such_package: cannot be imported (ModuleNotFoundError: No "
+        "module named 'no_such_package')",
+        cli(*TRAIN, "--env", "CartPole-v1", "--gym-packages", "no_such_package"),
+    ),
+    BadInput(
+        "CLI",
+        "`sb3-driqn train --algo iqn --env no_such_module:Reach-v0`",
+        "exit status 2",
+        "sb3-driqn train: error: env='no_such_module:Reach-v0': module no_such_module: cannot be imported "
+        "(ModuleNotFoundError: No module named 'no_such_module')",
+        cli(*TRAIN, "--env", "no_such_module:Reach-v0"),
+    ),
+    BadInput(
+        "CLI",
+        "`sb3-driqn train --algo iqn --env QuxReachTask-v7` (registered by no imported package)",
+        "exit status 2",
+        "sb3-driqn train: error: env='QuxReachTask-v7' is not a registered Gymnasium id; import the package "
+        "that registers it (--gym-packages PKG, or --env module:EnvId)",
+        cli(*TRAIN, "--env", "QuxReachTask-v7"),
+    ),
+    BadInput(
+        "CLI",
+        "`sb3-driqn train --algo iqn --env CartPole-v1 --strategies adaptive`",
+        "exit status 2",
+        "sb3-driqn train: error: strategies ['adaptive'] need the navigation simulator's sonar; CartPole-v1 "
+        "is evaluated greedily (strategies ['greedy'])",
+        cli(*TRAIN, "--env", "CartPole-v1", "--strategies", "adaptive"),
+    ),
+    BadInput(
+        "CLI",
+        "`sb3-driqn evaluate --pretrained iqn --cvar 0.3 --strategy adaptive`",
+        "exit status 2",
+        "sb3-driqn evaluate: error: give --cvar or --strategy, not both: a fixed CVaR level (--cvar 0.3) "
+        "replaces the strategy",
+        cli("evaluate", "--pretrained", "iqn", "--cvar", "0.3", "--strategy", "adaptive"),
     ),
 ]
 

@@ -344,7 +344,10 @@ class DRIQN(IQN):
     ):
         grouping = resolve_grouping(grouping)
         if not (isinstance(group_key, str) and group_key) and not (group_key is None and grouping is not None):
-            raise ValueError(f"group_key={group_key!r} must be a non-empty string (an info key); None only with a grouping")
+            raise ValueError(
+                f"group_key={group_key!r} must be a non-empty string (an info key); None only with a grouping "
+                "(inferred groups: grouping='auto', a number of groups or an EpisodeGrouper)"
+            )
         if (
             grouping is not None
             and replay_buffer_class is not None

@@ -5,9 +5,10 @@ hyperparameter files, loading a saved one (its algorithm read from the file), an
 from __future__ import annotations
 
 import difflib
+import importlib
 import inspect
 import os
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +32,9 @@ __all__ = [
     "check_env_id",
     "default_learning_starts",
     "detect_algorithm",
+    "import_gym_packages",
     "is_navigation_env",
+    "is_navigation_env_id",
     "load_model",
     "make_env_factory",
     "model_file",
@@ -141,12 +144,51 @@ def trained_environment(path: str | os.PathLike) -> tuple[str, dict[str, Any], P
     return None
 
 
+def import_gym_packages(packages: Sequence[str] | None, what: str = "--gym-packages") -> None:
+    """Import each of ``packages`` (modules that register Gymnasium ids when imported, as rl-zoo's
+    ``--gym-packages``), before an environment is made.
+
+    :raises ValueError: a package that cannot be imported (naming it and the import error)
+    """
+    for package in packages or ():
+        try:
+            importlib.import_module(package)
+        except Exception as error:  # an ImportError, or the package's own error while registering
+            raise ValueError(f"{what} {package}: cannot be imported ({type(error).__name__}: {error})") from error
+
+
 def check_env_id(env_id: str) -> None:
-    """``ValueError`` (with the closest registered id) when ``env_id`` is not registered (``usv_nav`` ids included)."""
+    """``ValueError`` (with the closest registered id) when ``env_id`` is not registered (``usv_nav`` ids included).
+
+    ``module:EnvId`` (as ``gymnasium.make`` accepts it) imports ``module`` first, which registers ``EnvId``.
+    """
+    if not isinstance(env_id, str) or not env_id:
+        raise ValueError(f"env={env_id!r} must be a Gymnasium id")
+    module, separator, name = env_id.rpartition(":")
+    if separator:
+        if not module or not name:
+            raise ValueError(f"env={env_id!r}: write module:EnvId (e.g. noisyreach:NoisyReach-v0)")
+        import_gym_packages([module], what=f"env={env_id!r}: module")
+        env_id = name
     if env_id not in gym.registry:
         close = difflib.get_close_matches(env_id, list(gym.registry), n=1)
-        hint = f"; did you mean {close[0]!r}?" if close else ""
+        if close:
+            hint = f"; did you mean {close[0]!r}?"
+        elif separator:
+            hint = f" (importing {module} did not register it)"
+        else:  # a user's own environment: its package registers it when imported
+            hint = "; import the package that registers it (--gym-packages PKG, or --env module:EnvId)"
         raise ValueError(f"env={env_id!r} is not a registered Gymnasium id{hint}")
+
+
+def is_navigation_env_id(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> bool:
+    """Whether ``env_id`` (with ``env_kwargs``) makes the navigation simulator (:func:`is_navigation_env`); the
+    environment is made once to tell."""
+    env = make_env_factory(env_id, env_kwargs)()
+    try:
+        return is_navigation_env(env)
+    finally:
+        env.close()
 
 
 def make_env_factory(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> Callable[[], Any]:

@@ -21,8 +21,9 @@ from pathlib import Path
 from typing import Any
 
 import torch as th
-from stable_baselines3.common.logger import configure
+from stable_baselines3.common.logger import Logger, make_output_format
 from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.utils import get_latest_run_id
 
 from sb3_driqn.common.checkpoint import TrainingCheckpointCallback, checkpoint_summary, list_checkpoints, resume_training
 from sb3_driqn.common.io import atomic_output_path, atomic_write_json, read_json, to_jsonable
@@ -32,7 +33,9 @@ from sb3_driqn.experiments.models import (
     build_model_from_arguments,
     check_env_id,
     default_learning_starts,
+    import_gym_packages,
     is_navigation_env,
+    is_navigation_env_id,
     load_model,
     make_env_factory,
     resolve_hyperparameters,
@@ -45,7 +48,15 @@ from sb3_driqn.experiments.protocol import (
     navigation_callback,
     sonar_reliance_env_factory,
 )
-from sb3_driqn.experiments.rundir import CHECKPOINT_DIR, MODEL_FILE, PROGRESS_FILE, RUN_CONFIG_FILE, read_run_config
+from sb3_driqn.experiments.return_evaluation import RETURN_STRATEGIES, ReturnEvalCallback, return_evaluation
+from sb3_driqn.experiments.rundir import (
+    CHECKPOINT_DIR,
+    FINAL_EVALUATION_FILE,
+    MODEL_FILE,
+    PROGRESS_FILE,
+    RUN_CONFIG_FILE,
+    read_run_config,
+)
 from sb3_driqn.experiments.sweep import SweepUnit
 from sb3_driqn.hyperparams import ModelArguments
 from sb3_driqn.iqn.iqn import read_model_data
@@ -111,13 +122,17 @@ def resolve_run_spec(
     verbose: int,
     checkpoint_freq: int,
     keep_checkpoints: bool,
+    gym_packages: Sequence[str] | None = None,
+    n_eval_episodes: int | None = None,
 ) -> RunSpec:
     """Validate the arguments of :func:`train_and_evaluate` and resolve them into a :class:`RunSpec`.
 
-    :raises ValueError: an unknown algorithm or environment, a non-positive budget, a bad ``checkpoint_freq``
+    :raises ValueError: an unknown algorithm or environment, a non-positive budget, a bad ``checkpoint_freq``,
+        a navigation-only option (adaptive strategies, a held-out suite) on another environment
     """
     if algo not in TRAINABLE_ALGOS:
         raise ValueError(f"algo={algo!r} is not a learning algorithm; choose one of {list(TRAINABLE_ALGOS)}")
+    import_gym_packages(gym_packages)
     check_env_id(env_id)
     arguments = resolve_hyperparameters(algo, env_id, hyperparams_file, overrides)
     total_timesteps = int(total_timesteps if total_timesteps is not None else arguments.n_timesteps)
@@ -139,6 +154,8 @@ def resolve_run_spec(
         "n_heldout_scenarios": n_heldout_scenarios,
         "heldout_suite_seed": heldout_suite_seed,
         "strategies": default_strategies(algorithm_class(algo), strategies),
+        "gym_packages": list(gym_packages or []),
+        "n_eval_episodes": None,
         "tensorboard_log": tensorboard_log,
         "num_threads": num_threads,
         "eval_n_envs": eval_n_envs,
@@ -146,8 +163,30 @@ def resolve_run_spec(
         "checkpoint_freq": checkpoint_freq,
         "keep_checkpoints": keep_checkpoints,
     }
+    if not is_navigation_env_id(env_id, config["env_kwargs"]):
+        config.update(_return_evaluation_config(env_id, config, strategies, n_eval_episodes))
     learning_starts = int(arguments.kwargs.get("learning_starts", default_learning_starts(algo)))
     return RunSpec(config, arguments, learning_starts)
+
+
+def _return_evaluation_config(
+    env_id: str, config: Mapping[str, Any], strategies: Sequence[str] | None, n_eval_episodes: int | None
+) -> dict[str, Any]:
+    """The evaluation arguments of a run on an environment other than the navigation simulator: greedy episodes
+    (``n_eval_episodes``, default ``n_eval_scenarios``) seeded from ``eval_suite_seed``; no scenarios, no held-out
+    suite, no adaptive strategy (they read the simulator's sonar)."""
+    other = [strategy for strategy in strategies or () if strategy not in RETURN_STRATEGIES]
+    if other:
+        raise ValueError(
+            f"strategies {other} need the navigation simulator's sonar; {env_id} is evaluated greedily (strategies "
+            f"{list(RETURN_STRATEGIES)})"
+        )
+    if config["n_heldout_scenarios"]:
+        raise ValueError(f"a held-out suite (n_heldout_scenarios={config['n_heldout_scenarios']}) is for the navigation task")
+    episodes = n_eval_episodes if n_eval_episodes is not None else config["n_eval_scenarios"]
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"n_eval_episodes={episodes!r} must be a positive integer (episodes per evaluation)")
+    return {"strategies": list(RETURN_STRATEGIES), "n_eval_scenarios": None, "n_eval_episodes": episodes}
 
 
 def train_and_evaluate(
@@ -161,7 +200,7 @@ def train_and_evaluate(
     hyperparams_file: str | os.PathLike | None = None,
     overrides: Mapping[str, Any] | None = None,
     eval_freq: int = 10_000,
-    n_eval_scenarios: int = 15,
+    n_eval_scenarios: int | None = 15,
     eval_suite_seed: int = DEFAULT_EVAL_SUITE_SEED,
     n_heldout_scenarios: int = 0,
     heldout_suite_seed: int = DEFAULT_HELDOUT_SUITE_SEED,
@@ -175,6 +214,8 @@ def train_and_evaluate(
     keep_checkpoints: bool = False,
     resume: bool = False,
     extend: bool = False,
+    gym_packages: Sequence[str] | None = None,
+    n_eval_episodes: int | None = None,
 ) -> dict[str, Any]:
     """Train one model, evaluating it during training, then save it and evaluate it once more.
 
@@ -187,8 +228,9 @@ def train_and_evaluate(
 
     On a navigation environment the evaluations run on the fixed suite (``n_eval_scenarios`` scenarios from
     ``eval_suite_seed``, with the environment's noise) through
-    :class:`~sb3_driqn.navigation.callbacks.NavigationEvalCallback`; on other environments (CartPole) no
-    navigation evaluation is made.
+    :class:`~sb3_driqn.navigation.callbacks.NavigationEvalCallback`; on any other environment (CartPole, a user's
+    own) by SB3's measure, the mean and standard deviation of the return over ``n_eval_episodes`` greedy episodes
+    seeded from ``eval_suite_seed`` (:mod:`sb3_driqn.experiments.return_evaluation`), in the same files.
 
     :param algo: ``"dqn"``, ``"iqn"`` or ``"driqn"``
     :param output_dir: where ``model.zip``, the evaluation history and ``final_evaluation.json`` go
@@ -199,7 +241,7 @@ def train_and_evaluate(
     :param hyperparams_file: another YAML file in the zoo format instead of the packaged one
     :param overrides: hyperparameters replacing the entry's
     :param eval_freq: evaluate every this many steps (0: only the final evaluation)
-    :param n_eval_scenarios: size of the evaluation suite
+    :param n_eval_scenarios: size of the evaluation suite (on another environment: the default ``n_eval_episodes``)
     :param eval_suite_seed: the suite's seed
     :param n_heldout_scenarios: if > 0, also evaluate the final model on a held-out suite of this size, every
         scenario under every noise condition (``heldout_evaluation.json``, ``record["heldout"]``), and its sonar
@@ -221,6 +263,10 @@ def train_and_evaluate(
         network weights, optimizer state and counters are restored; the replay buffer starts empty and no gradient
         step is made before it holds ``learning_starts`` new transitions; the environments start new episodes
         (seeded from ``seed`` plus the steps done); the evaluation history is continued
+    :param gym_packages: modules imported before the environment is made (they register its id), recorded for
+        ``--resume``
+    :param n_eval_episodes: episodes per evaluation on an environment other than the navigation simulator
+        (default: ``n_eval_scenarios``); unused on the navigation task
     :return: a JSON-ready record: final summaries per strategy, timings, QP statistics (DRIQN), skipped steps
     """
     spec = resolve_run_spec(
@@ -243,6 +289,8 @@ def train_and_evaluate(
         verbose=verbose,
         checkpoint_freq=checkpoint_freq,
         keep_checkpoints=keep_checkpoints,
+        gym_packages=gym_packages,
+        n_eval_episodes=n_eval_episodes,
     )
     output_dir = Path(output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
@@ -270,7 +318,7 @@ def _train_new_run(spec: RunSpec, output_dir: Path, progress_bar: bool) -> dict[
     hyperparams = {key: repr(value) for key, value in constructor_arguments.items()}
     callbacks = _start_run(spec, output_dir, env, hyperparams)
     started = time.time()
-    logger = training_logger(output_dir, spec.verbose, spec.tensorboard_log, None)
+    logger = training_logger(output_dir, spec.verbose, spec.tensorboard_log, None, _tb_log_name(spec))
     if logger is not None:
         model.set_logger(logger)
     model.learn(spec.total_timesteps, callback=callbacks or None, progress_bar=progress_bar)
@@ -292,7 +340,7 @@ def _resume_from_checkpoint(spec: RunSpec, output_dir: Path, progress_bar: bool)
         device="cpu",
         progress_bar=progress_bar,
         keep_checkpointing=False,
-        logger=training_logger(output_dir, spec.verbose, spec.tensorboard_log, resumed_from),
+        logger=training_logger(output_dir, spec.verbose, spec.tensorboard_log, resumed_from, _tb_log_name(spec)),
     )
     return _finish_run(spec, output_dir, model, env, hyperparams, started, resumed_from=resumed_from, extended_from=None)
 
@@ -317,10 +365,10 @@ def _extend_finished_run(spec: RunSpec, output_dir: Path, progress_bar: bool) ->
     hyperparams = read_run_config(output_dir).get("hyperparams", {})
     callbacks = _start_run(spec, output_dir, env, hyperparams)
     for callback in callbacks:
-        if isinstance(callback, NavigationEvalCallback):  # continue evaluations.npz
+        if isinstance(callback, NavigationEvalCallback | ReturnEvalCallback):  # continue evaluations.npz
             callback.resume = True
     started = time.time()
-    logger = training_logger(output_dir, spec.verbose, spec.tensorboard_log, extended_from)
+    logger = training_logger(output_dir, spec.verbose, spec.tensorboard_log, extended_from, _tb_log_name(spec))
     if logger is not None:
         model.set_logger(logger)
     model.learn(
@@ -346,6 +394,17 @@ def _start_run(spec: RunSpec, output_dir: Path, env: Any, hyperparams: Mapping[s
                 spec.eval_suite_seed,
                 spec.eval_n_envs,
                 spec.verbose,
+            )
+        )
+    elif spec.eval_freq > 0:  # any other environment: SB3's measure, the mean return of greedy episodes
+        callbacks.append(
+            ReturnEvalCallback(
+                make_env_factory(spec.env_id, spec.env_kwargs),
+                spec.eval_freq,
+                int(spec.n_eval_episodes or spec.n_eval_scenarios or 1),
+                spec.eval_suite_seed,
+                log_path=output_dir,
+                verbose=spec.verbose,
             )
         )
     if spec.checkpoint_freq > 0:
@@ -410,11 +469,26 @@ def _finish_run(
                 sonar_env_factory=sonar_reliance_env_factory(spec.env_id, spec.env_kwargs) if heldout else None,
             )
         )
+    else:
+        record.update(_final_return_evaluation(spec, model, output_dir))
     env.close()
     checkpoint_dir = output_dir / CHECKPOINT_DIR
     if not spec.keep_checkpoints and checkpoint_dir.is_dir():
         shutil.rmtree(checkpoint_dir, ignore_errors=True)
     return record
+
+
+def _final_return_evaluation(spec: RunSpec, model: Any, output_dir: Path) -> dict[str, Any]:
+    """The final evaluation off the navigation task: ``final_evaluation.json`` (every episode's return and length)
+    and ``record["final"]`` (mean and std of the return per strategy); ``record["evaluation"] = "return"``."""
+    episodes = int(spec.n_eval_episodes or spec.n_eval_scenarios or 1)
+    evaluations = return_evaluation(model, make_env_factory(spec.env_id, spec.env_kwargs), episodes, spec.eval_suite_seed)
+    atomic_write_json(output_dir / FINAL_EVALUATION_FILE, evaluations)
+    return {"evaluation": "return", "final": {strategy: value["summary"] for strategy, value in evaluations.items()}}
+
+
+def _tb_log_name(spec: RunSpec) -> str:
+    return algorithm_class(spec.algo).__name__
 
 
 def _guard_statistics(model: Any) -> dict[str, Any]:
@@ -463,6 +537,7 @@ def plan_resume(output_dir: str | os.PathLike, *, total_timesteps: int | None = 
         raise ValueError(f"{output_dir} is not a run directory of `sb3-driqn train` (it has no {RUN_CONFIG_FILE})")
     config = read_json(config_path)
     config.pop("hyperparams", None)
+    import_gym_packages(config.get("gym_packages"))  # the packages that register the run's environment id
     has_checkpoint = bool(list_checkpoints(output_dir / CHECKPOINT_DIR))
     checkpoint_steps = int(checkpoint_summary(output_dir / CHECKPOINT_DIR)["num_timesteps"]) if has_checkpoint else None
     model_path = output_dir / MODEL_FILE
@@ -519,17 +594,18 @@ def resume_run(
     )
 
 
-def training_logger(output_dir: Path, verbose: int, tensorboard_log: str | None, resumed_from: int | None) -> Any:
+def training_logger(
+    output_dir: Path, verbose: int, tensorboard_log: str | None, resumed_from: int | None, tb_log_name: str = "run"
+) -> Any:
     """SB3's logger writing the training log (``train/*``, ``rollout/*``: for DRIQN the lambda and the per-group
-    losses) to ``output_dir/progress.csv``, and to stdout if ``verbose``; ``None`` with ``tensorboard_log``, where
-    SB3 configures its own. A resumed run moves the interrupted process's file (its rows up to the interruption,
+    losses) to ``output_dir/progress.csv``, to stdout if ``verbose``, and with ``tensorboard_log`` to a new
+    ``<tensorboard_log>/<tb_log_name>_<n>`` folder as SB3 names them (the CSV is written then too, so that an
+    extended run keeps its earlier log). A resumed run moves the interrupted process's file (its rows up to the interruption,
     some of them past the checkpoint it resumes from) to ``progress-until-<steps>.csv``, ``<steps>`` being the
     checkpoint's step count, since SB3's CSV writer starts its file anew. A run resumed from the same checkpoint
     twice (its previous attempt stopped before the next checkpoint) already has that file, which holds its log up
     to the checkpoint: it is kept, and the previous attempt's rows, all after the checkpoint and redone now, go to
     ``progress-until-<steps>.retry<n>.csv``, which :func:`~sb3_driqn.experiments.plots.read_run_progress` skips."""
-    if tensorboard_log is not None:
-        return None
     progress = output_dir / PROGRESS_FILE
     if resumed_from is not None and progress.is_file():
         target = output_dir / f"progress-until-{resumed_from}.csv"
@@ -538,7 +614,13 @@ def training_logger(output_dir: Path, verbose: int, tensorboard_log: str | None,
             retry += 1
             target = output_dir / f"progress-until-{resumed_from}.retry{retry}.csv"
         os.replace(progress, target)
-    return configure(str(output_dir), ["csv", "stdout"] if verbose else ["csv"])
+    formats = [make_output_format("csv", str(output_dir))]
+    if verbose:
+        formats.append(make_output_format("stdout", str(output_dir)))
+    if tensorboard_log is not None:
+        run = f"{tb_log_name}_{get_latest_run_id(tensorboard_log, tb_log_name) + 1}"
+        formats.append(make_output_format("tensorboard", os.path.join(tensorboard_log, run)))
+    return Logger(folder=str(output_dir), output_formats=formats)
 
 
 def execute_run(unit: SweepUnit, run_dir: Path) -> dict[str, Any]:

@@ -48,8 +48,8 @@ def load_hyperparams(algo: str, env_id: str, path: str | os.PathLike | None = No
     """The raw entry of ``env_id`` (a copy), as rl_zoo3 would read it.
 
     :param algo: the algorithm, to find the packaged file
-    :param env_id: the environment id (the entry's key); a ``default`` entry is used when there is one and
-        ``env_id`` is missing, as rl_zoo3 does
+    :param env_id: the environment id (the entry's key; for ``module:EnvId``, that key or else ``EnvId``'s); a
+        ``default`` entry is used when there is one and ``env_id`` is missing, as rl_zoo3 does
     :param path: another YAML file in the same format instead of the packaged one
     :raises ValueError: no entry for ``env_id``, or the file is not a mapping of entries
     """
@@ -66,8 +66,11 @@ def load_hyperparams(algo: str, env_id: str, path: str | os.PathLike | None = No
         raise ValueError(f"hyperparameter file {path} is not valid YAML: {problem}{where}") from error
     if not isinstance(entries, Mapping):
         raise ValueError(f"hyperparameter file {path} must map environment ids to hyperparameters")
+    bare_id = env_id.rpartition(":")[2]  # module:EnvId (gymnasium.make's form): the entry of EnvId, as rl_zoo3 reads it
     if env_id in entries:
         entry = entries[env_id]
+    elif bare_id in entries:
+        entry = entries[bare_id]
     elif "default" in entries:
         entry = entries["default"]
     else:
