@@ -293,7 +293,7 @@ def _add_reproduce_command(commands: Any) -> None:
     )
     reproduce.add_argument("--heldout-seed", type=_non_negative_int, help="seed of the held-out suite")
     reproduce.add_argument("--levels", type=float, nargs="+", help="noise levels instead of the table's")
-    reproduce.add_argument("--methods", nargs="+", help="only these methods (APF BA DQN IQN DRIQN DRIQN-W ...)")
+    reproduce.add_argument("--methods", nargs="+", help="only these methods (APF BA DQN IQN DRIQN DRIQN-W DRIQN-inferred ...)")
     reproduce.add_argument(
         "--dry-run", action="store_true", help="list the runs (and which are finished) without running anything"
     )

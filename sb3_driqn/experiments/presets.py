@@ -34,6 +34,7 @@ __all__ = [
     "RARE_HARD",
     "RARE_HARD_ENV_ID",
     "DRO_STUDY_METHODS",
+    "INFERRED_GROUPS_STUDY_METHODS",
     "RARE_HARD_STUDY_METHODS",
     "STABILITY_SCREEN_METHODS",
     "NoiseSetting",
@@ -297,6 +298,15 @@ METHODS: dict[str, MethodSpec] = {
             description="control: DRIQN whose only difference from IQN is the QP (IQN's learning rate and batch)",
         ),
         MethodSpec(
+            "DRIQN-inferred",
+            "driqn",
+            STRATEGIES,
+            # the buffer DRIQN picks for a grouping (the navigation entries name the labelled one); the simulator's
+            # labels stay the buffer's reference, compared with the inferred groups and never used for training
+            algo_kwargs={"grouping": "auto", "replay_buffer_class": None},
+            description="DRIQN with label-free groups, inferred from each episode's observations (grouping='auto')",
+        ),
+        MethodSpec(
             "IQN-balanced",
             "driqn",
             STRATEGIES,
@@ -488,6 +498,10 @@ DRO_STUDY_METHODS = ("IQN", "DRIQN", "DRIQN-auto", "DRIQN-QP-only")
 RARE_HARD_STUDY_METHODS = (*DRO_STUDY_METHODS, "IQN-balanced")
 
 
+#: The arms of the label-free study: IQN and DRIQN of Table 2's setting (the same runs) and DRIQN-inferred.
+INFERRED_GROUPS_STUDY_METHODS = ("IQN", "DRIQN", "DRIQN-inferred")
+
+
 #: The new arms of the stability screen (issue 33; its control is Table 1's IQN at 0.4, reused, not a unit here).
 STABILITY_SCREEN_METHODS = ("IQN-double", "IQN-even", "IQN-AL", "IQN-soft")
 #: The screen's own grid: 100 scenarios from a seed that no other suite uses, each under both conditions.
@@ -521,6 +535,12 @@ STUDIES: dict[str, TableSpec] = {
             f"DRO study, setting 2: one rare, hard condition ({RARE_HARD.label})",
             RARE_HARD,
             RARE_HARD_STUDY_METHODS,
+        ),
+        _study(
+            "inferred-groups",
+            "Label-free groups: DRIQN with the simulator's labels and with inferred groups, four noise types at 0.5",
+            NoiseSetting(FOUR_CONDITIONS, 0.5),
+            INFERRED_GROUPS_STUDY_METHODS,
         ),
         _study(
             "stability-screen",

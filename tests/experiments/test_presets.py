@@ -129,6 +129,7 @@ def test_wrong_names_are_refused_with_the_allowed_values():
         "DRIQN-QP-only",
         "DRIQN-QP-only-auto",
         "IQN-balanced",
+        "DRIQN-inferred",
         *STABILITY_SCREEN_METHODS,
     }
 
@@ -197,7 +198,9 @@ def test_studies_run_their_arms_on_their_setting():
     assert get_table(1).stem == "table1" and get_table(1).caption_name == "Table 1"
     with pytest.raises(ValueError, match="cannot change the setting of a study"):
         build_units(["dro-rare-hard"], preset, levels=[0.4])
-    with pytest.raises(ValueError, match=r"or a study: \['dro-gp0.6', 'dro-rare-hard', 'stability-screen'\]"):
+    with pytest.raises(
+        ValueError, match=r"or a study: \['dro-gp0.6', 'dro-rare-hard', 'inferred-groups', 'stability-screen'\]"
+    ):
         get_table("dro-study")
 
 
@@ -242,3 +245,36 @@ def test_setting_1_of_the_study_reuses_the_committed_table_1_runs():
     assert len(reused) == 10
     for unit in reused:
         assert json.loads((runs / unit.run_id / "unit.json").read_text()) == json.loads(json.dumps(unit.to_json()))
+
+
+def test_the_label_free_study_reuses_table_2s_runs_and_adds_driqn_inferred():
+    from sb3_driqn.experiments.presets import INFERRED_GROUPS_STUDY_METHODS
+
+    preset = get_preset("quick")
+    spec = get_table("inferred-groups")
+    assert spec.methods == INFERRED_GROUPS_STUDY_METHODS == ("IQN", "DRIQN", "DRIQN-inferred")
+    units = {unit.run_id: unit for unit in build_units(["inferred-groups"], preset)}
+    table2 = {unit.run_id: unit for unit in build_units([2], preset, methods=["IQN", "DRIQN"])}
+    shared = {run for run in units if not run.startswith("DRIQN-inferred/")}
+    assert shared <= set(table2) and all(units[run].config == table2[run].config for run in shared)
+    inferred = [unit for unit in units.values() if unit.config["method"] == "DRIQN-inferred"]
+    assert inferred and all(
+        unit.config["algo_kwargs"] == {"grouping": "auto", "replay_buffer_class": None} for unit in inferred
+    )
+    assert METHODS["DRIQN"].algo_kwargs == {}, "the labelled method's unit config is unchanged"
+
+
+def test_a_driqn_inferred_unit_trains_with_inferred_groups(tmp_path):
+    from sb3_driqn.common.inferred_groups import InferredGroupReplayBuffer
+    from sb3_driqn.experiments.models import load_model
+    from sb3_driqn.experiments.training import execute_run
+
+    preset = get_preset("quick").with_overrides(n_seeds=1, total_timesteps=150, eval_freq=10_000, n_eval_scenarios=1)
+    (unit,) = build_units(["inferred-groups"], preset, methods=["DRIQN-inferred"])
+    unit.config["hyperparam_overrides"] = {"learning_starts": 100, "buffer_size": 1000}
+    record = execute_run(unit, tmp_path)
+    assert record["method"] == "DRIQN-inferred" and set(record["final"]) == {"greedy", "adaptive"}
+    model = load_model(tmp_path / "model.zip")
+    assert (
+        model.replay_buffer_class is InferredGroupReplayBuffer and model.replay_buffer_kwargs["reference_key"] == "noise_group"
+    )
