@@ -324,7 +324,8 @@ def write_report(
     best_records = best_heldout_records(runs_dir, setting, methods)
 
     lines = _header_section(title, summary, setting, records, interval) + _skipped_section(skipped, runs_dir)
-    lines += _table_sections(suite_tables, heldout_tables, best_records, paper_rows, spec, setting, table)
+    suite_size = _suite_size(runs_dir, setting, methods)
+    lines += _table_sections(suite_tables, heldout_tables, best_records, paper_rows, spec, setting, table, suite_size)
     lines += _interval_section(records, best_records, has_heldout, paper_rows, interval, table)
     lines += _condition_section(records, best_records, setting, has_heldout, table)
     lines += _sonar_section(records, best_records, table)
@@ -399,6 +400,19 @@ def _header_section(
     ]
 
 
+def _suite_size(runs_dir: Path, setting: NoiseSetting, methods: Collection[str]) -> str:
+    """The number of scenarios of the runs' evaluation suite, from their unit configs (``reproduce
+    --eval-scenarios``): ``"3"``, or ``"3/15"`` when the runs differ; ``"15"`` (the presets') when none says."""
+    sizes = sorted(
+        {
+            int(config["n_eval_scenarios"])
+            for _, config, _ in finished_runs(runs_dir, setting, methods)
+            if isinstance(config.get("n_eval_scenarios"), int)
+        }
+    )
+    return "/".join(map(str, sizes)) if sizes else "15"
+
+
 def _table_sections(
     suite_tables: str,
     heldout_tables: str | None,
@@ -407,13 +421,14 @@ def _table_sections(
     spec: Any,
     setting: NoiseSetting,
     table: int | str,
+    suite_size: str = "15",
 ) -> list[str]:
     """The tables: final models on the evaluation suite and on the held-out suite, best checkpoints on the held-out
-    suite, and the paper's table."""
+    suite, and the paper's table (``suite_size``: the runs' number of scenarios in the evaluation suite)."""
     lines = [
         "## Final models on the evaluation suite",
         "",
-        "The 15-scenario suite of the periodic evaluations, each scenario under one fixed noise condition "
+        f"The {suite_size}-scenario suite of the periodic evaluations, each scenario under one fixed noise condition "
         "(round-robin), as during training.",
         "",
         suite_tables,

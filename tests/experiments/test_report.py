@@ -52,6 +52,8 @@ def test_the_page_has_both_suites_the_paper_the_intervals_and_the_figures(sweep,
     )
     text = page.read_text()
     assert text.startswith("# Results\n\nIn short: a tiny sweep.\n")
+    # the suite's size is the runs' own (reproduce --eval-scenarios 2), not the presets' 15
+    assert "The 2-scenario suite of the periodic evaluations" in text and "15-scenario" not in text
     for heading in (
         "## Final models on the evaluation suite",
         "## Final models on the held-out suite",
