@@ -16,12 +16,18 @@ DRIQN with ``-params "substitution:'whole_network'"``. Without ``--num-threads``
 ``sb3-driqn train`` does (rl_zoo3's own default is torch's, every core, which is slower for these small networks
 and much slower on a loaded machine); ``--num-threads N`` sets another number, ``--num-threads -1`` gives torch's
 default back.
+
+Hyperparameter optimisation (``-optimize``) samples, for IQN and DRIQN, DQN's space of rl_zoo3 (learning rate,
+gamma, batch size, train frequency and gradient steps, exploration, target update interval, net_arch) and IQN's
+``n_quantiles`` (a constructor argument of IQN, not a policy one as in QR-DQN); :func:`register` adds those
+samplers to rl_zoo3. For DRIQN ``batch_size`` is each group's mini-batch.
 """
 
 from __future__ import annotations
 
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 from sb3_driqn.hyperparams import evaluation_namespace, hyperparams_path
 
@@ -53,6 +59,35 @@ def register() -> None:
     for name, value in evaluation_namespace().items():
         if name not in ("dict", "list", "tuple", "nn", "th"):
             setattr(rl_zoo3.exp_manager, name, value)
+    _register_samplers()
+
+
+def _register_samplers() -> None:
+    """Add IQN's sampler and converter to rl_zoo3's ``-optimize`` tables (they are keyed by ``--algo``)."""
+    try:
+        import rl_zoo3.hyperparams_opt as zoo_opt
+    except ImportError:  # optuna missing: rl_zoo3 says so itself when -optimize is asked for
+        return
+
+    def convert_iqn_params(sampled: dict) -> dict:
+        sampled = dict(sampled)
+        n_quantiles = sampled.pop("n_quantiles", None)
+        hyperparams = zoo_opt.convert_offpolicy_params(sampled)
+        if n_quantiles is not None:  # a constructor argument of IQN (QR-DQN's goes into policy_kwargs)
+            hyperparams["n_quantiles"] = n_quantiles
+        return hyperparams
+
+    def sample_iqn_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict) -> dict:
+        """DQN's space of rl_zoo3 plus IQN's ``n_quantiles`` (the fractions sampled per step for the loss)."""
+        # rl_zoo3's DQN sampler moves a sampled n_quantiles into policy_kwargs when this key is present at all
+        arguments = {key: value for key, value in additional_args.items() if key != "sample_qrdqn"}
+        hyperparams = zoo_opt.sample_dqn_params(trial, n_actions, n_envs, arguments)
+        hyperparams["n_quantiles"] = trial.suggest_categorical("n_quantiles", [8, 16, 32, 64])
+        return hyperparams
+
+    for algo in ZOO_ALGOS:
+        zoo_opt.HYPERPARAMS_SAMPLER[algo] = sample_iqn_params
+        zoo_opt.HYPERPARAMS_CONVERTER[algo] = convert_iqn_params
 
 
 def _option_value(arguments: Sequence[str], *names: str) -> str | None:

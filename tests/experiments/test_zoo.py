@@ -96,3 +96,23 @@ def test_usage_errors():
         main(["fly"])
     with pytest.raises(SystemExit):  # rl_zoo3's own parser: not one of its --algo choices
         main(["train", "--algo", "not_an_algo"])
+
+
+def test_optimize_has_samplers_for_iqn_and_driqn_whose_values_the_constructors_take():
+    """``-optimize`` with ``--algo iqn`` was a KeyError: rl_zoo3 had no sampler for our algorithms (issue 38)."""
+    optuna = pytest.importorskip("optuna")
+    import rl_zoo3.hyperparams_opt as zoo_opt
+
+    from sb3_driqn.driqn import DRIQN
+    from sb3_driqn.iqn import IQN
+    from sb3_driqn.zoo import ZOO_ALGOS, register
+
+    register()
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
+    for algo in ZOO_ALGOS:
+        trial = study.ask()
+        sampled = zoo_opt.HYPERPARAMS_SAMPLER[algo](trial, 2, 1, {"using_her_replay_buffer": False})
+        assert "n_quantiles" not in sampled["policy_kwargs"], "an IQN constructor argument, not a policy one"
+        assert zoo_opt.HYPERPARAMS_CONVERTER[algo](dict(trial.params)) == sampled
+        model = (IQN if algo == "iqn" else DRIQN)("MlpPolicy", "CartPole-v1", buffer_size=5000, **sampled)
+        assert model.n_quantiles == sampled["n_quantiles"] and model.batch_size == sampled["batch_size"]
