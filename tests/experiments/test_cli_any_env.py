@@ -179,3 +179,16 @@ def test_driqn_grouping_auto_from_the_command_line(tmp_path, capsys):
     capsys.readouterr()
     assert main(["train", "--algo", "iqn", "--grouping", "auto", "--output", str(tmp_path / "iqn")]) == 2
     assert "--grouping is an argument of DRIQN" in capsys.readouterr().err
+
+
+def test_a_checkpointed_run_off_the_navigation_task_resumes_its_evaluation_history(user_env, tmp_path, capsys):
+    run = tmp_path / "run"
+    env = ["--env", "reach_h38:ReachH38-v0"]
+    arguments = ["train", "--algo", "iqn", "--timesteps", "400", "--eval-freq", "200", "--eval-scenarios", "2", *env]
+    arguments += ["--hyperparams-file", str(user_env), "--checkpoint-freq", "200", "--keep-checkpoints", "--no-progress"]
+    assert main([*arguments, "--output", str(run), "--hyperparams", *SMALL_IQN]) == 0
+    assert main(["train", "--resume", str(run), "--timesteps", "600", "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert "resuming" in printed and "trained 200 steps (steps 400 to 600)" in printed
+    with np.load(run / "evaluations.npz") as arrays:
+        assert list(arrays["timesteps"]) == [200, 400, 600] and arrays["results"].shape == (3, 2)

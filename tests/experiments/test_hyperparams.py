@@ -125,3 +125,26 @@ def test_bad_entries_are_refused_with_clear_messages(tmp_path):
         model_arguments({"normalize": True})
     with pytest.raises(ValueError, match="'lin_<initial value>'"):
         model_arguments({"learning_rate": "cosine_1e-3"})
+
+
+@pytest.mark.parametrize(("grouping", "n_groups"), [("auto", None), (4, 4), ("{n_groups: 2, min_episodes: 6}", 2)])
+def test_a_yaml_grouping_key_gives_driqn_label_free_groups(tmp_path, grouping, n_groups):
+    """``grouping:`` with ``group_key: null`` in a zoo-format file (what rl_zoo3 passes on as it is, too)."""
+    from sb3_driqn.common.inferred_groups import InferredGroupReplayBuffer
+    from sb3_driqn.experiments.models import build_model
+
+    path = tmp_path / "driqn.yml"
+    path.write_text(
+        "CartPole-v1:\n  policy: MlpPolicy\n  buffer_size: 1000\n  policy_kwargs: 'dict(net_arch=[16])'\n"
+        f"  grouping: {grouping}\n  group_key: null\n"
+    )
+    model, recorded = build_model("driqn", gym.make("CartPole-v1"), env_id="CartPole-v1", hyperparams_file=path)
+    assert isinstance(model.replay_buffer, InferredGroupReplayBuffer) and model.replay_buffer.reference_key is None
+    assert model.replay_buffer.grouping.n_groups == n_groups and recorded["group_key"] is None
+
+
+def test_a_module_env_id_reads_the_entry_of_its_bare_id(tmp_path):
+    path = tmp_path / "iqn.yml"
+    path.write_text("Reach-v0:\n  learning_starts: 7\nmypkg:Other-v0:\n  learning_starts: 9\n")
+    assert load_hyperparams("iqn", "mypkg:Reach-v0", path) == {"learning_starts": 7}, "rl_zoo3 reads EnvId's entry"
+    assert load_hyperparams("iqn", "mypkg:Other-v0", path) == {"learning_starts": 9}, "the full id's entry first"
