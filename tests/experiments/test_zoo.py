@@ -116,3 +116,19 @@ def test_optimize_has_samplers_for_iqn_and_driqn_whose_values_the_constructors_t
         assert zoo_opt.HYPERPARAMS_CONVERTER[algo](dict(trial.params)) == sampled
         model = (IQN if algo == "iqn" else DRIQN)("MlpPolicy", "CartPole-v1", buffer_size=5000, **sampled)
         assert model.n_quantiles == sampled["n_quantiles"] and model.batch_size == sampled["batch_size"]
+
+
+def test_rl_zoo3_trains_driqn_with_label_free_groups_from_a_yaml_entry(tmp_path):
+    """docs/grouping.md's rl_zoo3 example: an entry with ``grouping: auto`` and ``group_key: null``."""
+    from sb3_driqn.common.inferred_groups import InferredGroupReplayBuffer
+    from sb3_driqn.driqn import DRIQN
+
+    conf = tmp_path / "driqn-own.yml"
+    conf.write_text(
+        "CartPole-v1:\n  n_timesteps: 300\n  policy: MlpPolicy\n  grouping: auto\n  group_key: null\n"
+        "  learning_starts: 100\n  buffer_size: 1000\n  policy_kwargs: 'dict(net_arch=[16])'\n"
+    )
+    arguments = ["--algo", "driqn", "--env", "CartPole-v1", "-conf", str(conf), "-f", str(tmp_path), "--eval-freq", "-1"]
+    main(["train", *arguments, "--seed", "0"])
+    model = DRIQN.load(tmp_path / "driqn" / "CartPole-v1_1" / "CartPole-v1.zip", device="cpu")
+    assert model.replay_buffer_class is InferredGroupReplayBuffer and model.group_key is None
