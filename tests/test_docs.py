@@ -146,3 +146,19 @@ def test_screenshots_cut_the_blank_between_a_short_page_and_its_footer(tmp_path)
     assert (trimmed[-50:] == 40).all() and (trimmed[20:120, 20:180] == 30).all()
     with pytest.raises(SystemExit, match="no Chromium found"):
         screenshots["find_chromium"]("no-such-chromium-here")
+
+
+def test_cli_reference_lists_every_strategy_choice():
+    """``--strategy`` and ``--strategies`` rows of docs/cli.md name every choice (``adaptive_robust`` was missing)."""
+    from sb3_driqn.cli import build_parser
+
+    reference = (REPO_ROOT / "docs" / "cli.md").read_text()
+    parser = build_parser()
+    subcommands = next(action for action in parser._actions if isinstance(action, argparse._SubParsersAction))
+    for name in ("train", "evaluate"):
+        for action in subcommands.choices[name]._actions:
+            if {"--strategy", "--strategies"} & set(action.option_strings):
+                (option,) = action.option_strings
+                rows = [line for line in reference.splitlines() if line.startswith(f"| `{option} ")]
+                assert rows, f"no row for {name} {option}"
+                assert all(choice in rows[0] for choice in action.choices), (rows[0], action.choices)
