@@ -165,6 +165,8 @@ def resolve_run_spec(
     }
     if not is_navigation_env_id(env_id, config["env_kwargs"]):
         config.update(_return_evaluation_config(env_id, config, strategies, n_eval_episodes))
+    elif isinstance(n_eval_scenarios, bool) or not isinstance(n_eval_scenarios, int) or n_eval_scenarios < 1:
+        raise ValueError(f"n_eval_scenarios={n_eval_scenarios!r} must be a positive integer (the suite's scenarios)")
     learning_starts = int(arguments.kwargs.get("learning_starts", default_learning_starts(algo)))
     return RunSpec(config, arguments, learning_starts)
 

@@ -131,6 +131,9 @@ def test_tensorboard_log_keeps_progress_csv(tmp_path):
     assert (tmp_path / "run" / "progress.csv").stat().st_size > 0
     runs = list((tmp_path / "tb").iterdir())
     assert [run.name for run in runs] == ["IQN_1"] and any(path.name.startswith("events.out") for path in runs[0].iterdir())
+    # evaluate --model on a CartPole run: the mean return (it was "episode of scenario eval_14 terminated with outcome
+    # 'running'" before)
+    assert main(["evaluate", "--model", str(tmp_path / "run"), "--eval-scenarios", "2", "--no-progress"]) == 0
 
 
 @pytest.mark.parametrize(
