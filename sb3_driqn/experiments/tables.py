@@ -130,10 +130,13 @@ def table_legend(columns: Sequence[str] = METRIC_NAMES, improvement: bool = True
 
 
 def split_row_name(row_name: str) -> tuple[str, str]:
-    """``"IQN-greedy" -> ("IQN", "Greedy")``; ``"APF" -> ("APF", "")`` (a row without a strategy)."""
+    """``"IQN-greedy" -> ("IQN", "Greedy")``; ``"IQN-cvar0.3" -> ("IQN", "CVaR 0.3")`` (a fixed CVaR level, ``evaluate
+    --cvar``); ``"APF" -> ("APF", "")`` (a row without a strategy)."""
     method, _, suffix = row_name.rpartition("-")
     if method and suffix.lower() in _STRATEGY_SUFFIXES:
         return method, suffix.capitalize()
+    if method and suffix.startswith("cvar") and suffix[4:].replace(".", "", 1).isdigit():
+        return method, f"CVaR {suffix[4:]}"
     return row_name, ""
 
 

@@ -159,7 +159,8 @@ def test_usage_errors_are_one_line_with_a_hint(capsys, arguments, message):
 def test_cvar_rows_are_labelled_by_their_level_and_refused_with_a_strategy(capsys):
     assert main(["evaluate", "--pretrained", "iqn", "--cvar", "0.3", "--eval-scenarios", "1", "--no-progress"]) == 0
     printed = capsys.readouterr().out
-    assert "IQN-cvar0.3" in printed and "Greedy" not in printed and "Adaptive" not in printed
+    rows = [line.split()[:3] for line in printed.splitlines()]
+    assert ["IQN", "CVaR", "0.3"] in rows and "Greedy" not in printed and "Adaptive" not in printed
     assert main(["evaluate", "--pretrained", "iqn", "--cvar", "0.3", "--strategy", "adaptive"]) == 2
     assert "give --cvar or --strategy, not both" in capsys.readouterr().err
 
