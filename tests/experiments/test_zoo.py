@@ -96,3 +96,39 @@ def test_usage_errors():
         main(["fly"])
     with pytest.raises(SystemExit):  # rl_zoo3's own parser: not one of its --algo choices
         main(["train", "--algo", "not_an_algo"])
+
+
+def test_optimize_has_samplers_for_iqn_and_driqn_whose_values_the_constructors_take():
+    """``-optimize`` with ``--algo iqn`` was a KeyError: rl_zoo3 had no sampler for our algorithms (issue 38)."""
+    optuna = pytest.importorskip("optuna")
+    import rl_zoo3.hyperparams_opt as zoo_opt
+
+    from sb3_driqn.driqn import DRIQN
+    from sb3_driqn.iqn import IQN
+    from sb3_driqn.zoo import ZOO_ALGOS, register
+
+    register()
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
+    for algo in ZOO_ALGOS:
+        trial = study.ask()
+        sampled = zoo_opt.HYPERPARAMS_SAMPLER[algo](trial, 2, 1, {"using_her_replay_buffer": False})
+        assert "n_quantiles" not in sampled["policy_kwargs"], "an IQN constructor argument, not a policy one"
+        assert zoo_opt.HYPERPARAMS_CONVERTER[algo](dict(trial.params)) == sampled
+        model = (IQN if algo == "iqn" else DRIQN)("MlpPolicy", "CartPole-v1", buffer_size=5000, **sampled)
+        assert model.n_quantiles == sampled["n_quantiles"] and model.batch_size == sampled["batch_size"]
+
+
+def test_rl_zoo3_trains_driqn_with_label_free_groups_from_a_yaml_entry(tmp_path):
+    """docs/grouping.md's rl_zoo3 example: an entry with ``grouping: auto`` and ``group_key: null``."""
+    from sb3_driqn.common.inferred_groups import InferredGroupReplayBuffer
+    from sb3_driqn.driqn import DRIQN
+
+    conf = tmp_path / "driqn-own.yml"
+    conf.write_text(
+        "CartPole-v1:\n  n_timesteps: 300\n  policy: MlpPolicy\n  grouping: auto\n  group_key: null\n"
+        "  learning_starts: 100\n  buffer_size: 1000\n  policy_kwargs: 'dict(net_arch=[16])'\n"
+    )
+    arguments = ["--algo", "driqn", "--env", "CartPole-v1", "-conf", str(conf), "-f", str(tmp_path), "--eval-freq", "-1"]
+    main(["train", *arguments, "--seed", "0"])
+    model = DRIQN.load(tmp_path / "driqn" / "CartPole-v1_1" / "CartPole-v1.zip", device="cpu")
+    assert model.replay_buffer_class is InferredGroupReplayBuffer and model.group_key is None
