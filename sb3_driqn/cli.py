@@ -22,9 +22,15 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import errno
+import inspect
 import json
 import os
+import re
+import shutil
+import signal
 import sys
+import tempfile
 import warnings
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -35,6 +41,7 @@ from tqdm.auto import tqdm
 from usv_nav.planners import make_planner
 
 from sb3_driqn import __version__
+from sb3_driqn.common.checkpoint import checkpoint_summary, list_checkpoints
 from sb3_driqn.common.dirlock import lock_directory
 from sb3_driqn.common.io import atomic_write_json
 from sb3_driqn.experiments.models import (
@@ -45,7 +52,8 @@ from sb3_driqn.experiments.models import (
     training_budget,
 )
 from sb3_driqn.experiments.presets import PRESETS, STUDIES, TABLES, build_units, get_preset, get_table
-from sb3_driqn.experiments.sweep import BACKENDS, ensure_writable_directory, unit_state
+from sb3_driqn.experiments.rundir import CHECKPOINT_DIR, RUN_CONFIG_FILE, run_files
+from sb3_driqn.experiments.sweep import BACKENDS, SweepTerminated, ensure_writable_directory, unit_state
 from sb3_driqn.experiments.tables import results_table
 from sb3_driqn.experiments.training import plan_resume, resume_run, train_and_evaluate
 from sb3_driqn.navigation.evaluation import evaluate_navigation
@@ -156,7 +164,14 @@ def _add_train_command(commands: Any) -> None:
         type=Path,
         metavar="DIR",
         help="continue the run in DIR (an --output of an earlier train) from its last checkpoint, or extend a "
-        "finished run to a larger --timesteps; its arguments are reused, --timesteps sets the new total",
+        "finished run to a larger --timesteps; its arguments are reused (other arguments that differ from them are "
+        "refused), --timesteps sets the new total",
+    )
+    train.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="start anew in an --output that holds an earlier run, deleting that run's files (without it, such a "
+        "directory is refused)",
     )
     _add_env_arguments(train)
     train.add_argument("--seed", type=_non_negative_int, default=0, help="training seed (default 0)")
@@ -171,7 +186,12 @@ def _add_train_command(commands: Any) -> None:
         "--strategies", nargs="+", choices=("greedy", "adaptive", "adaptive_robust"), help="strategies to evaluate"
     )
     train.add_argument("--tensorboard-log", type=Path, help="TensorBoard directory")
-    train.add_argument("--output", type=Path, help="output directory (default runs/train/<algo>-<env>-seed<seed>)")
+    train.add_argument(
+        "--output",
+        type=Path,
+        help="output directory (default runs/train/<algo>-<env>-<noise>-<level>-seed<seed>, the noise conditions "
+        "joined by +, on an environment that takes noise; else runs/train/<algo>-<env>-seed<seed>)",
+    )
     train.add_argument("--threads", type=_positive_int, default=1, help="torch threads (default 1)")
     train.add_argument("--verbose", type=int, default=0, choices=(0, 1, 2), help="SB3 verbosity (default 0)")
     train.add_argument(
@@ -391,7 +411,10 @@ def _said_once(warned: bool) -> Iterator[None]:
 
 def _resume(args: argparse.Namespace) -> int:
 
+    if args.overwrite:
+        raise CommandError(f"--overwrite starts a run anew and --resume {args.resume} continues one: give one of them")
     plan = plan_resume(args.resume, total_timesteps=args.timesteps)
+    _refuse_conflicting_resume_arguments(args, plan.config)
     if plan.mode == "model":
         learning_starts = plan.first_gradient_step_after - plan.from_timesteps
         _print(
@@ -408,21 +431,224 @@ def _resume(args: argparse.Namespace) -> int:
     with _said_once(_warn_no_gradient_step(plan.total_timesteps, plan.first_gradient_step_after, what)):
         record = resume_run(args.resume, total_timesteps=args.timesteps, progress_bar=not args.no_progress)
     atomic_write_json(args.resume / "train_summary.json", record)
-    overrides = record.get("hyperparams", {})
-    name = record["algo"].upper()
-    if name == "DRIQN" and "whole_network" in str(overrides.get("substitution", "")):
-        name = "DRIQN-W"
-    if name == "DRIQN" and overrides.get("group_batch_size") == "split":
-        name = "DRIQN-QP-only"
+    name = _recorded_algo_name(record["algo"], record.get("hyperparams", {})).upper().replace("-ONLY", "-only")
     _print(_train_summary(name, record, args.resume))
     return 0
+
+
+def _recorded_algo_name(algo: str, hyperparams: dict[str, Any]) -> str:
+    """The ``--algo`` name of a recorded run: ``driqn-w`` and ``driqn-qp-only`` are DRIQN with their overrides."""
+    if algo == "driqn" and "whole_network" in str(hyperparams.get("substitution", "")):
+        return "driqn-w"
+    if algo == "driqn" and hyperparams.get("group_batch_size") == "split":
+        return "driqn-qp-only"
+    return algo
+
+
+#: ``train`` options that ``--resume`` takes besides the directory (--timesteps sets the new total); every other
+#: option given with it must agree with the run's ``run_config.json``.
+_RESUME_OPTIONS = {"resume", "timesteps", "no_progress"}
+#: ``train`` option (dest) -> the key of ``run_config.json`` that holds it
+_RECORDED_AS = {
+    "env": "env_id",
+    "seed": "seed",
+    "eval_freq": "eval_freq",
+    "eval_scenarios": "n_eval_scenarios",
+    "suite_seed": "eval_suite_seed",
+    "strategies": "strategies",
+    "threads": "num_threads",
+    "verbose": "verbose",
+    "checkpoint_freq": "checkpoint_freq",
+    "keep_checkpoints": "keep_checkpoints",
+}
+
+
+def _given_train_options(argv: Sequence[str]) -> dict[str, Any]:
+    """The options of ``sb3-driqn train`` written on the command line ``argv`` (not their defaults), by dest."""
+    parser = build_parser()
+    subcommands = next(action for action in parser._actions if isinstance(action, argparse._SubParsersAction))
+    for action in subcommands.choices["train"]._actions:
+        action.default = argparse.SUPPRESS
+    given = vars(parser.parse_args(list(argv)))
+    return {dest: value for dest, value in given.items() if dest not in ("command", "debug")}
+
+
+def _refuse_conflicting_resume_arguments(args: argparse.Namespace, config: dict[str, Any]) -> None:
+    """``train --resume DIR`` continues the run as its ``run_config.json`` records it: an option given with it that
+    says otherwise (another --seed, --env, --algo, noise, hyperparameter...) is refused, in one line naming each,
+    rather than silently ignored. Options that agree with the record are accepted."""
+    given = _given_train_options(getattr(args, "argv", None) or [])
+    recorded_kwargs = dict(config.get("env_kwargs") or {})
+    recorded_overrides = dict(config.get("overrides") or {})
+    conflicts = []
+
+    def differs(flag: str, value: Any, recorded: Any) -> None:
+        if json.dumps(value, default=str) != json.dumps(recorded, default=str):
+            shown = ",".join(map(str, value)) if isinstance(value, list) else value
+            conflicts.append(f"{flag}{'' if flag.endswith(':') else ' '}{shown} (the run's: {recorded})")
+
+    for dest, value in given.items():
+        flag = "--" + dest.replace("_", "-")
+        if dest in _RESUME_OPTIONS:
+            continue
+        if dest == "algo":
+            differs(flag, value, _recorded_algo_name(config.get("algo", ""), recorded_overrides))
+        elif dest == "noise":
+            differs(flag, [name.strip() for name in value.split(",") if name.strip()], recorded_kwargs.get("noise"))
+        elif dest == "level":
+            differs(flag, value, recorded_kwargs.get("level"))
+        elif dest == "env_kwargs":
+            for key, item in parse_assignments(value, flag).items():
+                differs(f"{flag} {key}:", item, recorded_kwargs.get(key))
+        elif dest == "hyperparams":
+            for key, item in parse_assignments(value, flag).items():
+                differs(f"{flag} {key}:", item, recorded_overrides.get(key))
+        elif dest in ("hyperparams_file", "tensorboard_log"):
+            differs(flag, str(value), config.get(dest))
+        elif dest == "output":
+            if Path(value).resolve() != Path(args.resume).resolve():
+                conflicts.append(f"{flag} {value} (the run is in {args.resume})")
+        elif dest in _RECORDED_AS or dest in config:
+            differs(flag, value, config.get(_RECORDED_AS.get(dest, dest)))
+        else:
+            conflicts.append(f"{flag} (not recorded in the run's {RUN_CONFIG_FILE})")
+    if conflicts:
+        raise CommandError(
+            f"--resume {args.resume} continues the run as its {RUN_CONFIG_FILE} records it, and these arguments "
+            f"differ from it: {'; '.join(conflicts)}; drop them (only --timesteps may be given, to set a new total) or "
+            "train a new run into another --output"
+        )
+
+
+def _default_train_output(args: argparse.Namespace, algo: str) -> Path:
+    """``runs/train/<algo>-<env>[-<noise>-<level>]-seed<seed>``: the noise conditions (joined by ``+``) and the
+    level are in the name on an environment that takes them, so that runs of different settings never share a
+    directory. The name keeps letters, digits and ``.+=-_`` only (``/`` of the id becomes ``-``)."""
+    parts = [args.algo, args.env.replace("/", "-")]
+    noise_setting = _noise_and_level(algo, args)
+    if noise_setting is not None:
+        parts.extend(noise_setting)
+    parts.append(f"seed{args.seed}")
+    return Path("runs") / "train" / re.sub(r"[^A-Za-z0-9.+=_-]", "_", "-".join(parts))
+
+
+def _noise_and_level(algo: str, args: argparse.Namespace) -> tuple[str, str] | None:
+    """``(noise, level)`` as the default output name writes them (``"gaussian+poisson"``, ``"0.6"``), of the
+    environment the run will use (the arguments, else the hyperparameter entry's ``env_kwargs``, else the id's
+    registered ones, else the environment's defaults); ``None`` for an environment without a ``noise`` argument."""
+    import gymnasium as gym
+    from gymnasium.envs.registration import load_env_creator
+
+    from sb3_driqn.hyperparams import load_hyperparams
+
+    try:
+        spec = gym.spec(args.env)
+        creator = load_env_creator(spec.entry_point) if isinstance(spec.entry_point, str) else spec.entry_point
+        parameters = inspect.signature(creator).parameters
+    except Exception:  # an id gymnasium cannot resolve is reported by the training itself, with its own message
+        return None
+    if "noise" not in parameters:
+        return None
+    given = _env_kwargs(args)
+    if given is None:
+        given = dict(load_hyperparams(algo, args.env, args.hyperparams_file).get("env_kwargs") or {})
+    chosen = {**spec.kwargs, **given}
+    defaults = {name: parameter.default for name, parameter in parameters.items()}
+    noise = chosen.get("noise", defaults.get("noise"))
+    level = chosen.get("level", defaults.get("level"))
+    noise_text = noise if isinstance(noise, str) else "+".join(str(getattr(name, "__name__", name)) for name in noise)
+    level_text = "+".join(f"{item:g}" for item in level) if isinstance(level, list | tuple) else f"{level:g}"
+    return noise_text, level_text
+
+
+def _make_room_for_new_run(output: Path, overwrite: bool) -> None:
+    """A new run's ``output`` must not hold an earlier run (its files would be overwritten, its checkpoint deleted
+    as stale): refused in one line, unless ``--overwrite``, which deletes that run's files (those of
+    :data:`~sb3_driqn.experiments.rundir.RUN_FILE_PATTERNS` only; other files are left) before the new run starts.
+    An empty directory, or one with other files only, is used as it is. Called with the directory locked."""
+    existing = run_files(output)
+    if not existing:
+        return
+    names = ", ".join(path.name + ("/" if path.is_dir() else "") for path in existing[:4])
+    names += f" and {len(existing) - 4} more" if len(existing) > 4 else ""
+    if not overwrite:
+        raise CommandError(
+            f"{output} already holds a run ({names}): continue it with `sb3-driqn train --resume {output}`, start "
+            "anew there with --overwrite (its files are deleted), or give another --output"
+        )
+    for path in existing:
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path)
+        else:
+            path.unlink(missing_ok=True)
+    _print(f"--overwrite: deleted the earlier run's files in {output} ({names})")
+
+
+def _interrupted_message(args: argparse.Namespace) -> str:
+    """What an interrupted command (Ctrl-C, SIGTERM) says: for ``train``, how its run continues, truthfully (from
+    its last checkpoint with ``--resume``, or not at all before the first checkpoint)."""
+    run_dir = getattr(args, "run_dir", None)
+    if args.command != "train" or run_dir is None:
+        return f"sb3-driqn {args.command}: interrupted (finished runs are kept; run the same command to resume)"
+    try:
+        steps = (
+            int(checkpoint_summary(run_dir / CHECKPOINT_DIR)["num_timesteps"])
+            if list_checkpoints(run_dir / CHECKPOINT_DIR)
+            else None
+        )
+    except ValueError:
+        steps = None
+    if steps is not None:
+        return (
+            f"sb3-driqn train: interrupted; continue the run from its last checkpoint ({steps} steps) with "
+            f"`sb3-driqn train --resume {run_dir}`"
+        )
+    return (
+        f"sb3-driqn train: interrupted before the run's first checkpoint (every --checkpoint-freq steps): nothing "
+        f"to resume in {run_dir}; start it again with the same command and --overwrite"
+    )
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """While training, SIGTERM (``kill``) stops the run as Ctrl-C does: the interrupt message says how it continues
+    (the default action would end the process without a word)."""
+
+    def interrupt(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    try:
+        previous = signal.signal(signal.SIGTERM, interrupt)
+    except ValueError:  # not the main thread: leave the signal alone
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _writable_output_file(path: Path, option: str = "--output") -> None:
+    """Fail now, not after the work, when the file ``path`` cannot be written: a directory of that name, or a
+    folder where no file can be created (probed with a temporary file: permissions alone do not say it, e.g. as
+    root or on a read-only mount)."""
+    if path.is_dir():
+        raise CommandError(f"{option} {path} is a directory; give a file name (e.g. {path / 'evaluation.json'})")
+    folder = _writable_directory(path.parent if str(path.parent) else Path("."))
+    try:
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=f".{path.name}.", suffix=".probe"):
+            pass
+    except OSError as error:
+        raise CommandError(f"{option} {path} cannot be written: {error.strerror or error} in {folder}") from None
 
 
 def _train(args: argparse.Namespace) -> int:
     if args.resume is not None:
         # one writer per run directory: a second train --resume of it is refused with one line naming the holder
         with lock_directory(args.resume) if args.resume.is_dir() else contextlib.nullcontext():
-            return _resume(args)
+            args.run_dir = args.resume
+            with _sigterm_as_interrupt():
+                return _resume(args)
     if args.algo is None:
         raise CommandError("--algo is required (or --resume DIR to continue a run)")
     algo = "driqn" if args.algo in ("driqn-w", "driqn-qp-only") else args.algo
@@ -431,21 +657,22 @@ def _train(args: argparse.Namespace) -> int:
         overrides = {**_DRIQN_W_OVERRIDES, **overrides}
     if args.algo == "driqn-qp-only":
         overrides = {**_DRIQN_QP_ONLY_OVERRIDES, **overrides}
-    env_name = args.env.replace("/", "-")
-    output = args.output or Path("runs") / "train" / f"{args.algo}-{env_name}-seed{args.seed}"
+    if args.hyperparams_file is not None and not args.hyperparams_file.is_file():
+        raise CommandError(f"hyperparameter file {args.hyperparams_file} does not exist")
+    output = args.output or _default_train_output(args, algo)
     _writable_directory(output)
     if args.tensorboard_log is not None:
         _writable_directory(args.tensorboard_log)
-    if args.hyperparams_file is not None and not args.hyperparams_file.is_file():
-        raise CommandError(f"hyperparameter file {args.hyperparams_file} does not exist")
 
     suite_seed = args.suite_seed if args.suite_seed is not None else get_preset("paper").eval_suite_seed
     with lock_directory(output):  # one writer per run directory, refused before anything else is said
+        _make_room_for_new_run(output, args.overwrite)
+        args.run_dir = output
         total, learning_starts = training_budget(
             algo, args.env, total_timesteps=args.timesteps, hyperparams_file=args.hyperparams_file, overrides=overrides
         )
         warned = _warn_no_gradient_step(total, learning_starts, f"learning_starts={learning_starts}")
-        with _said_once(warned):
+        with _said_once(warned), _sigterm_as_interrupt():
             record = _train_new(args, algo, output, overrides, suite_seed)
         atomic_write_json(output / "train_summary.json", record)
     _print(_train_summary(args.algo.upper(), record, output))
@@ -508,7 +735,7 @@ def _train_summary(name: str, record: dict[str, Any], output: Path) -> str:
 def _evaluate(args: argparse.Namespace) -> int:
 
     if args.output is not None:
-        _writable_directory(args.output.parent if str(args.output.parent) else Path("."))
+        _writable_output_file(args.output)
     trained_on = None  # (env_id, env_kwargs, where it was read)
     if args.planner is not None:
         policy, name = make_planner(args.planner), PLANNER_LABELS[args.planner]
@@ -767,6 +994,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     os.environ.setdefault("MPLBACKEND", "Agg")
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # which options were written (train --resume checks)
     try:
         return _COMMANDS[args.command](args)
     except (CommandError, ValueError, FileNotFoundError) as error:
@@ -778,16 +1006,32 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BrokenPipeError:  # the output went to a pipe that closed early (`| head`): not an error of ours
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
-    except KeyboardInterrupt:
+    except SweepTerminated as error:  # SIGTERM or SIGHUP stopped a sweep, as Ctrl-C does
         print(
-            f"sb3-driqn {args.command}: interrupted (finished runs are kept; run the same command to resume)", file=sys.stderr
+            f"sb3-driqn {args.command}: stopped by {signal.Signals(error.signum).name}; the finished runs are kept and "
+            "the unfinished ones resume with the same command",
+            file=sys.stderr,
         )
+        return 130
+    except KeyboardInterrupt:
+        print(_interrupted_message(args), file=sys.stderr)
         return 130
     except FloatingPointError as error:  # sb3_driqn.common.guards.NonFiniteTrainingError: the run diverged
         if args.debug:
             raise
         print(f"sb3-driqn {args.command}: error: {error}", file=sys.stderr)
         return 1
+    except OSError as error:
+        if args.debug or error.errno != errno.ENOSPC:
+            raise
+        print(f"sb3-driqn {args.command}: error: {_no_space_message(error)}", file=sys.stderr)
+        return 2
+
+
+def _no_space_message(error: OSError) -> str:
+    """A full disk, in one line naming the file (the data written before is safe: every write is atomic)."""
+    path = error.filename if error.filename is not None else "a file (the system did not say which)"
+    return f"no space left on device while writing {path} (the files written before are intact); free some space"
 
 
 if __name__ == "__main__":

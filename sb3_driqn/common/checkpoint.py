@@ -259,6 +259,7 @@ def save_checkpoint(
     reason: str = "periodic",
     update_latest: bool = True,
     settings: Mapping[str, Any] | None = None,
+    run_identity: Mapping[str, Any] | None = None,
 ) -> Path:
     """Write a checkpoint of ``model`` (and its training environment, buffer, random states) into ``save_path``.
 
@@ -273,6 +274,9 @@ def save_checkpoint(
         ``"nonfinite"``), kept apart from the rotation and named ``checkpoint_<t>_<reason>``
     :param update_latest: point ``latest`` to the new checkpoint
     :param settings: the checkpoint callback's settings, stored so that :func:`resume_training` keeps saving alike
+    :param run_identity: what makes the run this run (seed, environment, algorithm, hyperparameters' hash; see
+        :func:`sb3_driqn.experiments.training.run_identity`), stored as the manifest's ``"run_identity"`` so that a
+        resume can tell a checkpoint of another run in the same directory (``None``: not stored)
     :return: the new checkpoint's directory
     """
     if keep_last is not None and (not isinstance(keep_last, int) or keep_last < 1):
@@ -303,6 +307,7 @@ def save_checkpoint(
             "has_env": ENV_FILE in files,
             "evaluation": callback_state,
             "settings": dict(settings or {}),
+            **({"run_identity": dict(run_identity)} if run_identity is not None else {}),
             "versions": _versions(),
             "files": files,
         }
@@ -419,6 +424,7 @@ class TrainingCheckpointCallback(BaseCallback):
     :param save_on_training_end: also save when ``learn`` ends normally (not after a callback stopped it mid-rollout,
         where the environment is one step ahead of the stored transitions)
     :param verbose: 1 prints a line per checkpoint
+    :param run_identity: stored in every manifest (see :func:`save_checkpoint`): what makes the run this run
     """
 
     def __init__(
@@ -432,6 +438,7 @@ class TrainingCheckpointCallback(BaseCallback):
         keep_last: int | None = 1,
         save_on_training_end: bool = True,
         verbose: int = 0,
+        run_identity: Mapping[str, Any] | None = None,
     ) -> None:
         super().__init__(verbose=verbose)
         if isinstance(save_freq, bool) or not isinstance(save_freq, int | np.integer) or save_freq < 1:
@@ -445,6 +452,7 @@ class TrainingCheckpointCallback(BaseCallback):
         self.save_env = save_env
         self.keep_last = keep_last
         self.save_on_training_end = save_on_training_end
+        self.run_identity = None if run_identity is None else dict(run_identity)
         self.last_checkpoint: Path | None = None
         self._next_save = self.save_freq
         self._at_rollout_boundary = True
@@ -515,6 +523,7 @@ class TrainingCheckpointCallback(BaseCallback):
             reason=reason,
             update_latest=regular if update_latest is None else update_latest,
             settings=self.settings,
+            run_identity=self.run_identity,
         )
         if regular:
             self.last_checkpoint = path
@@ -751,6 +760,7 @@ def resume_training(
                 save_freq,
                 checkpoint.path.parent,
                 eval_callback=eval_callbacks[0] if eval_callbacks else None,
+                run_identity=checkpoint.manifest.get("run_identity"),
                 **{key: value for key, value in settings.items() if key in known},
             )
         )

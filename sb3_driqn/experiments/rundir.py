@@ -29,8 +29,10 @@ __all__ = [
     "MODEL_FILE",
     "PROGRESS_FILE",
     "RUN_CONFIG_FILE",
+    "RUN_FILE_PATTERNS",
     "finished_runs",
     "read_run_config",
+    "run_files",
 ]
 
 MODEL_FILE = "model.zip"
@@ -43,6 +45,41 @@ PROGRESS_FILE = "progress.csv"
 HELDOUT_EVALUATION_FILE = "heldout_evaluation.json"
 #: The sonar-reliance diagnostic of the final model on the held-out suite (clean observations, sonar blanked).
 HELDOUT_SONAR_FILE = "heldout_sonar_reliance.json"
+
+
+#: The names (glob patterns) of the files a training run (or a sweep's run) writes into its directory: a directory
+#: holding any of them holds a run, which ``sb3-driqn train`` does not overwrite without ``--overwrite``.
+RUN_FILE_PATTERNS = (
+    RUN_CONFIG_FILE,
+    MODEL_FILE,
+    CHECKPOINT_DIR,
+    PROGRESS_FILE,
+    "progress-until-*.csv",
+    "train_summary.json",
+    FINAL_EVALUATION_FILE,
+    HELDOUT_EVALUATION_FILE,
+    HELDOUT_SONAR_FILE,
+    "best_heldout_*.json",
+    "evaluations.npz",
+    "evaluations.csv",
+    "eval_scenarios.json",
+    "best_model.zip",
+    "best_model.json",
+    "unit.json",
+    "status.json",
+    "result.json",
+    "error.txt",
+    "done",
+)
+
+
+def run_files(run_dir: Path) -> list[Path]:
+    """The files and folders of a run in ``run_dir`` (:data:`RUN_FILE_PATTERNS`; nothing else), sorted; empty
+    when ``run_dir`` holds no run or does not exist."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        return []
+    return sorted({path for pattern in RUN_FILE_PATTERNS for path in run_dir.glob(pattern)})
 
 
 def read_run_config(run_dir: Path) -> dict[str, Any]:

@@ -12,6 +12,8 @@ read and converted once), and each of the three ways a run goes (fresh, resumed 
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 import shutil
 import time
@@ -47,7 +49,7 @@ from sb3_driqn.experiments.protocol import (
 )
 from sb3_driqn.experiments.rundir import CHECKPOINT_DIR, MODEL_FILE, PROGRESS_FILE, RUN_CONFIG_FILE, read_run_config
 from sb3_driqn.experiments.sweep import SweepUnit
-from sb3_driqn.hyperparams import ModelArguments
+from sb3_driqn.hyperparams import ModelArguments, load_hyperparams
 from sb3_driqn.iqn.iqn import read_model_data
 from sb3_driqn.navigation.callbacks import NavigationEvalCallback
 from sb3_driqn.navigation.strategies import default_strategies
@@ -61,6 +63,7 @@ __all__ = [
     "plan_resume",
     "resolve_run_spec",
     "resume_run",
+    "run_identity",
     "train_and_evaluate",
     "training_logger",
 ]
@@ -76,11 +79,14 @@ class RunSpec:
     :param config: the arguments as ``run_config.json`` records them (``sb3-driqn train --resume`` reads them back)
     :param arguments: the model's constructor arguments (the entry with the overrides)
     :param learning_starts: no gradient step before this many steps (the entry's, else the algorithm's default)
+    :param identity: what makes the run this run (:func:`run_identity`), recorded in ``run_config.json`` and in
+        every checkpoint so that ``--resume`` can tell a checkpoint of another run
     """
 
     config: dict[str, Any]
     arguments: ModelArguments
     learning_starts: int
+    identity: dict[str, Any] | None = None
 
     def __getattr__(self, name: str) -> Any:
         # the recorded arguments read as attributes: spec.algo, spec.total_timesteps, ...
@@ -147,7 +153,76 @@ def resolve_run_spec(
         "keep_checkpoints": keep_checkpoints,
     }
     learning_starts = int(arguments.kwargs.get("learning_starts", default_learning_starts(algo)))
-    return RunSpec(config, arguments, learning_starts)
+    return RunSpec(config, arguments, learning_starts, run_identity(config))
+
+
+#: The entry's keys that do not change what a run is: the step budget (``--resume --timesteps`` sets a new total)
+#: and the environment's keyword arguments (compared on their own).
+_NOT_HASHED = ("n_timesteps", "env_kwargs")
+
+
+def hyperparameters_sha256(
+    algo: str, env_id: str, hyperparams_file: str | os.PathLike | None, overrides: Mapping[str, Any] | None
+) -> str:
+    """The SHA-256 of the canonical JSON (sorted keys, no spaces) of the hyperparameter entry of ``algo`` on
+    ``env_id`` as read from its file, with ``overrides`` applied, without ``n_timesteps`` and ``env_kwargs``."""
+    entry = {**load_hyperparams(algo, env_id, hyperparams_file), **dict(overrides or {})}
+    entry = {key: value for key, value in entry.items() if key not in _NOT_HASHED}
+    text = json.dumps(to_jsonable(entry), sort_keys=True, separators=(",", ":"), default=repr)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def run_identity(config: Mapping[str, Any]) -> dict[str, Any]:
+    """What makes a run this run, from its recorded arguments (``run_config.json``): the algorithm, the environment
+    (id and keyword arguments: the noise and its level), the seed and the hyperparameters' hash
+    (:func:`hyperparameters_sha256`). Written into ``run_config.json`` and into every checkpoint's manifest as
+    ``"run_identity"``; ``--resume`` refuses a directory where the two differ."""
+    return to_jsonable(
+        {
+            "algo": config["algo"],
+            "env_id": config["env_id"],
+            "env_kwargs": dict(config.get("env_kwargs") or {}),
+            "seed": config["seed"],
+            "hyperparams_sha256": hyperparameters_sha256(
+                config["algo"], config["env_id"], config.get("hyperparams_file"), config.get("overrides")
+            ),
+        }
+    )
+
+
+_IDENTITY_LABELS = {
+    "algo": "algorithm",
+    "env_id": "env id",
+    "env_kwargs": "env kwargs (noise, level)",
+    "seed": "seed",
+    "hyperparams_sha256": "hyperparameters' SHA-256",
+}
+
+
+def check_run_identity(output_dir: Path, recorded: Mapping[str, Any] | None, checkpoint: Mapping[str, Any]) -> None:
+    """Refuse to resume ``output_dir`` when its checkpoint was written by another run than the one
+    ``run_config.json`` describes (a new run started in the directory, then stopped before its first checkpoint).
+
+    :param recorded: the ``run_identity`` of ``run_config.json`` (``None``: a run of an earlier version, which had
+        none: nothing is compared)
+    :param checkpoint: the checkpoint's manifest (:func:`~sb3_driqn.common.checkpoint.checkpoint_summary`); one
+        written by an earlier version has no ``run_identity`` and is not compared either
+    :raises ValueError: one line naming what differs
+    """
+    written = checkpoint.get("run_identity")
+    if not isinstance(recorded, Mapping) or not isinstance(written, Mapping):
+        return
+    differences = [
+        f"{label} {written[key]!r} in the checkpoint, {recorded[key]!r} in {RUN_CONFIG_FILE}"
+        for key, label in _IDENTITY_LABELS.items()
+        if key in written and key in recorded and written[key] != recorded[key]
+    ]
+    if differences:
+        raise ValueError(
+            f"{output_dir}: the checkpoint {checkpoint.get('path')} and {RUN_CONFIG_FILE} describe different runs "
+            f"({'; '.join(differences)}): another run was started in this directory after the checkpoint; resume "
+            "cannot tell which one to continue (start anew with `sb3-driqn train ... --overwrite`)"
+        )
 
 
 def train_and_evaluate(
@@ -332,7 +407,10 @@ def _extend_finished_run(spec: RunSpec, output_dir: Path, progress_bar: bool) ->
 def _start_run(spec: RunSpec, output_dir: Path, env: Any, hyperparams: Mapping[str, Any]) -> list[Any]:
     """Record the run's arguments in ``run_config.json`` and build its callbacks: the periodic evaluation (on a
     navigation environment with ``eval_freq > 0``) and the checkpoints (``checkpoint_freq > 0``)."""
-    atomic_write_json(output_dir / RUN_CONFIG_FILE, to_jsonable({**spec.config, "hyperparams": dict(hyperparams)}))
+    record = {**spec.config, "hyperparams": dict(hyperparams)}
+    if spec.identity is not None:
+        record["run_identity"] = spec.identity
+    atomic_write_json(output_dir / RUN_CONFIG_FILE, to_jsonable(record))
     callbacks: list[Any] = []
     if is_navigation_env(env) and spec.eval_freq > 0:
         env_factory = make_env_factory(spec.env_id, spec.env_kwargs)
@@ -352,7 +430,10 @@ def _start_run(spec: RunSpec, output_dir: Path, env: Any, hyperparams: Mapping[s
         # a checkpoint at the end only when it is kept (to continue the finished run exactly); model.zip is written then
         callbacks.append(
             TrainingCheckpointCallback(
-                spec.checkpoint_freq, output_dir / CHECKPOINT_DIR, save_on_training_end=spec.keep_checkpoints
+                spec.checkpoint_freq,
+                output_dir / CHECKPOINT_DIR,
+                save_on_training_end=spec.keep_checkpoints,
+                run_identity=spec.identity,
             )
         )
     return callbacks
@@ -463,8 +544,12 @@ def plan_resume(output_dir: str | os.PathLike, *, total_timesteps: int | None = 
         raise ValueError(f"{output_dir} is not a run directory of `sb3-driqn train` (it has no {RUN_CONFIG_FILE})")
     config = read_json(config_path)
     config.pop("hyperparams", None)
+    recorded_identity = config.pop("run_identity", None)
     has_checkpoint = bool(list_checkpoints(output_dir / CHECKPOINT_DIR))
-    checkpoint_steps = int(checkpoint_summary(output_dir / CHECKPOINT_DIR)["num_timesteps"]) if has_checkpoint else None
+    manifest = checkpoint_summary(output_dir / CHECKPOINT_DIR) if has_checkpoint else None
+    if manifest is not None:
+        check_run_identity(output_dir, recorded_identity, manifest)
+    checkpoint_steps = int(manifest["num_timesteps"]) if manifest is not None else None
     model_path = output_dir / MODEL_FILE
     finished_steps = int(read_model_data(model_path).get("num_timesteps", 0)) if model_path.is_file() else None
     if checkpoint_steps is None and finished_steps is None:
