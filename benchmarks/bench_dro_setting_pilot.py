@@ -94,7 +94,7 @@ def load_models() -> dict[str, Any]:
 
     if not PRETRAINED_WEIGHTS.is_file():
         raise FileNotFoundError(f"the authors' pretrained IQN weights are missing: {PRETRAINED_WEIGHTS}")
-    noise_free = IQN("NavigationPolicy", gym.make("usv_nav/MarineNav-v0"), buffer_size=10, seed=0, device="cpu")
+    noise_free = IQN("NavigationPolicy", gym.make("usv_nav/MarineNav-v0"), buffer_size=100, seed=0, device="cpu")
     load_original_iqn_weights(noise_free.policy, PRETRAINED_WEIGHTS)
     return {SELECTION_MODEL: noise_free, "shipped-iqn-0.6": load_pretrained("iqn")}
 

@@ -961,6 +961,7 @@ def _report(args: argparse.Namespace) -> int:
     except ValueError as error:
         raise CommandError(f"--table {args.table}: {error}") from None
     with lock_directory(figures):  # one writer of a report's figures at a time
+        _remove_stale_figure_temporaries(figures)
         written = write_report(
             args.results,
             page,
@@ -976,6 +977,20 @@ def _report(args: argparse.Namespace) -> int:
     _print(f"page: {written}")
     _print(f"figures: {figures}")
     return 0
+
+
+#: A temporary figure file this old is not being written (a figure is saved in seconds): a report killed with
+#: SIGKILL left it. ``reproduce`` writes its figures into the same folder without its lock, hence the margin.
+_STALE_TEMPORARY_AGE_S = 60.0
+
+
+def _remove_stale_figure_temporaries(figures: Path) -> None:
+    """Delete the hidden temporary files (``.<figure>.<random>.tmp.pdf``) that a killed report left in ``figures``."""
+    from sb3_driqn.common.io import remove_stale_temporaries
+
+    removed = remove_stale_temporaries(figures, older_than_s=_STALE_TEMPORARY_AGE_S)
+    if removed:
+        _print(f"removed {len(removed)} temporary file(s) left in {figures} by an interrupted writer")
 
 
 _COMMANDS = {

@@ -11,7 +11,9 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import shutil
 import sys
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +23,7 @@ import pytest
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DOC = REPO_ROOT / "docs" / "errors.md"
+FIXTURE_RUN = REPO_ROOT / "tests" / "fixtures" / "run-before-issue32"
 NAVIGATION_ID = "usv_nav/MarineNavNoisy-v0"
 
 
@@ -201,6 +204,40 @@ def damaged_checkpoint(tmp: Path) -> Path:
         handle.seek(10)
         handle.write(b"XXXX")
     return path
+
+
+def learn_with_nan_rewards(tmp: Path) -> Any:
+    """IQN on CartPole whose every reward is NaN: each gradient step is skipped (the guard warns once)."""
+    import gymnasium as gym
+
+    from sb3_driqn import IQN
+
+    class NanReward(gym.RewardWrapper):
+        def reward(self, reward: float) -> float:
+            return float("nan")
+
+    model = IQN(
+        "MlpPolicy",
+        NanReward(gym.make("CartPole-v1")),
+        learning_starts=16,
+        batch_size=8,
+        buffer_size=100,
+        train_freq=4,
+        policy_kwargs=dict(net_arch=[4]),
+        max_consecutive_nonfinite=None,
+        seed=0,
+    )
+    return model.learn(40)
+
+
+def copy_of_fixture_run(trigger: Callable[[Path], Any]) -> Callable[[Path], Any]:
+    """``run/``: a copy of ``tests/fixtures/run-before-issue32`` (DRIQN on the USV, seed 3, level 0.4)."""
+
+    def run(tmp: Path) -> Any:
+        shutil.copytree(FIXTURE_RUN, tmp / "run")
+        return trigger(tmp)
+
+    return run
 
 
 def finished_run(trigger: Callable[[Path], Any]) -> Callable[[Path], Any]:
@@ -449,6 +486,47 @@ BAD_INPUTS: list[BadInput] = [
         "repeat transitions; lower group_batch_size or raise buffer_size",
         make_algorithm("DRIQN", buffer_size=1000, group_batch_size=5000),
     ),
+    BadInput(
+        "algorithm",
+        "`IQN('MlpPolicy', env, train_freq=0)` (or `--hyperparams train_freq:0`)",
+        "ValueError",
+        "train_freq=0 must be a positive integer (environment steps between training rounds) or a pair (n, 'step') or "
+        "(n, 'episode') with n >= 1",
+        make_algorithm("IQN", train_freq=0),
+    ),
+    BadInput(
+        "algorithm",
+        "`IQN('MlpPolicy', env, gradient_steps=0)`",
+        "UserWarning",
+        "gradient_steps=0: no gradient step will be made, the model stays untrained; use a positive number of gradient "
+        "steps per training round, or -1 (as many as the environment steps collected)",
+        make_algorithm("IQN", gradient_steps=0),
+    ),
+    BadInput(
+        "algorithm",
+        "`IQN('MlpPolicy', env, gradient_steps=-2)`",
+        "ValueError",
+        "gradient_steps=-2 must be an integer >= 0, or -1 (as many gradient steps as environment steps collected in the "
+        "training round)",
+        make_algorithm("IQN", gradient_steps=-2),
+    ),
+    BadInput(
+        "algorithm",
+        "`IQN('MlpPolicy', env, buffer_size=10)` (batch_size 32)",
+        "ValueError",
+        "batch_size=32 is larger than the replay buffer (buffer_size=10): every mini-batch would repeat transitions; "
+        "lower batch_size or raise buffer_size",
+        make_algorithm("IQN", buffer_size=10),
+    ),
+    BadInput(
+        "algorithm",
+        "`model.learn(40)` on an environment whose rewards are NaN (Python API)",
+        "UserWarning",
+        "IQN: the gradient step at 20 steps had a non-finite loss or gradient (NaN or inf) and was skipped; training "
+        "goes on and skips such steps, counted in n_skipped_steps (logged as train/skipped_steps; this warning is not "
+        "repeated). Check the rewards and observations for NaN or huge values",
+        learn_with_nan_rewards,
+    ),
     # -- YAML hyperparameter files -------------------------------------------------------------------------------------
     BadInput(
         "YAML file",
@@ -497,7 +575,73 @@ BAD_INPUTS: list[BadInput] = [
             {"lr.yml": f"{NAVIGATION_ID}:\n  learning_rate: fast\n"}, cli(*TRAIN, "--hyperparams-file", "{tmp}/lr.yml")
         ),
     ),
+    BadInput(
+        "YAML file",
+        "`env_kwargs: 5` in a YAML file",
+        "exit status 2",
+        "sb3-driqn train: error: env_kwargs=5 in the entry 'usv_nav/MarineNavNoisy-v0' of <tmp>/ek.yml must be a "
+        "mapping of keyword arguments of the environment (e.g. env_kwargs: {level: 0.4})",
+        with_files({"ek.yml": f"{NAVIGATION_ID}:\n  env_kwargs: 5\n"}, cli(*TRAIN, "--hyperparams-file", "{tmp}/ek.yml")),
+    ),
     # -- CLI arguments -------------------------------------------------------------------------------------------------
+    BadInput(
+        "CLI",
+        "`sb3-driqn train --algo iqn --hyperparams train_freq:0`",
+        "exit status 2",
+        "sb3-driqn train: error: train_freq=0 must be a positive integer (environment steps between training rounds) "
+        "or a pair (n, 'step') or (n, 'episode') with n >= 1",
+        cli(*TRAIN, "--hyperparams", "train_freq:0"),
+    ),
+    BadInput(
+        "CLI",
+        "`sb3-driqn train --algo iqn --hyperparams learning_starts:2.5` (`learning_starts:1e2` and "
+        "`buffer_size:1e3` are read as 100 and 1000)",
+        "exit status 2",
+        "sb3-driqn train: error: hyperparameter learning_starts=2.5 must be an integer (e.g. learning_starts:1000 or "
+        "learning_starts:1e3)",
+        cli(*TRAIN, "--hyperparams", "learning_starts:2.5"),
+    ),
+    BadInput(
+        "CLI",
+        "`sb3-driqn train --algo iqn --output out` where `out` holds an earlier run",
+        "exit status 2",
+        "sb3-driqn train: error: <tmp>/out already holds a run (run_config.json): continue it with `sb3-driqn train "
+        "--resume <tmp>/out`, start anew there with --overwrite (its files are deleted), or give another --output",
+        with_files({"out/run_config.json": "{}"}, cli(*TRAIN)),
+    ),
+    BadInput(
+        "CLI",
+        "`sb3-driqn train --resume run --env CartPole-v1 --seed 5 --algo iqn` (a DRIQN run on the USV, seed 3)",
+        "exit status 2",
+        "sb3-driqn train: error: --resume <tmp>/run continues the run as its run_config.json records it, and these "
+        "arguments differ from it: --env CartPole-v1 (the run's: usv_nav/MarineNavNoisy-v0); --seed 5 (the run's: 3); "
+        "--algo iqn (the run's: driqn); drop them (only --timesteps may be given, to set a new total) or train a new "
+        "run into another --output",
+        copy_of_fixture_run(
+            cli("train", "--resume", "{tmp}/run", "--timesteps", "300", "--env", "CartPole-v1", "--seed", "5", "--algo", "iqn")
+        ),
+    ),
+    BadInput(
+        "CLI",
+        "`sb3-driqn train --resume run --overwrite`",
+        "exit status 2",
+        "sb3-driqn train: error: --overwrite starts a run anew and --resume <tmp>/run continues one: give one of them",
+        cli("train", "--resume", "{tmp}/run", "--overwrite"),
+    ),
+    BadInput(
+        "CLI",
+        "`sb3-driqn evaluate --planner apf --output dir` (an existing directory)",
+        "exit status 2",
+        "sb3-driqn evaluate: error: --output <tmp> is a directory; give a file name (e.g. <tmp>/evaluation.json)",
+        cli("evaluate", "--planner", "apf", "--output", "{tmp}"),
+    ),
+    BadInput(
+        "CLI",
+        "`sb3-driqn evaluate --planner apf --output file.txt/e.json` (below a file)",
+        "exit status 2",
+        "sb3-driqn evaluate: error: output directory <tmp>/file.txt cannot be created: File exists",
+        with_files({"file.txt": "x"}, cli("evaluate", "--planner", "apf", "--output", "{tmp}/file.txt/e.json")),
+    ),
     BadInput(
         "CLI",
         "`sb3-driqn train --algo ppo`",
@@ -701,9 +845,12 @@ def normalise(text: str, tmp: Path) -> str:
 
 
 def observed_error(row: BadInput, tmp: Path) -> tuple[str, str]:
-    """The (error, message) the user gets for ``row``."""
+    """The (error, message) the user gets for ``row``: an exception, a failed command, or else the first
+    ``UserWarning`` given (``"no error"`` when there is none)."""
     try:
-        row.trigger(tmp)
+        with warnings.catch_warnings(record=True) as given:
+            warnings.simplefilter("always")
+            row.trigger(tmp)
     except CommandFailed as failure:
         status, line = failure.args
         return status, normalise(line, tmp)
@@ -712,6 +859,9 @@ def observed_error(row: BadInput, tmp: Path) -> tuple[str, str]:
         if name not in ("ValueError", "FileNotFoundError") and isinstance(error, ValueError):
             name = f"{name} (a ValueError)"
         return name, normalise(str(error), tmp)
+    for warning in given:
+        if issubclass(warning.category, UserWarning):
+            return warning.category.__name__, normalise(str(warning.message), tmp)
     return "no error", ""
 
 
@@ -738,7 +888,13 @@ def render_doc(rows: list[BadInput]) -> str:
         "Each row is a mistake a user can make and the exact error that comes back (`<tmp>` is the folder the",
         "files were in). Every error names the argument or file, the value, and what is allowed, so the message",
         "says what to fix. The command line prints one line, `sb3-driqn <command>: error: ...`, and exits with",
-        "status 2 (`--debug` shows the traceback instead).",
+        "status 2 (`--debug` shows the traceback instead). A row whose error is `UserWarning` is a warning: the",
+        "work goes on, and the message says what it will (not) do. A full disk while `train`, `report` or",
+        "`reproduce` writes gives `no space left on device while writing <file> ...` and status 2; SIGTERM or SIGHUP",
+        "during `reproduce` gives `stopped by SIGTERM; the finished runs are kept and the unfinished ones resume with",
+        "the same command` and status 130, Ctrl-C or SIGTERM during `train` a line that says how the run continues",
+        "(`sb3-driqn train --resume DIR`) and status 130 (tested in `tests/experiments/test_cli_faults.py` and",
+        "`tests/experiments/test_cli_no_overwrite.py`).",
         "",
         "The table is generated from the list `BAD_INPUTS` in `tests/test_bad_inputs.py`, whose test runs every row",
         "and compares the error and the message, so this page cannot drift from the code",

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+import warnings
 import weakref
 from collections.abc import Iterable
 from pathlib import Path
@@ -48,6 +49,9 @@ EMERGENCY_DIR_VARIABLE = "SB3_DRIQN_EMERGENCY_DIR"
 # TrainingCheckpointCallback attaches itself): the guards save through it without knowing the checkpoint module. A weak
 # mapping, so that nothing of it ends up in ``model.save``'s data.
 _FINAL_SAVERS: weakref.WeakKeyDictionary[Any, Any] = weakref.WeakKeyDictionary()
+# The models that have warned of their first skipped step (once per model and process; kept out of the model's own
+# attributes so that nothing of it is saved)
+_WARNED: weakref.WeakSet[Any] = weakref.WeakSet()
 
 
 def attach_final_saver(model: Any, saver: Any) -> None:
@@ -145,6 +149,7 @@ def record_nonfinite_step(model: Any, what: str = "loss or gradient") -> None:
     model._consecutive_nonfinite_steps = consecutive + 1
     limit = getattr(model, "max_consecutive_nonfinite", DEFAULT_MAX_CONSECUTIVE_NONFINITE)
     if limit is None or model._consecutive_nonfinite_steps < limit:
+        _warn_first_skip(model, what)
         return
     path, saved = _final_checkpoint(model)
     raise NonFiniteTrainingError(
@@ -155,6 +160,25 @@ def record_nonfinite_step(model: Any, what: str = "loss or gradient") -> None:
         checkpoint_path=path,
         skipped_steps=model.n_skipped_steps,
         consecutive_steps=model._consecutive_nonfinite_steps,
+    )
+
+
+def _warn_first_skip(model: Any, what: str) -> None:
+    """Say it (once per model) when a gradient step is first skipped: training goes on, but a run that skips many
+    steps (NaN rewards, say) learns from fewer than it seems to."""
+    try:
+        if model in _WARNED:
+            return
+        _WARNED.add(model)
+    except TypeError:  # an object that takes no weak reference: warn every time rather than never
+        pass
+    warnings.warn(
+        f"{type(model).__name__}: the gradient step at {int(getattr(model, 'num_timesteps', 0))} steps had a "
+        f"non-finite {what} (NaN or inf) and was skipped; training goes on and skips such steps, counted in "
+        "n_skipped_steps (logged as train/skipped_steps; this warning is not repeated). Check the rewards and "
+        "observations for NaN or huge values",
+        UserWarning,
+        stacklevel=2,
     )
 
 

@@ -10,11 +10,14 @@ the previous file or the new one, never a truncated mix; the temporary file is r
 from __future__ import annotations
 
 import csv
+import errno
 import hashlib
 import io
 import json
 import os
+import re
 import tempfile
+import time
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -30,6 +33,7 @@ __all__ = [
     "atomic_save_npz",
     "atomic_write_csv",
     "fsync_directory",
+    "remove_stale_temporaries",
     "is_integer",
     "read_json",
     "sha256_file",
@@ -114,9 +118,49 @@ def atomic_output_path(path: PathLike, *, make_parents: bool = True) -> Iterator
         os.chmod(temporary, mode)
         os.replace(temporary, target)
         fsync_directory(target.parent)
+    except OSError as error:
+        temporary.unlink(missing_ok=True)
+        if error.errno == errno.ENOSPC and error.filename in (None, str(temporary), temporary):
+            # a full disk: name the file meant, not the temporary one (the target is left as it was)
+            raise OSError(errno.ENOSPC, error.strerror or os.strerror(errno.ENOSPC), str(target)) from error
+        raise
     except BaseException:
         temporary.unlink(missing_ok=True)
         raise
+
+
+#: The names :func:`atomic_output_path` gives its temporary files: ``.<target name>.<8 random characters>.tmp<suffix>``.
+_TEMPORARY_NAME = re.compile(r"^\.(?P<target>.+)\.[A-Za-z0-9_]{8}\.tmp(\.[^./]+)?$")
+
+
+def remove_stale_temporaries(directory: PathLike, *, older_than_s: float = 0.0) -> list[Path]:
+    """Delete the temporary files that :func:`atomic_output_path` left in ``directory`` when its process was killed
+    (SIGKILL leaves no chance to clean up): hidden files named ``.<name>.<random>.tmp<suffix>``; nothing else.
+
+    Call it only while no other process writes into ``directory`` (hold its lock,
+    :func:`sb3_driqn.common.dirlock.lock_directory`), or with an ``older_than_s`` that no write takes: a live
+    writer's temporary file has the same name.
+
+    :param directory: the folder (not searched recursively)
+    :param older_than_s: only files last modified this many seconds ago or earlier
+    :return: the files deleted
+    """
+    removed = []
+    folder = Path(directory)
+    if not folder.is_dir():
+        return removed
+    now = time.time()
+    for path in sorted(folder.iterdir()):
+        if not _TEMPORARY_NAME.match(path.name) or not path.is_file() or path.is_symlink():
+            continue
+        try:
+            if now - path.stat().st_mtime < older_than_s:
+                continue
+            path.unlink()
+        except FileNotFoundError:  # its writer finished (or cleaned up) meanwhile
+            continue
+        removed.append(path)
+    return removed
 
 
 def atomic_write_bytes(path: PathLike, data: bytes, *, make_parents: bool = True) -> Path:

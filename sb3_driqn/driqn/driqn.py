@@ -366,6 +366,10 @@ class DRIQN(IQN):
     # Setup
     # ------------------------------------------------------------------------------------------------------------------
 
+    def _check_batch_fits_buffer(self, batch_size: int, buffer_size: int) -> None:
+        # checked once the group mini-batch size is known (after IQN.__init__): per group, with DRIQN's message
+        return
+
     def _setup_model(self) -> None:
         if self.replay_buffer_class is GroupedReplayBuffer and isinstance(self.observation_space, spaces.Dict):
             self.replay_buffer_class = GroupedDictReplayBuffer  # the same grouping, for Dict observations

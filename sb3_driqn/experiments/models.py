@@ -20,7 +20,7 @@ from sb3_driqn.driqn import DRIQN
 from sb3_driqn.experiments.rundir import CHECKPOINT_DIR, MODEL_FILE, RUN_CONFIG_FILE
 from sb3_driqn.hyperparams import ModelArguments, load_hyperparams, model_arguments
 from sb3_driqn.iqn import IQN
-from sb3_driqn.iqn.iqn import read_model_data
+from sb3_driqn.iqn.iqn import check_training_schedule, read_model_data
 
 __all__ = [
     "PLANNERS",
@@ -214,6 +214,8 @@ def build_model_from_arguments(
     :return: the model and the constructor arguments it got (for the record)
     """
     kwargs = {**arguments.kwargs, "seed": seed, "tensorboard_log": tensorboard_log, "verbose": verbose, "device": device}
+    if algo == "dqn":  # SB3's DQN takes a zero train_freq unchecked and fails with an AssertionError in learn
+        check_training_schedule(kwargs.get("train_freq", 4), kwargs.get("gradient_steps", 1))
     try:
         model = algorithm_class(algo)(arguments.policy, env, **kwargs)
     except TypeError as error:  # an unknown hyperparameter name

@@ -25,6 +25,7 @@ __all__ = [
     "ModelArguments",
     "evaluation_namespace",
     "hyperparams_path",
+    "integer_hyperparameters",
     "load_hyperparams",
     "model_arguments",
 ]
@@ -74,7 +75,74 @@ def load_hyperparams(algo: str, env_id: str, path: str | os.PathLike | None = No
         raise ValueError(f"no hyperparameters for env {env_id!r} in {path}; entries: {sorted(entries)}")
     if not isinstance(entry, Mapping):
         raise ValueError(f"entry {env_id!r} of {path} must be a mapping of hyperparameters")
+    _check_env_kwargs(entry.get("env_kwargs"), f"in the entry {env_id!r} of {path}")
     return copy.deepcopy(dict(entry))
+
+
+def _check_env_kwargs(value: Any, where: str) -> None:
+    """``env_kwargs`` must be a mapping (or empty): ``env_kwargs: 5`` would fail deep in the environment's creation."""
+    if value is not None and not isinstance(value, Mapping):
+        raise ValueError(
+            f"env_kwargs={value!r} {where} must be a mapping of keyword arguments of the environment "
+            "(e.g. env_kwargs: {level: 0.4})"
+        )
+
+
+#: Hyperparameters that are integers: ``1e3`` (which YAML reads as a string) and ``1000.0`` are read as 1000, as
+#: ``--timesteps 1e3`` is; a value with a fraction is refused, naming the key. Strings that are not numbers are left
+#: to the algorithm's own check (DRIQN's ``group_batch_size: split``).
+INTEGER_HYPERPARAMETERS = (
+    "buffer_size",
+    "learning_starts",
+    "batch_size",
+    "train_freq",
+    "gradient_steps",
+    "target_update_interval",
+    "n_steps",
+    "n_quantiles",
+    "n_target_quantiles",
+    "n_policy_quantiles",
+    "n_cosines",
+    "stats_window_size",
+    "max_consecutive_nonfinite",
+    "group_batch_size",
+    "n_groups",
+)
+
+
+def _as_integer(key: str, value: Any) -> Any:
+    """``value`` of the integer hyperparameter ``key`` as an ``int`` when it is an integral number or numeric text."""
+    if isinstance(value, bool) or isinstance(value, int):
+        return value
+    if isinstance(value, str):
+        try:
+            number = float(value)
+        except ValueError:
+            return value
+    elif isinstance(value, float):
+        number = value
+    else:
+        return value
+    if not number.is_integer():
+        raise ValueError(f"hyperparameter {key}={value!r} must be an integer (e.g. {key}:1000 or {key}:1e3)")
+    return int(number)
+
+
+def integer_hyperparameters(entry: Mapping[str, Any]) -> dict[str, Any]:
+    """``entry`` with the values of :data:`INTEGER_HYPERPARAMETERS` read as integers (``train_freq``'s count too).
+
+    :raises ValueError: a value with a fraction (``learning_starts: 2.5``), naming the key
+    """
+    converted = dict(entry)
+    for key in INTEGER_HYPERPARAMETERS:
+        if key not in converted:
+            continue
+        value = converted[key]
+        if key == "train_freq" and isinstance(value, list | tuple) and value:
+            converted[key] = type(value)([_as_integer(key, value[0]), *value[1:]])
+        else:
+            converted[key] = _as_integer(key, value)
+    return converted
 
 
 def evaluation_namespace() -> dict[str, Any]:
@@ -154,6 +222,8 @@ def model_arguments(hyperparams: Mapping[str, Any], overrides: Mapping[str, Any]
     if isinstance(overrides.get("policy_kwargs"), Mapping) and isinstance(entry.get("policy_kwargs"), Mapping):
         overrides["policy_kwargs"] = {**entry["policy_kwargs"], **overrides["policy_kwargs"]}
     entry.update(overrides)
+    _check_env_kwargs(entry.get("env_kwargs"), "in --hyperparams" if "env_kwargs" in overrides else "in the hyperparameters")
+    entry = integer_hyperparameters(entry)
     unsupported = [key for key in ("normalize", "frame_stack", "env_wrapper", "callback") if entry.get(key)]
     if int(entry.get("n_envs", 1)) != 1:
         unsupported.append("n_envs")

@@ -35,7 +35,7 @@ from sb3_driqn.iqn.policies import (
     NavigationPolicy,
 )
 
-__all__ = ["IQN", "NEXT_ACTIONS", "default_adam_eps", "quantile_huber_loss"]
+__all__ = ["IQN", "NEXT_ACTIONS", "check_training_schedule", "default_adam_eps", "quantile_huber_loss"]
 
 #: How the target picks the next action (``IQN(next_action=...)``).
 NEXT_ACTIONS = ("target", "online", "evenly_spaced")
@@ -270,6 +270,8 @@ class IQN(OffPolicyAlgorithm):
             exploration_final_eps=exploration_final_eps,
             max_grad_norm=max_grad_norm,
         )
+        check_training_schedule(train_freq, gradient_steps)
+        self._check_batch_fits_buffer(batch_size, buffer_size)
         # Work on a copy: the caller's dict is not ours to change.
         self.policy_kwargs = dict(self.policy_kwargs)
         _check_quantile_arguments(
@@ -313,6 +315,15 @@ class IQN(OffPolicyAlgorithm):
 
         if _init_setup_model:
             self._setup_model()
+
+    def _check_batch_fits_buffer(self, batch_size: int, buffer_size: int) -> None:
+        """A mini-batch larger than the replay buffer would repeat transitions in every gradient step: refused, as
+        DRIQN refuses a group mini-batch larger than the buffer (DRIQN overrides this with its per-group check)."""
+        if batch_size > buffer_size:
+            raise ValueError(
+                f"batch_size={batch_size!r} is larger than the replay buffer (buffer_size={buffer_size!r}): every "
+                "mini-batch would repeat transitions; lower batch_size or raise buffer_size"
+            )
 
     def _environment_attribute(self, name: str) -> Any:
         if self.env is None:
@@ -695,6 +706,44 @@ def _check_quantile_arguments(
             raise ValueError(
                 f"policy_kwargs[{name!r}]={policy_kwargs[name]!r} contradicts {name}={value!r}; pass {name} to IQN only"
             )
+
+
+#: The units of a ``train_freq`` pair, as SB3's ``TrainFrequencyUnit``.
+STEP_UNITS = ("step", "episode")
+
+
+def check_training_schedule(train_freq: Any, gradient_steps: Any) -> None:
+    """``ValueError`` for a ``train_freq`` or ``gradient_steps`` that SB3 would take (and fail on with an
+    ``AssertionError`` in ``learn``), and a warning for ``gradient_steps=0``, which trains nothing.
+
+    :param train_freq: environment steps (or episodes) between training rounds: a positive integer, or a pair
+        ``(n, "step")`` / ``(n, "episode")`` with ``n >= 1``
+    :param gradient_steps: gradient steps per training round: an integer ``>= 0``, or ``-1`` (as many as the
+        environment steps collected in the round)
+    """
+    if not isinstance(train_freq, list | tuple):
+        frequency, unit = train_freq, "step"
+    elif len(train_freq) == 2:
+        frequency, unit = train_freq
+    else:
+        frequency, unit = None, None
+    if isinstance(frequency, bool) or not isinstance(frequency, int | np.integer) or frequency < 1 or unit not in STEP_UNITS:
+        raise ValueError(
+            f"train_freq={train_freq!r} must be a positive integer (environment steps between training rounds) or a "
+            "pair (n, 'step') or (n, 'episode') with n >= 1"
+        )
+    if isinstance(gradient_steps, bool) or not isinstance(gradient_steps, int | np.integer) or gradient_steps < -1:
+        raise ValueError(
+            f"gradient_steps={gradient_steps!r} must be an integer >= 0, or -1 (as many gradient steps as environment "
+            "steps collected in the training round)"
+        )
+    if gradient_steps == 0:
+        warnings.warn(
+            "gradient_steps=0: no gradient step will be made, the model stays untrained; use a positive number of "
+            "gradient steps per training round, or -1 (as many as the environment steps collected)",
+            UserWarning,
+            stacklevel=3,
+        )
 
 
 def _check_off_policy_arguments(**arguments: Any) -> None:

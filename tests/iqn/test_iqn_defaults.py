@@ -69,7 +69,7 @@ def test_navigation_files_still_build_the_original_agent(algo):
 def test_an_mlp_policy_of_the_old_layout_loads_with_the_recipe_of_the_error(tmp_path):
     # Before issue 14 the default MlpPolicy (net_arch [64, 64]) was obs -> 64 -> x psi -> 64 -> 64 -> output: the
     # layout that net_arch [64, 64, 64] builds now (same parameter names and shapes)
-    old = IQN("MlpPolicy", "CartPole-v1", buffer_size=10, policy_kwargs=dict(net_arch=[64, 64, 64]), seed=0)
+    old = IQN("MlpPolicy", "CartPole-v1", buffer_size=100, policy_kwargs=dict(net_arch=[64, 64, 64]), seed=0)
     old.save(tmp_path / "old.zip")
     with pytest.raises(ValueError, match=r"custom_objects=\{'policy_kwargs': \{'net_arch': \[64, 64, 64\]\}\}"):
         IQN.load(tmp_path / "old.zip", custom_objects={"policy_kwargs": {}})  # as an old file: default net_arch

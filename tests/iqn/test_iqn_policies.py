@@ -35,11 +35,11 @@ def _navigation_model(**kwargs):
         def step(self, action):
             return np.zeros(26, dtype=np.float32), 0.0, True, False, {}
 
-    return IQN("NavigationPolicy", SpacesOnly(), buffer_size=10, seed=0, **kwargs)
+    return IQN("NavigationPolicy", SpacesOnly(), buffer_size=100, seed=0, **kwargs)
 
 
 def test_quantile_net_shapes_and_output_layer():
-    model = IQN("MlpPolicy", "CartPole-v1", buffer_size=10, policy_kwargs=dict(net_arch=[32, 16]), seed=0)
+    model = IQN("MlpPolicy", "CartPole-v1", buffer_size=100, policy_kwargs=dict(net_arch=[32, 16]), seed=0)
     observations = th.randn(5, 4)
     fractions = th.rand(5, 7)
     quantiles = model.quantile_net(observations, fractions)
@@ -58,7 +58,7 @@ def test_quantile_net_shapes_and_output_layer():
 
 
 def test_quantiles_depend_on_the_fraction_of_each_row():
-    model = IQN("MlpPolicy", "CartPole-v1", buffer_size=10, seed=0)
+    model = IQN("MlpPolicy", "CartPole-v1", buffer_size=100, seed=0)
     observation = th.randn(1, 4).expand(3, 4)
     fractions = th.tensor([[0.1, 0.9], [0.9, 0.1], [0.1, 0.9]])
     quantiles = model.quantile_net(observation, fractions)
@@ -171,7 +171,7 @@ def test_load_original_weights(lin2023):
 
 def test_load_original_weights_rejects_other_networks():
     state_dict = {f"{old}.{part}": th.zeros(1) for old in ORIGINAL_IQN_KEY_MAP for part in ("weight", "bias")}
-    mlp = IQN("MlpPolicy", "CartPole-v1", buffer_size=10, seed=0)
+    mlp = IQN("MlpPolicy", "CartPole-v1", buffer_size=100, seed=0)
     with pytest.raises(ValueError, match="NavigationPolicy"):
         load_original_iqn_weights(mlp.policy, state_dict)
     model = _navigation_model()
@@ -186,7 +186,7 @@ def _linear_shapes(module):
 
 
 def test_mlp_policy_learns_a_state_embedding():
-    model = IQN("MlpPolicy", "CartPole-v1", buffer_size=10, policy_kwargs=dict(net_arch=[32, 16]), seed=0)
+    model = IQN("MlpPolicy", "CartPole-v1", buffer_size=100, policy_kwargs=dict(net_arch=[32, 16]), seed=0)
     extractor = model.quantile_net.features_extractor
     assert isinstance(extractor, StateEmbeddingExtractor)
     assert (extractor.linear.in_features, extractor.features_dim) == (4, 32)  # the first layer of net_arch
@@ -198,15 +198,15 @@ def test_mlp_policy_learns_a_state_embedding():
     quantiles = model.quantile_net(observation, th.tensor([[0.05, 0.95]]))
     assert not th.allclose(quantiles[0, 0], quantiles[0, 1])
     # one layer: the embedding, then the output layer right after the product
-    shallow = IQN("MlpPolicy", "CartPole-v1", buffer_size=10, policy_kwargs=dict(net_arch=[24]), seed=0)
+    shallow = IQN("MlpPolicy", "CartPole-v1", buffer_size=100, policy_kwargs=dict(net_arch=[24]), seed=0)
     assert len(shallow.quantile_net.hidden_net) == 0 and shallow.policy.output_layer.in_features == 24
     same = dict(net_arch=[24, 8], features_extractor_kwargs=dict(features_dim=24))  # features_dim may repeat net_arch[0]
-    repeated = IQN("MlpPolicy", "CartPole-v1", buffer_size=10, policy_kwargs=same)
+    repeated = IQN("MlpPolicy", "CartPole-v1", buffer_size=100, policy_kwargs=same)
     assert repeated.quantile_net.features_extractor.features_dim == 24
     with pytest.raises(ValueError, match=r"features_dim.*net_arch\[0\]=64"):
-        IQN("MlpPolicy", "CartPole-v1", buffer_size=10, policy_kwargs=dict(features_extractor_kwargs=dict(features_dim=24)))
+        IQN("MlpPolicy", "CartPole-v1", buffer_size=100, policy_kwargs=dict(features_extractor_kwargs=dict(features_dim=24)))
     with pytest.raises(ValueError, match=r"net_arch=\[\].*at least one layer"):
-        IQN("MlpPolicy", "CartPole-v1", buffer_size=10, policy_kwargs=dict(net_arch=[]))
+        IQN("MlpPolicy", "CartPole-v1", buffer_size=100, policy_kwargs=dict(net_arch=[]))
     with pytest.raises(ValueError, match="features_dim"):
         StateEmbeddingExtractor(spaces.Box(0, 1, shape=(3,)), features_dim=0)
 
@@ -219,9 +219,9 @@ def test_mlp_policy_has_the_layers_of_qrdqn_and_dqn_for_the_same_net_arch(net_ar
     from stable_baselines3 import DQN
 
     policy_kwargs = {} if net_arch is None else dict(net_arch=net_arch)
-    iqn = IQN("MlpPolicy", "CartPole-v1", buffer_size=10, policy_kwargs=policy_kwargs).quantile_net
-    qrdqn = QRDQN("MlpPolicy", "CartPole-v1", buffer_size=10, policy_kwargs=dict(policy_kwargs, n_quantiles=3)).quantile_net
-    dqn = DQN("MlpPolicy", "CartPole-v1", buffer_size=10, policy_kwargs=policy_kwargs).q_net
+    iqn = IQN("MlpPolicy", "CartPole-v1", buffer_size=100, policy_kwargs=policy_kwargs).quantile_net
+    qrdqn = QRDQN("MlpPolicy", "CartPole-v1", buffer_size=100, policy_kwargs=dict(policy_kwargs, n_quantiles=3)).quantile_net
+    dqn = DQN("MlpPolicy", "CartPole-v1", buffer_size=100, policy_kwargs=policy_kwargs).q_net
     # the state path of IQN (embedding, layers after the product, output layer), without the cosine embedding
     iqn_path = _linear_shapes(iqn.features_extractor) + _linear_shapes(iqn.hidden_net) + _linear_shapes(iqn.output_layer)
     assert iqn_path == _linear_shapes(dqn)

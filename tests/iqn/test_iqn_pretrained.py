@@ -26,7 +26,7 @@ def test_pretrained_weights_navigate_the_recorded_scenarios(lin2023):
         for run in ["IQN_greedy"] + [f"IQN_greedy_run{index}" for index in range(2, 6)]
     ]
     env = gym.make("usv_nav/MarineNav-v0")
-    model = IQN("NavigationPolicy", env, buffer_size=10, seed=0)
+    model = IQN("NavigationPolicy", env, buffer_size=100, seed=0)
     load_original_iqn_weights(model.policy, weights)
 
     outcomes = {}

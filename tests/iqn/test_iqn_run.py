@@ -120,7 +120,7 @@ def test_cnn_policy_on_images():
 
 
 def test_cnn_default_net_arch():
-    model = IQN("CnnPolicy", TinyImageEnv(), buffer_size=10, seed=0)
+    model = IQN("CnnPolicy", TinyImageEnv(), buffer_size=100, seed=0)
     assert model.policy.net_arch == [512]
     assert model.policy.output_layer.in_features == 512
 
@@ -137,7 +137,7 @@ def test_multi_input_policy_on_dict_observations():
 
 
 def test_hyperparameters_reach_the_networks():
-    model = IQN("MlpPolicy", "CartPole-v1", n_cosines=16, n_policy_quantiles=5, buffer_size=10, seed=0)
+    model = IQN("MlpPolicy", "CartPole-v1", n_cosines=16, n_policy_quantiles=5, buffer_size=100, seed=0)
     assert model.policy.n_cosines == 16 and model.quantile_net.cosine_embedding.n_cosines == 16
     assert model.quantile_net.cosine_embedding.linear.in_features == 16
     assert model.quantile_net.n_policy_quantiles == 5
@@ -146,17 +146,17 @@ def test_hyperparameters_reach_the_networks():
 
 def test_optimizer_kwargs_and_policy_kwargs_are_left_alone():
     policy_kwargs = dict(net_arch=[8])
-    model = IQN("MlpPolicy", "CartPole-v1", buffer_size=10, policy_kwargs=policy_kwargs, seed=0)
+    model = IQN("MlpPolicy", "CartPole-v1", buffer_size=100, policy_kwargs=policy_kwargs, seed=0)
     assert policy_kwargs == dict(net_arch=[8])  # the caller's dict is not modified
     assert model.policy_kwargs == dict(net_arch=[8])  # what is saved and compared by load: the caller's arguments
     # Adam's eps is QR-DQN's 0.01 / batch_size unless the caller sets one ...
     assert model.policy.optimizer.defaults["eps"] == pytest.approx(0.01 / 32) == pytest.approx(default_adam_eps(32))
-    wide = IQN("MlpPolicy", "CartPole-v1", buffer_size=10, batch_size=64, seed=0)
+    wide = IQN("MlpPolicy", "CartPole-v1", buffer_size=100, batch_size=64, seed=0)
     assert wide.policy.optimizer.defaults["eps"] == pytest.approx(0.01 / 64)
-    custom = IQN("MlpPolicy", "CartPole-v1", buffer_size=10, policy_kwargs=dict(optimizer_kwargs=dict(eps=1e-3)), seed=0)
+    custom = IQN("MlpPolicy", "CartPole-v1", buffer_size=100, policy_kwargs=dict(optimizer_kwargs=dict(eps=1e-3)), seed=0)
     assert custom.policy.optimizer.defaults["eps"] == 1e-3
     # ... and another optimizer gets no eps it did not ask for (unlike QRDQN, whose optimizer_kwargs are replaced)
-    sgd = IQN("MlpPolicy", "CartPole-v1", buffer_size=10, policy_kwargs=dict(optimizer_class=th.optim.SGD), seed=0)
+    sgd = IQN("MlpPolicy", "CartPole-v1", buffer_size=100, policy_kwargs=dict(optimizer_class=th.optim.SGD), seed=0)
     assert "eps" not in sgd.policy.optimizer.defaults and sgd.policy.optimizer_kwargs == {}
 
 
@@ -177,11 +177,11 @@ def test_optimizer_kwargs_and_policy_kwargs_are_left_alone():
 )
 def test_bad_arguments_raise(kwargs, match):
     with pytest.raises(ValueError, match=match):
-        IQN("MlpPolicy", "CartPole-v1", buffer_size=10, **kwargs)
+        IQN("MlpPolicy", "CartPole-v1", buffer_size=100, **kwargs)
 
 
 def test_predict_risk_arguments():
-    model = IQN("MlpPolicy", "CartPole-v1", buffer_size=10, seed=0)
+    model = IQN("MlpPolicy", "CartPole-v1", buffer_size=100, seed=0)
     observation, _ = model.env.envs[0].reset(seed=0)
     for kwargs in (dict(), dict(strategy="greedy"), dict(cvar=0.3), dict(cvar=np.array([0.5]))):
         action, _ = model.predict(observation, deterministic=True, **kwargs)
@@ -198,7 +198,7 @@ def test_predict_risk_arguments():
 def test_cvar_changes_the_ranking():
     """A hand-built network whose action 0 is safe (constant quantiles) and action 1 risky (quantiles rising with tau)."""
     # net_arch [4, 4]: a state embedding of 4 units, then one hidden layer of 4 after the product
-    model = IQN("MlpPolicy", "CartPole-v1", buffer_size=10, policy_kwargs=dict(net_arch=[4, 4]), seed=0)
+    model = IQN("MlpPolicy", "CartPole-v1", buffer_size=100, policy_kwargs=dict(net_arch=[4, 4]), seed=0)
     network = model.quantile_net
     with th.no_grad():
         for parameter in network.parameters():
@@ -243,7 +243,7 @@ def test_cvar_changes_the_ranking():
 
 
 def test_deterministic_prediction_is_reproducible_and_sampled_is_not_constant():
-    model = IQN("MlpPolicy", "CartPole-v1", buffer_size=10, policy_kwargs=dict(net_arch=[32]), seed=0)
+    model = IQN("MlpPolicy", "CartPole-v1", buffer_size=100, policy_kwargs=dict(net_arch=[32]), seed=0)
     observations = np.random.default_rng(0).normal(size=(64, 4)).astype(np.float32)
     first, _ = model.predict(observations, deterministic=True)
     second, _ = model.predict(observations, deterministic=True)
@@ -268,11 +268,11 @@ def test_sonar_settings_are_read_from_the_environment():
         def _observation(self):
             return np.zeros(8, dtype=np.float32)
 
-    model = IQN("MlpPolicy", SonarEnv(), buffer_size=10)
+    model = IQN("MlpPolicy", SonarEnv(), buffer_size=100)
     assert model.sonar_slice == slice(4, 8) and model.sonar_range == 5.0
     observation = np.array([0, 0, 0, 0, 1.0, 0, 0, 0], dtype=np.float32)
     assert float(model.risk_level(observation, strategy="adaptive")) == pytest.approx(0.2)
-    plain = IQN("MlpPolicy", "CartPole-v1", buffer_size=10)
+    plain = IQN("MlpPolicy", "CartPole-v1", buffer_size=100)
     assert plain.sonar_slice == slice(4, None) and plain.sonar_range == 10.0
 
 
@@ -294,7 +294,7 @@ def test_learn_warns_when_the_budget_leaves_no_gradient_step():
 def test_a_model_saved_with_another_adam_eps_keeps_it_when_loaded(tmp_path):
     """Models saved before Adam's eps default changed (torch's 1e-8) resume with their own eps: the optimizer state
     restores it over the new default."""
-    model = IQN("MlpPolicy", "CartPole-v1", buffer_size=10, seed=0)
+    model = IQN("MlpPolicy", "CartPole-v1", buffer_size=100, seed=0)
     for group in model.policy.optimizer.param_groups:
         group["eps"] = 1e-8
     model.save(tmp_path / "old.zip")
