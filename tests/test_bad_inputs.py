@@ -623,6 +623,14 @@ BAD_INPUTS: list[BadInput] = [
     ),
     BadInput(
         "CLI",
+        "`sb3-driqn train --resume run` whose `run_config.json` holds `null`",
+        "exit status 2",
+        "sb3-driqn train: error: <tmp>/run/run_config.json is damaged: it holds null, not the arguments of the run (a "
+        "JSON object); the run cannot be resumed from it",
+        with_files({"run/run_config.json": "null"}, cli("train", "--resume", "{tmp}/run")),
+    ),
+    BadInput(
+        "CLI",
         "`sb3-driqn train --resume run --overwrite`",
         "exit status 2",
         "sb3-driqn train: error: --overwrite starts a run anew and --resume <tmp>/run continues one: give one of them",

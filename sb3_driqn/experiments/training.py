@@ -543,6 +543,11 @@ def plan_resume(output_dir: str | os.PathLike, *, total_timesteps: int | None = 
     if not config_path.is_file():
         raise ValueError(f"{output_dir} is not a run directory of `sb3-driqn train` (it has no {RUN_CONFIG_FILE})")
     config = read_json(config_path)
+    if not isinstance(config, dict):
+        raise ValueError(
+            f"{config_path} is damaged: it holds {type(config).__name__ if config is not None else 'null'}, not the "
+            "arguments of the run (a JSON object); the run cannot be resumed from it"
+        )
     config.pop("hyperparams", None)
     recorded_identity = config.pop("run_identity", None)
     has_checkpoint = bool(list_checkpoints(output_dir / CHECKPOINT_DIR))
@@ -556,6 +561,12 @@ def plan_resume(output_dir: str | os.PathLike, *, total_timesteps: int | None = 
         raise ValueError(
             f"{output_dir} has no checkpoint to resume from and no {MODEL_FILE} to extend; checkpoints are written "
             f"every {config.get('checkpoint_freq')} steps into {output_dir / CHECKPOINT_DIR}"
+        )
+    missing = [key for key in ("algo", "env_id", "total_timesteps") if key not in config]
+    if missing:
+        raise ValueError(
+            f"{config_path} is damaged: it lacks {', '.join(missing)}, so it does not say how the run was started; "
+            "the run cannot be resumed from it"
         )
     total = int(total_timesteps if total_timesteps is not None else config["total_timesteps"])
     _, learning_starts = training_budget(

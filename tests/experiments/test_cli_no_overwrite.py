@@ -197,3 +197,14 @@ def test_other_options_given_with_resume_must_agree(tmp_path, given):
     shutil.copytree(FIXTURE, run)
     status, _, err = run_cli("train", "--resume", str(run), "--timesteps", "300", *given)
     assert status == 2 and given[0] in err and "differ from it" in err
+
+
+def test_resume_refuses_a_run_config_that_lost_its_arguments(tmp_path):
+    run = tmp_path / "run"
+    assert run_cli("train", *TINY, "--output", str(run))[0] == 0
+    (run / "run_config.json").write_text("{}")
+    status, _, err = run_cli("train", "--resume", str(run), "--timesteps", "400")
+    assert status == 2 and err.strip().splitlines() == [
+        f"sb3-driqn train: error: {run / 'run_config.json'} is damaged: it lacks algo, env_id, total_timesteps, so it "
+        "does not say how the run was started; the run cannot be resumed from it"
+    ]
