@@ -465,6 +465,8 @@ _RECORDED_AS = {
 
 def _given_train_options(argv: Sequence[str]) -> dict[str, Any]:
     """The options of ``sb3-driqn train`` written on the command line ``argv`` (not their defaults), by dest."""
+    if not argv:  # _train called without main's record of the command line: nothing to compare
+        return {}
     parser = build_parser()
     subcommands = next(action for action in parser._actions if isinstance(action, argparse._SubParsersAction))
     for action in subcommands.choices["train"]._actions:
