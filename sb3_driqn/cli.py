@@ -558,9 +558,17 @@ def _noise_and_level(algo: str, args: argparse.Namespace) -> tuple[str, str] | N
     defaults = {name: parameter.default for name, parameter in parameters.items()}
     noise = chosen.get("noise", defaults.get("noise"))
     level = chosen.get("level", defaults.get("level"))
-    noise_text = noise if isinstance(noise, str) else "+".join(str(getattr(name, "__name__", name)) for name in noise)
-    level_text = "+".join(f"{item:g}" for item in level) if isinstance(level, list | tuple) else f"{level:g}"
-    return noise_text, level_text
+    return _name_part(noise), _name_part(level)
+
+
+def _name_part(value: Any) -> str:
+    """A noise setting in a directory name: numbers as ``%g``, lists joined by ``+``, classes by their name (a bad
+    value is named as it is; the environment refuses it with its own message)."""
+    if isinstance(value, list | tuple):
+        return "+".join(_name_part(item) for item in value)
+    if isinstance(value, float | int) and not isinstance(value, bool):
+        return f"{value:g}"
+    return str(getattr(value, "__name__", value))
 
 
 def _make_room_for_new_run(output: Path, overwrite: bool) -> None:
