@@ -38,9 +38,11 @@ from sb3_driqn import __version__
 from sb3_driqn.common.dirlock import lock_directory
 from sb3_driqn.common.io import atomic_write_json
 from sb3_driqn.experiments.models import (
+    check_frame_history,
     load_model,
     make_env_factory,
     model_file,
+    model_frame_stack,
     trained_environment,
     training_budget,
 )
@@ -114,6 +116,15 @@ def _add_env_arguments(parser: argparse.ArgumentParser, env_default: str | None 
     group.add_argument("--env-kwargs", nargs="+", metavar="KEY:VALUE", help="more keyword arguments of the environment")
 
 
+def _add_frame_stack_argument(parser: argparse.ArgumentParser, default_help: str) -> None:
+    parser.add_argument(
+        "--frame-stack",
+        type=_positive_int,
+        metavar="K",
+        help=f"the policy sees the last K observations (usv_nav.history.FrameHistory; 1: the current one) {default_help}",
+    )
+
+
 def _add_suite_arguments(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("evaluation suite")
     group.add_argument("--eval-scenarios", type=_positive_int, default=15, help="scenarios in the suite (default 15)")
@@ -160,6 +171,7 @@ def _add_train_command(commands: Any) -> None:
     )
     _add_env_arguments(train)
     train.add_argument("--seed", type=_non_negative_int, default=0, help="training seed (default 0)")
+    _add_frame_stack_argument(train, "(default: the hyperparameter file's frame_stack, else 1); recorded with the run")
     train.add_argument("--timesteps", type=_positive_int, help="training steps (default: the hyperparameter file's)")
     train.add_argument("--hyperparams-file", type=Path, help="YAML file in rl-zoo format (default: the packaged one)")
     train.add_argument(
@@ -203,6 +215,7 @@ def _add_evaluate_command(commands: Any) -> None:
         help="a model shipped with the package (default environment: the noise it was trained under)",
     )
     evaluate.add_argument("--algo", choices=("dqn", "iqn", "driqn"), help="expected algorithm (default: read from the file)")
+    _add_frame_stack_argument(evaluate, "(default: the model's own, recorded with it; a model is refused another)")
     _add_env_arguments(
         evaluate,
         env_default=None,
@@ -251,6 +264,9 @@ def _add_reproduce_command(commands: Any) -> None:
     reproduce.add_argument("--heldout-seed", type=_non_negative_int, help="seed of the held-out suite")
     reproduce.add_argument("--levels", type=float, nargs="+", help="noise levels instead of the table's")
     reproduce.add_argument("--methods", nargs="+", help="only these methods (APF BA DQN IQN DRIQN DRIQN-W ...)")
+    _add_frame_stack_argument(
+        reproduce, "for the learned methods: their registered variants (IQN-k4...), units and tables of their own"
+    )
     reproduce.add_argument(
         "--dry-run", action="store_true", help="list the runs (and which are finished) without running anything"
     )
@@ -325,6 +341,34 @@ def _env_kwargs(args: argparse.Namespace) -> dict[str, Any] | None:
     if args.level is not None:
         kwargs["level"] = args.level
     return kwargs or None
+
+
+def _frame_stack_overrides(args: argparse.Namespace, overrides: dict[str, Any]) -> dict[str, Any]:
+    """``train``: ``--frame-stack K`` as the hyperparameter ``frame_stack`` (rl_zoo3's key; recorded with the
+    run's overrides, so that ``--resume`` rebuilds the history)."""
+    if args.frame_stack is None:
+        return overrides
+    if overrides.get("frame_stack", args.frame_stack) != args.frame_stack:
+        raise CommandError(
+            f"--frame-stack {args.frame_stack} contradicts --hyperparams frame_stack:{overrides['frame_stack']}; give one"
+        )
+    return {**overrides, "frame_stack": args.frame_stack}
+
+
+def _evaluation_frame_stack(args: argparse.Namespace, policy: Any) -> int:
+    """``evaluate``: the frames of the evaluation environment: the model's own (recorded with it), checked against
+    ``--frame-stack``; a planner reads the current observation."""
+    if args.planner is not None:
+        if args.frame_stack not in (None, 1):
+            raise CommandError(f"--frame-stack {args.frame_stack}: a planner reads the current observation only")
+        return 1
+    recorded = model_frame_stack(policy)
+    if args.frame_stack is not None:
+        try:
+            check_frame_history(recorded, args.frame_stack, f"model {args.model or args.pretrained}")
+        except ValueError as error:
+            raise CommandError(str(error)) from None
+    return recorded
 
 
 def _writable_directory(path: Path) -> Path:
@@ -419,6 +463,8 @@ def _resume(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
+    if args.resume is not None and args.frame_stack is not None:
+        raise CommandError("--frame-stack cannot change a resumed run: its history is recorded in its run_config.json")
     if args.resume is not None:
         # one writer per run directory: a second train --resume of it is refused with one line naming the holder
         with lock_directory(args.resume) if args.resume.is_dir() else contextlib.nullcontext():
@@ -426,7 +472,7 @@ def _train(args: argparse.Namespace) -> int:
     if args.algo is None:
         raise CommandError("--algo is required (or --resume DIR to continue a run)")
     algo = "driqn" if args.algo in ("driqn-w", "driqn-qp-only") else args.algo
-    overrides = parse_assignments(args.hyperparams, "--hyperparams")
+    overrides = _frame_stack_overrides(args, parse_assignments(args.hyperparams, "--hyperparams"))
     if args.algo == "driqn-w":
         overrides = {**_DRIQN_W_OVERRIDES, **overrides}
     if args.algo == "driqn-qp-only":
@@ -535,7 +581,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     strategies = default_strategies(policy, None if args.strategy in (None, "both") else [args.strategy])
     if not supports_cvar and (strategies != ["greedy"] or args.cvar is not None):
         raise CommandError(f"{name} has no risk-aware action selection: use --strategy greedy and no --cvar")
-    env_factory = make_env_factory(env_id, env_kwargs)
+    env_factory = make_env_factory(env_id, env_kwargs, _evaluation_frame_stack(args, policy))
     suite_seed = args.suite_seed if args.suite_seed is not None else get_preset("paper").eval_suite_seed
     if args.scenario_file is not None:
         if not args.scenario_file.is_file():
@@ -649,6 +695,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         num_cpus_per_run=args.cpus_per_run,
         progress=not args.no_progress,
         figures=not args.no_figures,
+        frame_stack=args.frame_stack or 1,
     )
     for number in sorted(result.tables):
         _print()
@@ -669,7 +716,7 @@ def _list_units(tables: list, preset: Any, output: Path, args: argparse.Namespac
     ``failed``, ``unfinished``, ``new``, or ``conflict`` for a directory made for another configuration, which the
     sweep would refuse)."""
 
-    units = build_units(tables, preset, methods=args.methods, levels=args.levels)
+    units = build_units(tables, preset, methods=args.methods, levels=args.levels, frame_stack=args.frame_stack or 1)
     if not units:
         raise CommandError(f"no runs: the methods {args.methods} are not in {', '.join(map(str, tables))}")
     states: dict[str, int] = {}

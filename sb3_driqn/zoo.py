@@ -16,22 +16,57 @@ DRIQN with ``-params "substitution:'whole_network'"``. Without ``--num-threads``
 ``sb3-driqn train`` does (rl_zoo3's own default is torch's, every core, which is slower for these small networks
 and much slower on a loaded machine); ``--num-threads N`` sets another number, ``--num-threads -1`` gives torch's
 default back.
+
+``frame_stack: k`` (rl_zoo3's own key, in a file or ``-params frame_stack:4``) gives the policy the last ``k``
+observations through :class:`usv_nav.history.FrameHistory`, as ``sb3-driqn train`` does, instead of rl_zoo3's
+``VecFrameStack``: the values are laid out the same way, but ``VecFrameStack`` repeats the bounds value by value,
+which mislabels every channel but the first, and the navigation features extractor must be told ``n_frames``
+(:func:`frame_history_hyperparams` does both, for ``train`` and for ``enjoy``).
 """
 
 from __future__ import annotations
 
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
-from sb3_driqn.hyperparams import evaluation_namespace, hyperparams_path
+from sb3_driqn.hyperparams import check_frame_stack, evaluation_namespace, frame_history_policy_kwargs, hyperparams_path
 
-__all__ = ["ZOO_ALGOS", "register", "main"]
+__all__ = ["ZOO_ALGOS", "frame_history_hyperparams", "register", "main"]
 
 #: The ``--algo`` names this module adds to rl_zoo3.
 ZOO_ALGOS = ("iqn", "driqn", "driqn-qp-only")
 #: torch threads of ``train`` and ``enjoy`` unless ``--num-threads`` is given (as ``sb3-driqn train --threads``).
 DEFAULT_NUM_THREADS = 1
 _COMMANDS = ("train", "enjoy")
+#: The gym wrapper that replaces rl_zoo3's VecFrameStack, as rl_zoo3's ``env_wrapper`` names it.
+_FRAME_HISTORY = "usv_nav.history.FrameHistory"
+
+
+def frame_history_hyperparams(hyperparams: Mapping[str, Any]) -> dict[str, Any]:
+    """An rl_zoo3 entry with ``frame_stack: k`` turned into ``env_wrapper`` :class:`usv_nav.history.FrameHistory`
+    of ``k`` frames (after any wrapper the entry has, so the history is outermost), and the navigation features
+    extractor's ``n_frames=k`` in ``policy_kwargs`` (a string there is evaluated with our names first); entries
+    without ``frame_stack`` come back as they are.
+
+    :raises ValueError: ``frame_stack`` is not a positive integer
+    """
+    hyperparams = dict(hyperparams)
+    if "frame_stack" not in hyperparams:
+        return hyperparams
+    frame_stack = check_frame_stack(hyperparams.pop("frame_stack"), "hyperparameter frame_stack")
+    if frame_stack == 1:
+        return hyperparams
+    wrappers = hyperparams.get("env_wrapper")
+    wrappers = [] if wrappers is None else list(wrappers) if isinstance(wrappers, list) else [wrappers]
+    hyperparams["env_wrapper"] = [*wrappers, {_FRAME_HISTORY: {"n_frames": frame_stack}}]
+    policy_kwargs = hyperparams.get("policy_kwargs")
+    if isinstance(policy_kwargs, str):
+        policy_kwargs = eval(policy_kwargs, {"__builtins__": {}}, evaluation_namespace())  # noqa: S307 - rl_zoo3's format
+    policy_kwargs = frame_history_policy_kwargs(hyperparams.get("policy", "MlpPolicy"), policy_kwargs, frame_stack)
+    if policy_kwargs:
+        hyperparams["policy_kwargs"] = policy_kwargs
+    return hyperparams
 
 
 def register() -> None:
@@ -53,6 +88,34 @@ def register() -> None:
     for name, value in evaluation_namespace().items():
         if name not in ("dict", "list", "tuple", "nn", "th"):
             setattr(rl_zoo3.exp_manager, name, value)
+    _replace_frame_stacking()
+
+
+def _replace_frame_stacking() -> None:
+    """Route rl_zoo3's ``frame_stack`` through :func:`frame_history_hyperparams` in ``train`` (the experiment
+    manager's preprocessing of an entry) and ``enjoy`` (its test environment), once."""
+    import rl_zoo3.enjoy
+    import rl_zoo3.exp_manager
+    import rl_zoo3.utils
+
+    manager = rl_zoo3.exp_manager.ExperimentManager
+    preprocess = manager._preprocess_hyperparams
+    if not getattr(preprocess, "_sb3_driqn_history", False):
+
+        def _preprocess_hyperparams(self: Any, hyperparams: dict[str, Any]) -> Any:
+            return preprocess(self, frame_history_hyperparams(hyperparams))
+
+        _preprocess_hyperparams._sb3_driqn_history = True  # type: ignore[attr-defined]
+        manager._preprocess_hyperparams = _preprocess_hyperparams
+    create_test_env = rl_zoo3.utils.create_test_env
+    if not getattr(create_test_env, "_sb3_driqn_history", False):
+
+        def _create_test_env(*args: Any, hyperparams: dict[str, Any] | None = None, **kwargs: Any) -> Any:
+            return create_test_env(*args, hyperparams=frame_history_hyperparams(hyperparams or {}), **kwargs)
+
+        _create_test_env._sb3_driqn_history = True  # type: ignore[attr-defined]
+        rl_zoo3.utils.create_test_env = _create_test_env
+        rl_zoo3.enjoy.create_test_env = _create_test_env  # imported by name there
 
 
 def _option_value(arguments: Sequence[str], *names: str) -> str | None:

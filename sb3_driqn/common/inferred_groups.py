@@ -11,6 +11,12 @@ the first episode ends, sampling draws from the transitions of the episodes in p
 The grouper, the episodes in progress and every stored episode's signature are part of the buffer, so they are
 saved with it (``save_replay_buffer``, and therefore in training checkpoints) and a resumed run continues with
 the same groups. ``docs/grouping.md`` is the manual.
+
+With an observation history (``n_frames`` observations side by side, oldest first: ``usv_nav.history.FrameHistory``
+or SB3's ``VecFrameStack`` on flat observations), the signature reads the newest frame only: the older frames are
+the same readings shifted in time, plus the zero padding before an episode's first frame, which would add "zeros"
+and "repeats" that depend on the episode's length, not on its noise. :func:`observation_frames` tells the number
+of frames of an environment (DRIQN passes it on).
 """
 
 from __future__ import annotations
@@ -25,10 +31,42 @@ from stable_baselines3.common.vec_env import VecNormalize
 from sb3_driqn.common.buffers import GroupedReplayBuffer
 from sb3_driqn.common.grouping import EpisodeGrouper, NoiseSignature
 
-__all__ = ["InferredGroupReplayBuffer"]
+__all__ = ["InferredGroupReplayBuffer", "observation_frames"]
 
 # The base class reads group ids from infos under this key; this buffer never does (it overrides the reading).
 _UNUSED_GROUP_KEY = "__inferred_noise_group__"
+
+
+def observation_frames(env: Any) -> int:
+    """How many frames the observations of ``env`` hold side by side: the ``n_frames`` of an observation history
+    wrapper (``usv_nav.history.FrameHistory``), the ``n_stack`` of SB3's ``VecFrameStack``, else 1.
+
+    :param env: a Gymnasium environment, a vector environment, or anything else (``None``, an id: 1)
+    """
+    from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecFrameStack
+
+    if isinstance(env, VecEnv):
+        current = env
+        while isinstance(current, VecEnvWrapper):
+            if isinstance(current, VecFrameStack):
+                return int(current.stacked_obs.n_stack)
+            current = current.venv
+        has_attr = getattr(env, "has_attr", None)
+        if has_attr is not None and not has_attr("n_frames"):
+            return 1
+        try:
+            frames = env.get_attr("n_frames", indices=[0])[0]
+        except AttributeError:
+            return 1
+        return int(frames) if isinstance(frames, int | np.integer) else 1
+    get_wrapper_attr = getattr(env, "get_wrapper_attr", None)
+    if get_wrapper_attr is None:
+        return 1
+    try:
+        frames = get_wrapper_attr("n_frames")
+    except AttributeError:
+        return 1
+    return int(frames) if isinstance(frames, int | np.integer) else 1
 
 
 class InferredGroupReplayBuffer(GroupedReplayBuffer):
@@ -51,6 +89,8 @@ class InferredGroupReplayBuffer(GroupedReplayBuffer):
     :param group_key: unused (DRIQN passes its ``group_key``; the groups here come from the observations)
     :param n_groups: unused (the grouper's ``n_groups`` decides)
     :param unlabeled_group: unused
+    :param n_frames: how many frames an observation holds side by side (oldest first); the signature reads the
+        newest (the last ``1 / n_frames`` of the flattened observation) and the bounds given to it are that frame's
     """
 
     def __init__(
@@ -67,6 +107,7 @@ class InferredGroupReplayBuffer(GroupedReplayBuffer):
         group_key: str | None = None,
         n_groups: int | None = None,
         unlabeled_group: int = 0,
+        n_frames: int = 1,
     ):
         if not isinstance(observation_space, spaces.Box):
             raise ValueError(
@@ -95,10 +136,19 @@ class InferredGroupReplayBuffer(GroupedReplayBuffer):
             group_key=_UNUSED_GROUP_KEY,
             n_groups=None,
         )
+        size = int(np.prod(observation_space.shape))
+        if isinstance(n_frames, bool) or not isinstance(n_frames, int | np.integer) or n_frames < 1 or size % n_frames:
+            raise ValueError(
+                f"n_frames={n_frames!r} must be a positive integer that divides the observation's {size} values "
+                "(the frames of an observation history)"
+            )
+        self.n_frames = int(n_frames)
+        #: the newest frame's values in the flattened observation: what the signature reads
+        self.frame_slice = slice(size - size // self.n_frames, size)
         signature = grouping.signature
         if isinstance(signature, NoiseSignature) and signature.low is None:
-            low = np.asarray(observation_space.low, dtype=np.float64).reshape(-1)
-            high = np.asarray(observation_space.high, dtype=np.float64).reshape(-1)
+            low = np.asarray(observation_space.low, dtype=np.float64).reshape(-1)[self.frame_slice]
+            high = np.asarray(observation_space.high, dtype=np.float64).reshape(-1)[self.frame_slice]
             if np.any(np.isfinite(low) | np.isfinite(high)):
                 grouping.signature = signature.with_bounds(low, high)
         self.grouping = grouping
@@ -185,7 +235,8 @@ class InferredGroupReplayBuffer(GroupedReplayBuffer):
         observations = self._pending_observations[env_index]
         if self._pending_last[env_index] is not None:
             observations = [*observations, self._pending_last[env_index]]  # the last (terminal) observation
-        group, signature = self.grouping.observe(np.stack(observations))
+        # a buffer pickled before the history existed has no frame_slice: the whole observation, as then
+        group, signature = self.grouping.observe(np.stack(observations)[:, getattr(self, "frame_slice", slice(None))])
         reference = None
         if self.reference_key is not None and info is not None and info.get(self.reference_key) is not None:
             reference = int(info[self.reference_key])

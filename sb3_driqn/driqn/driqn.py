@@ -26,7 +26,7 @@ from torch import nn
 from sb3_driqn.common.buffers import GroupedDictReplayBuffer, GroupedReplayBuffer
 from sb3_driqn.common.grouping import EpisodeGrouper
 from sb3_driqn.common.guards import guarded_gradient_check, record_nonfinite_step
-from sb3_driqn.common.inferred_groups import InferredGroupReplayBuffer
+from sb3_driqn.common.inferred_groups import InferredGroupReplayBuffer, observation_frames
 from sb3_driqn.common.qp import QP_BACKENDS, SimplexQPResult, SimplexQPSolver
 from sb3_driqn.driqn.substitution import (
     LayerRecord,
@@ -330,6 +330,9 @@ class DRIQN(IQN):
             replay_buffer_kwargs.setdefault("grouping", grouping)
             replay_buffer_kwargs.setdefault("reference_key", group_key)
             replay_buffer_class = replay_buffer_class or InferredGroupReplayBuffer
+            frames = observation_frames(env)
+            if frames > 1:  # an observation history: the groups are inferred from the newest frame
+                replay_buffer_kwargs.setdefault("n_frames", frames)
 
         self.group_key = group_key
         self.n_groups = None if n_groups is None else int(n_groups)

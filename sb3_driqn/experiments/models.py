@@ -14,11 +14,13 @@ from typing import Any
 import gymnasium as gym
 import usv_nav  # noqa: F401  (registers the usv_nav ids)
 from stable_baselines3 import DQN
+from stable_baselines3.common.vec_env import VecEnv
+from usv_nav.history import FrameHistory, frame_history_of
 
 from sb3_driqn.common.io import read_json
 from sb3_driqn.driqn import DRIQN
 from sb3_driqn.experiments.rundir import CHECKPOINT_DIR, MODEL_FILE, RUN_CONFIG_FILE
-from sb3_driqn.hyperparams import ModelArguments, load_hyperparams, model_arguments
+from sb3_driqn.hyperparams import ModelArguments, check_frame_stack, load_hyperparams, model_arguments
 from sb3_driqn.iqn import IQN
 from sb3_driqn.iqn.iqn import read_model_data
 
@@ -30,11 +32,14 @@ __all__ = [
     "build_model_from_arguments",
     "check_env_id",
     "default_learning_starts",
+    "check_frame_history",
     "detect_algorithm",
+    "env_frame_stack",
     "is_navigation_env",
     "load_model",
     "make_env_factory",
     "model_file",
+    "model_frame_stack",
     "resolve_hyperparameters",
     "trained_environment",
     "training_budget",
@@ -77,11 +82,17 @@ def detect_algorithm(path: str | os.PathLike) -> str:
     )
 
 
-def load_model(path: str | os.PathLike, algo: str | None = None, env: Any = None, device: str = "cpu") -> Any:
+def load_model(
+    path: str | os.PathLike, algo: str | None = None, env: Any = None, device: str = "cpu", frame_stack: int | None = None
+) -> Any:
     """Load a saved DQN, IQN or DRIQN model (``algo`` detected from the file when ``None``).
 
+    A model trained on an observation history records its number of frames (:func:`model_frame_stack`); it is
+    refused, in one line, with an ``env`` (or a ``frame_stack``) of another history.
+
+    :param frame_stack: the number of frames the caller will evaluate it with (``None``: not checked)
     :raises FileNotFoundError: no such file
-    :raises ValueError: a file that is not a model of these algorithms
+    :raises ValueError: a file that is not a model of these algorithms, or a history that is not the model's
     """
     detected = detect_algorithm(path)
     if algo is not None and algo != detected:
@@ -89,7 +100,53 @@ def load_model(path: str | os.PathLike, algo: str | None = None, env: Any = None
         raise ValueError(
             f"model file {path} holds {article} {detected.upper()} model, not {algo.upper()}; use --algo {detected}"
         )
+    recorded = model_frame_stack(read_model_data(path))
+    if frame_stack is not None:
+        check_frame_history(recorded, check_frame_stack(frame_stack), f"model {path}")
+    if env is not None:
+        check_frame_history(recorded, env_frame_stack(env), f"model {path}")
     return algorithm_class(detected).load(path, env=env, device=device)
+
+
+def model_frame_stack(model: Any) -> int:
+    """The number of frames a model's observations hold: what it recorded (``frame_stack``, saved with it by
+    :func:`build_model_from_arguments`), else the ``n_frames`` of its navigation features extractor, else 1.
+
+    :param model: a model, or its saved data (:func:`~sb3_driqn.iqn.iqn.read_model_data`)
+    """
+    data = model if isinstance(model, Mapping) else vars(model)
+    if data.get("frame_stack") is not None:
+        return check_frame_stack(data["frame_stack"], "the model's recorded frame_stack")
+    policy_kwargs = data.get("policy_kwargs")
+    extractor_kwargs = policy_kwargs.get("features_extractor_kwargs") if isinstance(policy_kwargs, Mapping) else None
+    if isinstance(extractor_kwargs, Mapping) and extractor_kwargs.get("n_frames") is not None:
+        return check_frame_stack(extractor_kwargs["n_frames"], "the model's n_frames")
+    return 1
+
+
+def env_frame_stack(env: Any) -> int:
+    """The number of frames an environment's observations hold (its :class:`~usv_nav.history.FrameHistory`'s, or
+    1); a vector environment answers for its first environment."""
+    if isinstance(env, VecEnv):
+        has_attr = getattr(env, "has_attr", None)
+        if has_attr is not None and not has_attr("n_frames"):
+            return 1
+        try:
+            return int(env.get_attr("n_frames", indices=[0])[0])
+        except AttributeError:
+            return 1
+    return frame_history_of(env) if isinstance(env, gym.Env) else 1
+
+
+def check_frame_history(recorded: int, given: int, what: str = "the model") -> None:
+    """``ValueError`` in one line when a model of ``recorded`` frames meets an environment of ``given`` frames."""
+    if recorded == given:
+        return
+    frames = "one frame (no history)" if recorded == 1 else f"a history of {recorded} frames"
+    raise ValueError(
+        f"{what} was trained on {frames} (frame_stack={recorded}) but the environment gives {given} frame(s): "
+        f"evaluate it with --frame-stack {recorded} (in Python: usv_nav.history.FrameHistory(env, {recorded}))"
+    )
 
 
 def model_file(path: str | os.PathLike) -> Path:
@@ -149,17 +206,31 @@ def check_env_id(env_id: str) -> None:
         raise ValueError(f"env={env_id!r} is not a registered Gymnasium id{hint}")
 
 
-def make_env_factory(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> Callable[[], Any]:
-    """A function building ``gymnasium.make(env_id, **env_kwargs)`` (``usv_nav`` imported so its ids exist)."""
+def make_env_factory(
+    env_id: str,
+    env_kwargs: Mapping[str, Any] | None = None,
+    frame_stack: int = 1,
+    inner_wrapper: Callable[[Any], Any] | None = None,
+) -> Callable[[], Any]:
+    """A function building ``gymnasium.make(env_id, **env_kwargs)`` (``usv_nav`` imported so its ids exist),
+    wrapped in :class:`~usv_nav.history.FrameHistory` of ``frame_stack`` frames when that is more than 1.
+
+    :param inner_wrapper: applied to the environment before the history (each frame goes through it), e.g. the
+        sonar blanking of :func:`~sb3_driqn.experiments.protocol.noisy_sonar_blanked_env_factory`
+    """
     check_env_id(env_id)
     env_kwargs = dict(env_kwargs or {})
+    frame_stack = check_frame_stack(frame_stack)
 
     def factory() -> Any:
         try:
-            return gym.make(env_id, **env_kwargs)
+            env = gym.make(env_id, **env_kwargs)
         except TypeError as error:  # an unknown keyword: say which, not where deep in gymnasium it surfaced
             message = str(error).split(" was raised from the environment creator")[0]
             raise ValueError(f"env_kwargs {env_kwargs} are not accepted by {env_id}: {message}") from error
+        if inner_wrapper is not None:
+            env = inner_wrapper(env)
+        return FrameHistory(env, frame_stack) if frame_stack > 1 else env
 
     return factory
 
@@ -214,10 +285,13 @@ def build_model_from_arguments(
     :return: the model and the constructor arguments it got (for the record)
     """
     kwargs = {**arguments.kwargs, "seed": seed, "tensorboard_log": tensorboard_log, "verbose": verbose, "device": device}
+    check_frame_history(arguments.frame_stack, env_frame_stack(env), f"frame_stack={arguments.frame_stack}: the model")
     try:
         model = algorithm_class(algo)(arguments.policy, env, **kwargs)
     except TypeError as error:  # an unknown hyperparameter name
         raise ValueError(f"hyperparameters for {algo.upper()} on {env_id} are not accepted: {error}") from error
+    # saved with the model (SB3 saves its attributes): a loaded model says what history it needs
+    model.frame_stack = arguments.frame_stack
     return model, {"policy": arguments.policy, **kwargs}
 
 

@@ -36,10 +36,12 @@ __all__ = [
     "DRO_STUDY_METHODS",
     "RARE_HARD_STUDY_METHODS",
     "STABILITY_SCREEN_METHODS",
+    "PERCEPTION_STUDY_METHODS",
     "NoiseSetting",
     "MethodSpec",
     "TableSpec",
     "ProtocolPreset",
+    "frame_stack_variant",
     "get_method",
     "get_preset",
     "get_table",
@@ -244,6 +246,8 @@ class MethodSpec:
     :param strategies: the strategies it is evaluated with (``None`` for methods without one)
     :param algo_kwargs: constructor arguments that define the method on top of the algorithm's hyperparameters
     :param description: one line for listings
+    :param frame_stack: how many observations the policy sees side by side (``usv_nav.history.FrameHistory``);
+        more than 1 puts ``frame_stack`` into the units' config (a method of one frame has none, as always)
     """
 
     name: str
@@ -251,6 +255,13 @@ class MethodSpec:
     strategies: tuple[str | None, ...]
     algo_kwargs: Mapping[str, Any] = field(default_factory=dict)
     description: str = ""
+    frame_stack: int = 1
+
+    def __post_init__(self) -> None:
+        if isinstance(self.frame_stack, bool) or not isinstance(self.frame_stack, int) or self.frame_stack < 1:
+            raise ValueError(f"frame_stack={self.frame_stack!r} of method {self.name!r} must be a positive integer")
+        if self.frame_stack > 1 and not self.trained:
+            raise ValueError(f"method {self.name!r}: a planner reads the current observation, it has no frame_stack")
 
     @property
     def trained(self) -> bool:
@@ -340,8 +351,32 @@ METHODS: dict[str, MethodSpec] = {
             algo_kwargs={"tau": 0.005, "target_update_interval": 4},
             description="IQN with a soft (Polyak) target update, tau 0.005 at every gradient step",
         ),
+        # observation history (issue 34): the last 4 observations, one shared per-frame encoder
+        MethodSpec("DQN-k4", "dqn", ("greedy",), description="DQN on the last 4 observations", frame_stack=4),
+        MethodSpec("IQN-k4", "iqn", STRATEGIES, description="IQN on the last 4 observations", frame_stack=4),
+        MethodSpec("DRIQN-k4", "driqn", STRATEGIES, description="DRIQN on the last 4 observations", frame_stack=4),
     )
 }
+
+
+def frame_stack_variant(name: str, frame_stack: int) -> str:
+    """The method that is ``name`` on ``frame_stack`` observations (``sb3-driqn reproduce --frame-stack``): ``name``
+    itself for one frame or a planner, else the registered ``<name>-k<frame_stack>``.
+
+    :raises ValueError: no such method is registered
+    """
+    method = get_method(name)
+    if frame_stack == method.frame_stack or not method.trained:
+        return name
+    variant = METHODS.get(f"{name}-k{frame_stack}")
+    if variant is None or variant.frame_stack != frame_stack or method.frame_stack != 1:
+        with_history = [spec.name for spec in METHODS.values() if spec.frame_stack > 1]
+        raise ValueError(
+            f"frame_stack={frame_stack}: method {name!r} has no registered {frame_stack}-frame variant "
+            f"({name}-k{frame_stack}); the methods with a history are {with_history} (add a MethodSpec with "
+            "frame_stack to sb3_driqn.experiments.presets.METHODS)"
+        )
+    return variant.name
 
 
 @dataclass(frozen=True)
@@ -360,6 +395,7 @@ class TableSpec:
     :param final_suite: ``(n_scenarios, seed)`` of a study's own grid for the final models, which then replaces the
         held-out suite of the preset (the stability screen chooses among its arms, so it must never see the
         held-out suite); ``None``: the preset's held-out suite
+    :param frame_stack: the observation history of its learned rows (:meth:`with_frame_stack`; 1: as defined)
     """
 
     number: int
@@ -371,16 +407,28 @@ class TableSpec:
     key: str | None = None
     extra_rows: int = 0
     final_suite: tuple[int, int] | None = None
+    frame_stack: int = 1
 
     @property
     def stem(self) -> str:
-        """The file name of the rendered table, without suffix: ``table1``, or the study's key."""
-        return f"table{self.number}" if self.key is None else self.key
+        """The file name of the rendered table, without suffix: ``table1``, or the study's key (``-k<frames>`` for
+        :meth:`with_frame_stack`)."""
+        stem = f"table{self.number}" if self.key is None else self.key
+        return stem if self.frame_stack == 1 else f"{stem}-k{self.frame_stack}"
 
     @property
     def caption_name(self) -> str:
         """How a caption names the table: ``Table 1``, or ``Study dro-rare-hard``."""
-        return f"Table {self.number}" if self.key is None else f"Study {self.key}"
+        name = f"Table {self.number}" if self.key is None else f"Study {self.key}"
+        return name if self.frame_stack == 1 else f"{name} ({self.frame_stack} frames)"
+
+    def with_frame_stack(self, frame_stack: int) -> TableSpec:
+        """The same table with its learned methods on ``frame_stack`` observations (their registered variants,
+        :func:`frame_stack_variant`); the planners stay. ``frame_stack=1``: the table itself."""
+        if frame_stack == 1:
+            return self
+        rows = tuple((frame_stack_variant(method, frame_stack), strategy) for method, strategy in self.rows)
+        return replace(self, rows=rows, frame_stack=frame_stack)
 
     @property
     def methods(self) -> tuple[str, ...]:
@@ -488,6 +536,9 @@ DRO_STUDY_METHODS = ("IQN", "DRIQN", "DRIQN-auto", "DRIQN-QP-only")
 RARE_HARD_STUDY_METHODS = (*DRO_STUDY_METHODS, "IQN-balanced")
 
 
+#: The arms of the perception study (issue 34): IQN on one frame (Table 1's IQN), IQN and DQN on the last 4 frames.
+PERCEPTION_STUDY_METHODS = ("IQN", "IQN-k4", "DQN-k4")
+
 #: The new arms of the stability screen (issue 33; its control is Table 1's IQN at 0.4, reused, not a unit here).
 STABILITY_SCREEN_METHODS = ("IQN-double", "IQN-even", "IQN-AL", "IQN-soft")
 #: The screen's own grid: 100 scenarios from a seed that no other suite uses, each under both conditions.
@@ -528,6 +579,18 @@ STUDIES: dict[str, TableSpec] = {
             NoiseSetting(MAIN_CONDITIONS, 0.4),
             STABILITY_SCREEN_METHODS,
             final_suite=STABILITY_SCREEN_SUITE,
+        ),
+        _study(
+            "perception-gp0.6",
+            "Perception study: one frame against the last 4, gaussian + poisson at 0.6, on the held-out grid",
+            NoiseSetting(MAIN_CONDITIONS, 0.6),
+            PERCEPTION_STUDY_METHODS,
+        ),
+        _study(
+            "perception-four0.5",
+            "Perception study: one frame against the last 4, four noise types at 0.5, on the held-out grid",
+            NoiseSetting(FOUR_CONDITIONS, 0.5),
+            PERCEPTION_STUDY_METHODS,
         ),
     )
 }
@@ -685,6 +748,7 @@ def build_units(
     *,
     methods: Iterable[str] | None = None,
     levels: Sequence[float] | None = None,
+    frame_stack: int = 1,
 ) -> list[SweepUnit]:
     """The run units the given tables need under ``preset``, without duplicates.
 
@@ -698,14 +762,20 @@ def build_units(
     :param methods: keep only these methods (default: all of the tables')
     :param levels: replace the noise levels of the tables' settings (Table 1 and 3; Table 2 keeps 0.5 unless
         given explicitly); not for a study, whose setting is part of its definition
+    :param frame_stack: the learned methods on this many observations (their registered variants,
+        :meth:`TableSpec.with_frame_stack`; ``methods`` may name them or their one-frame originals); a unit of a
+        method with a history has ``frame_stack`` in its config, one of one frame has none (as always)
     """
     specs = [table if isinstance(table, TableSpec) else get_table(table) for table in tables]
     if not specs:
         raise ValueError("tables must name at least one table (1, 2 or 3)")
+    specs = [spec.with_frame_stack(frame_stack) for spec in specs]
     wanted = None if methods is None else set(methods)
     if wanted is not None:
         for name in wanted:
             get_method(name)
+        if frame_stack != 1:
+            wanted = {name if get_method(name).frame_stack > 1 else frame_stack_variant(name, frame_stack) for name in wanted}
     if levels is not None:
         studies = [spec.key for spec in specs if spec.key is not None]
         if studies:
@@ -727,9 +797,11 @@ def build_units(
             ]
             for method, seed in pairs:
                 identifier = run_id(method.name, setting, seed)
+                history = {"frame_stack": method.frame_stack} if method.frame_stack > 1 else {}
                 units[identifier] = SweepUnit(
                     identifier,
                     {
+                        **history,
                         "method": method.name,
                         "algo": method.algo,
                         "algo_kwargs": dict(method.algo_kwargs),

@@ -1,6 +1,14 @@
 """The evaluations of the protocol, after training: the final evaluation on the suite, the held-out grid (every
-held-out scenario under every noise condition), the sonar-reliance diagnostic, the planners' evaluation, and the
+held-out scenario under every noise condition), the sonar-reliance diagnostics, the planners' evaluation, and the
 held-out evaluation of each run's best checkpoint (evaluation only: a finished sweep can be re-evaluated).
+
+Sonar reliance is measured two ways. Under the same noise (the primary, :func:`sonar_reliance_under_noise`): the
+held-out grid once more with the sonar blanked on top of each episode's noise (the same scenarios, conditions and
+noise streams), so that for each condition the drop is the SR under that condition minus the SR under the same
+condition without the sonar; the worst is the smallest drop over the conditions (the condition where the sonar
+matters least). Clean against blanked (the secondary, :func:`sonar_reliance_summary`): clean observations are off
+the training distribution of an agent trained under noise, so that number is confounded; it is kept under its name.
+Models trained on an observation history (``frame_stack``) are evaluated with the same history everywhere.
 
 Each evaluation writes its file of the run directory (:mod:`sb3_driqn.experiments.rundir`) atomically and returns
 the summaries per strategy (planners have one, stored under ``"none"``).
@@ -18,16 +26,17 @@ from typing import Any
 
 import gymnasium as gym
 from tqdm.auto import tqdm
-from usv_nav.noise import BASE_ENV_ID
+from usv_nav.noise import BASE_ENV_ID, SonarBlankedNoise
 from usv_nav.planners import make_planner
 
 from sb3_driqn.common.io import atomic_write_json
-from sb3_driqn.experiments.models import PLANNERS, check_env_id, load_model, make_env_factory
+from sb3_driqn.experiments.models import PLANNERS, check_env_id, load_model, make_env_factory, model_frame_stack
 from sb3_driqn.experiments.presets import NoiseSetting, get_method
 from sb3_driqn.experiments.rundir import (
     FINAL_EVALUATION_FILE,
     HELDOUT_EVALUATION_FILE,
     HELDOUT_SONAR_FILE,
+    HELDOUT_SONAR_NOISE_FILE,
     MODEL_FILE,
     finished_runs,
 )
@@ -49,9 +58,13 @@ __all__ = [
     "heldout_sonar_reliance",
     "is_current_heldout_file",
     "navigation_callback",
+    "noisy_sonar_blanked_env_factory",
     "reevaluate_heldout",
+    "reevaluate_sonar_under_noise",
     "sonar_reliance_env_factory",
     "sonar_reliance_summary",
+    "sonar_reliance_under_noise",
+    "sonar_under_noise_of",
     "write_evaluations",
 ]
 
@@ -91,12 +104,16 @@ def final_evaluation(
     }
 
 
-def sonar_reliance_env_factory(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> Callable[[], Any]:
-    """The environment of the sonar-reliance diagnostic for a run on ``env_id``: the same simulator, under the
-    conditions ``none`` (clean) and ``sonar_blanked`` (every beam "no reflection") instead of the run's noise.
+def sonar_reliance_env_factory(
+    env_id: str, env_kwargs: Mapping[str, Any] | None = None, frame_stack: int = 1
+) -> Callable[[], Any]:
+    """The environment of the clean-vs-blanked sonar-reliance diagnostic for a run on ``env_id``: the same
+    simulator, under the conditions ``none`` (clean) and ``sonar_blanked`` (every beam "no reflection") instead of
+    the run's noise.
 
     :param env_id: the run's Gymnasium id (a ``usv_nav/MarineNavNoisy-*`` id or a simulator id)
     :param env_kwargs: the run's environment arguments (its noise options are replaced)
+    :param frame_stack: the run's observation history (frames)
     """
     check_env_id(env_id)
     kwargs = dict(env_kwargs or {})
@@ -110,8 +127,25 @@ def sonar_reliance_env_factory(env_id: str, env_kwargs: Mapping[str, Any] | None
         noisy_id, base_env_id = "usv_nav/MarineNavNoisy-v0", env_id
     conditions = list(SONAR_RELIANCE_NOISE["conditions"])
     return make_env_factory(
-        noisy_id, {**kwargs, "noise": conditions, "weights": None, "channels": None, "base_env_id": base_env_id}
+        noisy_id,
+        {**kwargs, "noise": conditions, "weights": None, "channels": None, "base_env_id": base_env_id},
+        frame_stack,
     )
+
+
+def noisy_sonar_blanked_env_factory(
+    env_id: str, env_kwargs: Mapping[str, Any] | None = None, frame_stack: int = 1
+) -> Callable[[], Any]:
+    """The environment of the sonar reliance under noise: the run's own environment (its noise mixture, conditions
+    and levels), with every sonar beam then read as "no reflection" ``(0, 0)`` (velocity and goal keep the episode's
+    noise), inside the run's observation history. Reset with the seeds and conditions of the held-out grid, its
+    episodes are the grid's, noise streams included, but for the sonar.
+
+    :param env_id: the run's Gymnasium id
+    :param env_kwargs: the run's environment arguments (kept as they are)
+    :param frame_stack: the run's observation history (frames)
+    """
+    return make_env_factory(env_id, env_kwargs, frame_stack, inner_wrapper=SonarBlankedNoise)
 
 
 def heldout_sonar_reliance(
@@ -146,6 +180,46 @@ def sonar_reliance_summary(evaluation: Any) -> dict[str, float]:
     return {"SR_clean": clean, "SR_blanked": blanked, "SR_drop": clean - blanked}
 
 
+def sonar_reliance_under_noise(noisy: Any, blanked: Any, clean_reliance: Mapping[str, float] | None = None) -> dict[str, Any]:
+    """The sonar reliance under the same noise, from the held-out grid and the same grid with the sonar blanked.
+
+    :param noisy: the held-out grid's evaluation (an evaluation or its ``to_dict``)
+    :param blanked: the same grid with the sonar blanked (:func:`noisy_sonar_blanked_env_factory`)
+    :param clean_reliance: the clean-vs-blanked numbers of :func:`sonar_reliance_summary`, kept as the named
+        secondary ``SR_drop_clean_vs_blanked`` (``None``: left out)
+    :return: per condition ``SR_by_condition`` (noisy), ``SR_blanked_by_condition`` and ``SR_drop_by_condition``
+        (noisy minus blanked); ``SR_drop_worst``, the smallest drop, with its ``worst_condition``; ``SR_drop``, the
+        drop over the whole grid; ``SR_worst`` and ``SR_worst_blanked``, the worst-condition SRs of either
+    :raises ValueError: the two evaluations are not of the same grid (other conditions or episode counts)
+    """
+    noisy_summary = noisy["summary"] if isinstance(noisy, Mapping) else noisy.summary
+    blanked_summary = blanked["summary"] if isinstance(blanked, Mapping) else blanked.summary
+    by_condition = dict(noisy_summary.get("SR_by_condition") or {"none": noisy_summary["SR"]})
+    blanked_by_condition = dict(blanked_summary.get("SR_by_condition") or {"none": blanked_summary["SR"]})
+    if set(by_condition) != set(blanked_by_condition) or noisy_summary["n_episodes"] != blanked_summary["n_episodes"]:
+        raise ValueError(
+            f"not the same grid: conditions {sorted(by_condition)} ({noisy_summary['n_episodes']} episodes) against "
+            f"{sorted(blanked_by_condition)} ({blanked_summary['n_episodes']} episodes) with the sonar blanked"
+        )
+    drops = {condition: float(by_condition[condition]) - float(blanked_by_condition[condition]) for condition in by_condition}
+    worst = min(drops, key=drops.get)
+    result: dict[str, Any] = {
+        "SR_by_condition": {condition: float(value) for condition, value in by_condition.items()},
+        "SR_blanked_by_condition": {condition: float(value) for condition, value in blanked_by_condition.items()},
+        "SR_drop_by_condition": drops,
+        "SR_drop_worst": drops[worst],
+        "worst_condition": worst,
+        "SR": float(noisy_summary["SR"]),
+        "SR_blanked": float(blanked_summary["SR"]),
+        "SR_drop": float(noisy_summary["SR"]) - float(blanked_summary["SR"]),
+        "SR_worst": float(noisy_summary["SR_worst"]),
+        "SR_worst_blanked": float(blanked_summary["SR_worst"]),
+    }
+    if clean_reliance is not None:
+        result["SR_drop_clean_vs_blanked"] = float(clean_reliance["SR_drop"])
+    return result
+
+
 def write_evaluations(path: Path, evaluations: Mapping[str, Any], trajectories: bool = True) -> None:
     atomic_write_json(
         path,
@@ -166,10 +240,13 @@ def final_and_heldout(
     n_envs: int | None,
     summary_key: Callable[[str], str] = str,
     sonar_env_factory: Callable[[], Any] | None = None,
+    noisy_blanked_env_factory: Callable[[], Any] | None = None,
 ) -> dict[str, Any]:
     """Final evaluation on the suite (with trajectories) and, if asked, on the held-out suite (every scenario under
-    every noise condition, :data:`HELDOUT_NOISE_GROUPS`) with the sonar-reliance diagnostic there (when
-    ``sonar_env_factory`` is given); files and summaries."""
+    every noise condition, :data:`HELDOUT_NOISE_GROUPS`) with the sonar-reliance diagnostics there: clean vs blanked
+    when ``sonar_env_factory`` is given (``heldout_sonar_reliance.json``, ``record["heldout_sonar"]``), under the
+    same noise when ``noisy_blanked_env_factory`` is (``heldout_sonar_under_noise.json``,
+    ``record["heldout_sonar_noise"]``); files and summaries."""
     record: dict[str, Any] = {}
     evaluations = final_evaluation(policy, strategies, env_factory, n_eval_scenarios, eval_suite_seed, n_envs)
     write_evaluations(output_dir / FINAL_EVALUATION_FILE, evaluations)
@@ -201,6 +278,18 @@ def final_and_heldout(
             write_evaluations(output_dir / HELDOUT_SONAR_FILE, sonar, trajectories=False)
             record["heldout_sonar"] = {
                 summary_key(strategy): sonar_reliance_summary(evaluation) for strategy, evaluation in sonar.items()
+            }
+        if noisy_blanked_env_factory is not None:
+            blanked = heldout_sonar_reliance(
+                policy, strategies, noisy_blanked_env_factory, n_heldout_scenarios, heldout_suite_seed, n_envs
+            )
+            write_evaluations(output_dir / HELDOUT_SONAR_NOISE_FILE, blanked, trajectories=False)
+            clean = record.get("heldout_sonar", {})
+            record["heldout_sonar_noise"] = {
+                summary_key(strategy): sonar_reliance_under_noise(
+                    heldout[strategy], evaluation, clean.get(summary_key(strategy))
+                )
+                for strategy, evaluation in blanked.items()
             }
     return record
 
@@ -237,6 +326,7 @@ def evaluate_planner(
         n_envs,
         summary_key=lambda strategy: "none",  # planners have no strategy: their summary is stored under "none"
         sonar_env_factory=sonar_reliance_env_factory(env_id, env_kwargs) if n_heldout_scenarios > 0 else None,
+        noisy_blanked_env_factory=noisy_sonar_blanked_env_factory(env_id, env_kwargs) if n_heldout_scenarios > 0 else None,
     )
     return {**record, "wall_time_s": time.time() - started}
 
@@ -353,17 +443,13 @@ def heldout_evaluation_of(
     todo_grid, todo_sonar = not is_current_heldout_file(grid_path), not sonar_path.is_file()
     if not (todo_grid or todo_sonar):
         return []
-    if not method.trained:
-        policy, strategies = make_planner(method.algo), ["greedy"]
-    else:
-        policy = load_model(run_dir / (MODEL_FILE if which == "final" else "best_model.zip"), algo=method.algo)
-        strategies = list(config.get("strategies") or ["greedy"])
+    policy, strategies, frame_stack = _run_policy(run_dir, config, method, which)
     written = []
     if todo_grid:
         evaluations = final_evaluation(
             policy,
             strategies,
-            make_env_factory(env_id, env_kwargs),
+            make_env_factory(env_id, env_kwargs, frame_stack),
             n_scenarios,
             suite_seed,
             n_envs,
@@ -374,7 +460,7 @@ def heldout_evaluation_of(
         written.append(grid_path)
     if todo_sonar:
         sonar = heldout_sonar_reliance(
-            policy, strategies, sonar_reliance_env_factory(env_id, env_kwargs), n_scenarios, suite_seed, n_envs
+            policy, strategies, sonar_reliance_env_factory(env_id, env_kwargs, frame_stack), n_scenarios, suite_seed, n_envs
         )
         write_evaluations(sonar_path, sonar, trajectories=False)
         written.append(sonar_path)
@@ -389,6 +475,102 @@ def heldout_evaluation_of(
         }
         atomic_write_json(run_dir / "result.json", updated)
         written.append(run_dir / "result.json")
+    return written
+
+
+def _run_policy(run_dir: Path, config: Mapping[str, Any], method: Any, which: str) -> tuple[Any, list[str], int]:
+    """``(policy, strategies, frame_stack)`` of one run's final model (or planner) or best checkpoint: the model's
+    own history (the frames it recorded), so that its evaluations rebuild it."""
+    if not method.trained:
+        return make_planner(method.algo), ["greedy"], 1
+    policy = load_model(run_dir / (MODEL_FILE if which == "final" else "best_model.zip"), algo=method.algo)
+    return policy, list(config.get("strategies") or ["greedy"]), model_frame_stack(policy)
+
+
+def sonar_under_noise_of(
+    run_dir: Path, config: dict[str, Any], result: dict[str, Any], n_envs: int | None = None, overwrite: bool = False
+) -> list[Path]:
+    """Evaluate one finished run's final model (or planner) for the sonar reliance under noise, evaluation only:
+    its held-out grid once more with the sonar blanked (``heldout_sonar_under_noise.json``), and its
+    ``result.json`` gets ``heldout_sonar_noise`` (:func:`sonar_reliance_under_noise`, against the run's
+    ``heldout_evaluation.json``, with the clean-vs-blanked drop of ``heldout_sonar_reliance.json`` when it has one).
+
+    :param run_dir: the run's directory (with ``heldout_evaluation.json`` of the current protocol)
+    :param config: the run's unit configuration (``n_heldout_scenarios``, ``heldout_suite_seed``, ``strategies``)
+    :param result: the run's ``result.json`` record
+    :param n_envs: environments stepped side by side (``None``: one per episode)
+    :param overwrite: evaluate again when the file is already there (default: only ``result.json`` is completed)
+    :return: the files written
+    :raises ValueError: the run has no held-out grid of the current protocol to compare with
+    """
+    grid_path, path = run_dir / HELDOUT_EVALUATION_FILE, run_dir / HELDOUT_SONAR_NOISE_FILE
+    if not is_current_heldout_file(grid_path):
+        raise ValueError(
+            f"{run_dir} has no {HELDOUT_EVALUATION_FILE} of the current protocol (every scenario under every "
+            "condition); re-evaluate it first (python -m sb3_driqn.experiments.report reevaluate)"
+        )
+    method = get_method(result["method"])
+    grid = json.loads(grid_path.read_text())
+    written = []
+    if overwrite or not path.is_file():
+        setting = NoiseSetting.from_json(result["setting"])
+        env_id, env_kwargs = result.get("env_id", setting.env_id), result.get("env_kwargs", setting.env_kwargs)
+        policy, strategies, frame_stack = _run_policy(run_dir, config, method, "final")
+        blanked = heldout_sonar_reliance(
+            policy,
+            strategies,
+            noisy_sonar_blanked_env_factory(env_id, env_kwargs, frame_stack),
+            int(config["n_heldout_scenarios"]),
+            int(config["heldout_suite_seed"]),
+            n_envs,
+        )
+        write_evaluations(path, blanked, trajectories=False)
+        written.append(path)
+    evaluations = json.loads(path.read_text())
+    clean = {}
+    if (run_dir / HELDOUT_SONAR_FILE).is_file():
+        clean = {
+            strategy: sonar_reliance_summary(evaluation)
+            for strategy, evaluation in json.loads((run_dir / HELDOUT_SONAR_FILE).read_text()).items()
+        }
+    key = (lambda strategy: "none") if not method.trained else str
+    updated = {
+        **result,
+        "heldout_sonar_noise": {
+            key(strategy): sonar_reliance_under_noise(grid[strategy], evaluation, clean.get(strategy))
+            for strategy, evaluation in evaluations.items()
+        },
+    }
+    if updated != result:
+        atomic_write_json(run_dir / "result.json", updated)
+        written.append(run_dir / "result.json")
+    return written
+
+
+def reevaluate_sonar_under_noise(runs_dir: str | os.PathLike, n_envs: int | None = None, log: Any = None) -> list[Path]:
+    """The sonar reliance under noise of every finished run of a sweep that has a held-out grid (evaluation only,
+    no training; resumable: runs that have the file are only completed in ``result.json``), with
+    :func:`sonar_under_noise_of`. Runs without a held-out grid of the current protocol are skipped (and logged).
+
+    :param runs_dir: ``<reproduce output>/runs``
+    :param n_envs: environments stepped side by side (``None``: one per episode)
+    :param log: called with one line of text per run evaluated or skipped (e.g. ``print``); ``None``: silent
+    :return: the files written
+    """
+    written: list[Path] = []
+    for run_dir, config, result in finished_runs(Path(runs_dir)):
+        if int(config.get("n_heldout_scenarios", 0)) <= 0:
+            continue
+        name = run_dir.relative_to(Path(runs_dir))
+        if not is_current_heldout_file(run_dir / HELDOUT_EVALUATION_FILE):
+            if log is not None:
+                log(f"{name}: skipped (no {HELDOUT_EVALUATION_FILE} of the current protocol)")
+            continue
+        started = time.perf_counter()
+        files = sonar_under_noise_of(run_dir, config, result, n_envs)
+        written += files
+        if log is not None and files:
+            log(f"{name}: {len(files)} files in {time.perf_counter() - started:.0f} s")
     return written
 
 

@@ -147,6 +147,7 @@ def render_tables(
     output_dir: str | os.PathLike | None = None,
     source: str = "final",
     setting: NoiseSetting | None = None,
+    frame_stack: int = 1,
 ) -> dict[int, dict[str, str]]:
     """Render each table from the finished runs of a results directory, and write them to ``output_dir``.
 
@@ -160,6 +161,8 @@ def render_tables(
     :param source: ``"final"`` (the suite of the periodic evaluations) or ``"heldout"`` (the held-out suite)
     :param setting: the columns of this noise setting alone (one level of Table 1), from its runs; default: every
         setting of each table
+    :param frame_stack: the tables of the learned methods on this many observations (``TableSpec.with_frame_stack``:
+        their rows, and files ``table<N>-k<frames>.*``)
     :return: ``{table number: {"markdown": text, "latex": text, "text": plain text for a terminal}}`` for the
         tables that have finished runs
     :raises ValueError: when no requested table has any finished run
@@ -168,7 +171,7 @@ def render_tables(
     texts: dict[int, dict[str, str]] = {}
     problems = []
     for number in numbers:
-        spec = get_table(number)
+        spec = get_table(number).with_frame_stack(frame_stack)
         if setting is not None:
             spec = replace(spec, settings=(setting,))
         columns = table_columns(spec, source)
@@ -246,6 +249,7 @@ def reproduce(
     num_cpus_per_run: float = 1.0,
     progress: bool = True,
     figures: bool = True,
+    frame_stack: int = 1,
 ) -> ReproductionResult:
     """Run (or resume) the sweep of ``tables`` (paper table numbers, or study names of
     :data:`~sb3_driqn.experiments.presets.STUDIES`) under ``preset``, then write the tables and the figures.
@@ -253,10 +257,12 @@ def reproduce(
     Layout of ``output_dir``: ``runs/<method>/<setting>/seed_<k>/`` (one directory per run, see
     :mod:`sb3_driqn.experiments.sweep`), ``runs/sweep.json``, ``tables/table<N>.{md,tex}``,
     ``figures/*.png``; with a held-out suite (``preset.n_heldout_scenarios > 0``) also
-    ``tables/table<N>_heldout.{md,tex}``. Re-running the same call skips the finished runs.
+    ``tables/table<N>_heldout.{md,tex}``. Re-running the same call skips the finished runs. ``frame_stack``: the
+    learned methods on that many observations (their registered variants, e.g. ``IQN-k4``; tables
+    ``table<N>-k<frames>``).
     """
     output_dir = Path(output_dir)
-    units = build_units(tables, preset, methods=methods, levels=levels)
+    units = build_units(tables, preset, methods=methods, levels=levels, frame_stack=frame_stack)
     summary = run_sweep(
         units,
         execute_run,
@@ -270,12 +276,14 @@ def reproduce(
     )
     result = ReproductionResult(summary, output_dir=output_dir)
     try:
-        result.tables = render_tables(tables, output_dir / "runs", output_dir / "tables")
+        result.tables = render_tables(tables, output_dir / "runs", output_dir / "tables", frame_stack=frame_stack)
     except ValueError:
         result.tables = {}
     if preset.n_heldout_scenarios > 0:
         try:
-            result.heldout_tables = render_tables(tables, output_dir / "runs", output_dir / "tables", source="heldout")
+            result.heldout_tables = render_tables(
+                tables, output_dir / "runs", output_dir / "tables", source="heldout", frame_stack=frame_stack
+            )
         except ValueError:
             result.heldout_tables = {}
     if figures:

@@ -6,7 +6,8 @@ Files of a run directory (besides the sweep's ``unit.json``, ``status.json``, ``
 (SB3's training log: losses; for DRIQN the QP weights lambda and the per-group losses), ``run_config.json`` (the
 arguments of the run, read by ``--resume``), ``checkpoints/`` while it trains; with a held-out suite
 ``heldout_evaluation.json`` (every held-out scenario under every noise condition) and
-``heldout_sonar_reliance.json`` (every held-out scenario with clean observations and with the sonar blanked).
+``heldout_sonar_reliance.json`` (every held-out scenario with clean observations and with the sonar blanked) and
+``heldout_sonar_under_noise.json`` (the held-out grid again, each episode's noise with the sonar blanked on top).
 These names are those of every run directory written so far: runs made by earlier versions load and resume.
 """
 
@@ -26,6 +27,7 @@ __all__ = [
     "FINAL_EVALUATION_FILE",
     "HELDOUT_EVALUATION_FILE",
     "HELDOUT_SONAR_FILE",
+    "HELDOUT_SONAR_NOISE_FILE",
     "MODEL_FILE",
     "PROGRESS_FILE",
     "RUN_CONFIG_FILE",
@@ -43,6 +45,8 @@ PROGRESS_FILE = "progress.csv"
 HELDOUT_EVALUATION_FILE = "heldout_evaluation.json"
 #: The sonar-reliance diagnostic of the final model on the held-out suite (clean observations, sonar blanked).
 HELDOUT_SONAR_FILE = "heldout_sonar_reliance.json"
+#: The sonar reliance under noise: the held-out grid again, with the sonar blanked on top of each episode's noise.
+HELDOUT_SONAR_NOISE_FILE = "heldout_sonar_under_noise.json"
 
 
 def read_run_config(run_dir: Path) -> dict[str, Any]:

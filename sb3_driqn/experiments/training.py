@@ -43,6 +43,7 @@ from sb3_driqn.experiments.protocol import (
     evaluate_planner,
     final_and_heldout,
     navigation_callback,
+    noisy_sonar_blanked_env_factory,
     sonar_reliance_env_factory,
 )
 from sb3_driqn.experiments.rundir import CHECKPOINT_DIR, MODEL_FILE, PROGRESS_FILE, RUN_CONFIG_FILE, read_run_config
@@ -257,7 +258,7 @@ def train_and_evaluate(
 
 def _train_new_run(spec: RunSpec, output_dir: Path, progress_bar: bool) -> dict[str, Any]:
     """A run from its first step: a new model from the spec's hyperparameters."""
-    env = Monitor(make_env_factory(spec.env_id, spec.env_kwargs)())
+    env = Monitor(_env_factory(spec)())
     model, constructor_arguments = build_model_from_arguments(
         spec.algo,
         env,
@@ -279,7 +280,7 @@ def _train_new_run(spec: RunSpec, output_dir: Path, progress_bar: bool) -> dict[
 
 def _resume_from_checkpoint(spec: RunSpec, output_dir: Path, progress_bar: bool) -> dict[str, Any]:
     """An unfinished run from its last checkpoint: model, buffer, environments and random states come from it."""
-    env = make_env_factory(spec.env_id, spec.env_kwargs)()  # only to tell its kind: the checkpoint has the training envs
+    env = _env_factory(spec)()  # only to tell its kind: the checkpoint has the training envs
     hyperparams = read_run_config(output_dir).get("hyperparams", {})
     callbacks = _start_run(spec, output_dir, env, hyperparams)
     checkpoint_dir = output_dir / CHECKPOINT_DIR
@@ -301,7 +302,7 @@ def _extend_finished_run(spec: RunSpec, output_dir: Path, progress_bar: bool) ->
     """A finished run continued from its ``model.zip`` to a larger total (a new replay buffer, new episodes)."""
     if not (output_dir / MODEL_FILE).is_file():
         raise ValueError(f"extend=True: {output_dir} has no {MODEL_FILE} to continue (the run has not finished)")
-    env = Monitor(make_env_factory(spec.env_id, spec.env_kwargs)())
+    env = Monitor(_env_factory(spec)())
     model = load_model(output_dir / MODEL_FILE, spec.algo, env=env)
     extended_from = int(model.num_timesteps)
     if spec.total_timesteps <= extended_from:
@@ -332,10 +333,11 @@ def _extend_finished_run(spec: RunSpec, output_dir: Path, progress_bar: bool) ->
 def _start_run(spec: RunSpec, output_dir: Path, env: Any, hyperparams: Mapping[str, Any]) -> list[Any]:
     """Record the run's arguments in ``run_config.json`` and build its callbacks: the periodic evaluation (on a
     navigation environment with ``eval_freq > 0``) and the checkpoints (``checkpoint_freq > 0``)."""
-    atomic_write_json(output_dir / RUN_CONFIG_FILE, to_jsonable({**spec.config, "hyperparams": dict(hyperparams)}))
+    record = {**spec.config, "frame_stack": spec.arguments.frame_stack, "hyperparams": dict(hyperparams)}
+    atomic_write_json(output_dir / RUN_CONFIG_FILE, to_jsonable(record))
     callbacks: list[Any] = []
     if is_navigation_env(env) and spec.eval_freq > 0:
-        env_factory = make_env_factory(spec.env_id, spec.env_kwargs)
+        env_factory = _env_factory(spec)
         callbacks.append(
             navigation_callback(
                 output_dir,
@@ -387,6 +389,7 @@ def _finish_run(
         "resumed_from": resumed_from,
         "extended_from": extended_from,
         "learning_starts": spec.learning_starts,
+        "frame_stack": spec.arguments.frame_stack,
         "train_time_s": train_time,
         "steps_per_second": steps_done / train_time if train_time > 0 and steps_done > 0 else None,
         "hyperparams": dict(hyperparams),
@@ -400,14 +403,21 @@ def _finish_run(
             final_and_heldout(
                 model,
                 spec.strategies,
-                make_env_factory(spec.env_id, spec.env_kwargs),
+                _env_factory(spec),
                 output_dir,
                 spec.n_eval_scenarios,
                 spec.eval_suite_seed,
                 spec.n_heldout_scenarios,
                 spec.heldout_suite_seed,
                 spec.eval_n_envs,
-                sonar_env_factory=sonar_reliance_env_factory(spec.env_id, spec.env_kwargs) if heldout else None,
+                sonar_env_factory=(
+                    sonar_reliance_env_factory(spec.env_id, spec.env_kwargs, spec.arguments.frame_stack) if heldout else None
+                ),
+                noisy_blanked_env_factory=(
+                    noisy_sonar_blanked_env_factory(spec.env_id, spec.env_kwargs, spec.arguments.frame_stack)
+                    if heldout
+                    else None
+                ),
             )
         )
     env.close()
@@ -415,6 +425,11 @@ def _finish_run(
     if not spec.keep_checkpoints and checkpoint_dir.is_dir():
         shutil.rmtree(checkpoint_dir, ignore_errors=True)
     return record
+
+
+def _env_factory(spec: RunSpec) -> Any:
+    """The run's environment: its id and arguments, with the history of its hyperparameters (``frame_stack``)."""
+    return make_env_factory(spec.env_id, spec.env_kwargs, spec.arguments.frame_stack)
 
 
 def _guard_statistics(model: Any) -> dict[str, Any]:
@@ -463,6 +478,7 @@ def plan_resume(output_dir: str | os.PathLike, *, total_timesteps: int | None = 
         raise ValueError(f"{output_dir} is not a run directory of `sb3-driqn train` (it has no {RUN_CONFIG_FILE})")
     config = read_json(config_path)
     config.pop("hyperparams", None)
+    config.pop("frame_stack", None)  # a record: the history is the hyperparameters' (overrides, file)
     has_checkpoint = bool(list_checkpoints(output_dir / CHECKPOINT_DIR))
     checkpoint_steps = int(checkpoint_summary(output_dir / CHECKPOINT_DIR)["num_timesteps"]) if has_checkpoint else None
     model_path = output_dir / MODEL_FILE
@@ -564,6 +580,8 @@ def execute_run(unit: SweepUnit, run_dir: Path) -> dict[str, Any]:
         record = evaluate_planner(method.algo, run_dir, **common)
     else:
         overrides = {**config.get("hyperparam_overrides", {}), **config.get("algo_kwargs", {})}
+        if "frame_stack" in config:  # the units of a history (a method's frame_stack, reproduce --frame-stack)
+            overrides["frame_stack"] = int(config["frame_stack"])
         record = train_and_evaluate(
             method.algo,
             run_dir,

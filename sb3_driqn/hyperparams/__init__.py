@@ -23,7 +23,9 @@ __all__ = [
     "ALGORITHMS",
     "HYPERPARAMS_DIR",
     "ModelArguments",
+    "check_frame_stack",
     "evaluation_namespace",
+    "frame_history_policy_kwargs",
     "hyperparams_path",
     "load_hyperparams",
     "model_arguments",
@@ -126,12 +128,69 @@ class ModelArguments:
     :param kwargs: the other constructor arguments
     :param n_timesteps: the training budget of the entry
     :param env_kwargs: keyword arguments of the environment
+    :param frame_stack: how many observations the policy sees side by side (the entry's ``frame_stack``, 1 without
+        it): the environment is wrapped in :class:`usv_nav.history.FrameHistory` of that many frames
     """
 
     policy: Any
     kwargs: dict[str, Any] = field(default_factory=dict)
     n_timesteps: int = 0
     env_kwargs: dict[str, Any] = field(default_factory=dict)
+    frame_stack: int = 1
+
+
+def check_frame_stack(value: Any, what: str = "frame_stack") -> int:
+    """``value`` as a number of frames (a positive integer; ``None``: 1, no history).
+
+    :param value: the value given (a hyperparameter entry's ``frame_stack``, ``--frame-stack``)
+    :param what: how the message names it
+    :raises ValueError: anything but a positive integer (``0``, ``-1``, ``2.5``, ``"x"``, ``True``)
+    """
+    if value is None:
+        return 1
+    import numpy as np
+
+    if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer) or value < 1:
+        raise ValueError(
+            f"{what}={value!r} must be a positive integer: the number of observations the policy sees side by side "
+            "(1: the current one only, e.g. 4)"
+        )
+    return int(value)
+
+
+def _uses_navigation_extractor(policy: Any, policy_kwargs: Mapping[str, Any]) -> bool:
+    """Whether the policy's features extractor is :class:`~sb3_driqn.common.torch_layers.NavigationFeaturesExtractor`
+    (given, or the default of ``NavigationPolicy``), which must be told how many frames an observation holds."""
+    from sb3_driqn.common.torch_layers import NavigationFeaturesExtractor
+
+    extractor = policy_kwargs.get("features_extractor_class")
+    if extractor is None:
+        name = policy if isinstance(policy, str) else getattr(policy, "__name__", "")
+        return name == "NavigationPolicy"
+    return isinstance(extractor, type) and issubclass(extractor, NavigationFeaturesExtractor)
+
+
+def frame_history_policy_kwargs(policy: Any, policy_kwargs: Mapping[str, Any] | None, frame_stack: int) -> dict[str, Any]:
+    """``policy_kwargs`` for observations of ``frame_stack`` frames: with the navigation features extractor, its
+    ``n_frames`` (one shared per-frame encoder, see ``NavigationFeaturesExtractor``); other policies (an MLP over
+    the whole stacked vector) need nothing.
+
+    :raises ValueError: the entry sets ``features_extractor_kwargs`` ``n_frames`` to another number
+    """
+    policy_kwargs = dict(policy_kwargs or {})
+    if frame_stack == 1 and "n_frames" not in (policy_kwargs.get("features_extractor_kwargs") or {}):
+        return policy_kwargs
+    if not _uses_navigation_extractor(policy, policy_kwargs):
+        return policy_kwargs
+    extractor_kwargs = dict(policy_kwargs.get("features_extractor_kwargs") or {})
+    given = extractor_kwargs.get("n_frames", frame_stack)
+    if given != frame_stack:
+        raise ValueError(
+            f"policy_kwargs features_extractor_kwargs n_frames={given!r} contradicts frame_stack={frame_stack}: "
+            "drop n_frames (it follows frame_stack)"
+        )
+    extractor_kwargs["n_frames"] = frame_stack
+    return {**policy_kwargs, "features_extractor_kwargs": extractor_kwargs}
 
 
 def model_arguments(hyperparams: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> ModelArguments:
@@ -141,8 +200,11 @@ def model_arguments(hyperparams: Mapping[str, Any], overrides: Mapping[str, Any]
     :param overrides: values replacing those of the entry (already Python values, or zoo-style strings for
         ``policy_kwargs``/``replay_buffer_kwargs``/``replay_buffer_class``); ``policy_kwargs`` given as a mapping
         is merged into the entry's
-    :raises ValueError: for keys rl_zoo3 handles that this reader cannot (``normalize``, ``frame_stack``,
-        ``env_wrapper``, ``callback``, ``n_envs > 1``) or strings that do not evaluate
+    :raises ValueError: for keys rl_zoo3 handles that this reader cannot (``normalize``, ``env_wrapper``,
+        ``callback``, ``n_envs > 1``), strings that do not evaluate, or a ``frame_stack`` that is not a positive
+        integer. ``frame_stack: k`` (rl_zoo3's key) is read: the caller wraps the environment in
+        :class:`usv_nav.history.FrameHistory` (``k`` frames, bounds tiled frame by frame; rl_zoo3's ``VecFrameStack``
+        lays the values out the same way) and the navigation features extractor gets ``n_frames=k``
     """
     entry = copy.deepcopy(dict(hyperparams))
     overrides = dict(overrides or {})
@@ -154,7 +216,8 @@ def model_arguments(hyperparams: Mapping[str, Any], overrides: Mapping[str, Any]
     if isinstance(overrides.get("policy_kwargs"), Mapping) and isinstance(entry.get("policy_kwargs"), Mapping):
         overrides["policy_kwargs"] = {**entry["policy_kwargs"], **overrides["policy_kwargs"]}
     entry.update(overrides)
-    unsupported = [key for key in ("normalize", "frame_stack", "env_wrapper", "callback") if entry.get(key)]
+    frame_stack = check_frame_stack(entry.get("frame_stack"), "hyperparameter frame_stack")
+    unsupported = [key for key in ("normalize", "env_wrapper", "callback") if entry.get(key)]
     if int(entry.get("n_envs", 1)) != 1:
         unsupported.append("n_envs")
     if unsupported:
@@ -168,4 +231,8 @@ def model_arguments(hyperparams: Mapping[str, Any], overrides: Mapping[str, Any]
     n_timesteps = int(float(entry.get("n_timesteps", 0)))
     env_kwargs = dict(entry.get("env_kwargs") or {})
     kwargs = {key: value for key, value in entry.items() if key not in _ZOO_KEYS}
-    return ModelArguments(policy, kwargs, n_timesteps, env_kwargs)
+    if frame_stack > 1:  # one frame: the entry's policy_kwargs as they are (the runs made so far)
+        policy_kwargs = frame_history_policy_kwargs(policy, kwargs.get("policy_kwargs"), frame_stack)
+        if policy_kwargs:
+            kwargs["policy_kwargs"] = policy_kwargs
+    return ModelArguments(policy, kwargs, n_timesteps, env_kwargs, frame_stack)

@@ -27,6 +27,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from usv_nav.history import frame_history_of
 
 from sb3_driqn.common.value_diagnostics import greedy_values, has_q_function, value_bias
 from sb3_driqn.navigation.metrics import (
@@ -144,6 +145,14 @@ def _check_policy(policy: Any, env: gym.Env) -> None:
         raise ValueError(
             f"the policy's action space {action_space} does not match the environment's {env.action_space}; "
             "evaluate a model trained on this environment"
+        )
+    recorded = getattr(policy, "frame_stack", None)  # what a model trained on an observation history recorded
+    if isinstance(recorded, int | np.integer) and int(recorded) != frame_history_of(env):
+        frames = "one frame (no history)" if recorded == 1 else f"a history of {int(recorded)} frames"
+        raise ValueError(
+            f"the policy was trained on {frames} (frame_stack={int(recorded)}) but the environment gives "
+            f"{frame_history_of(env)} frame(s): build the environment with usv_nav.history.FrameHistory(env, "
+            f"{int(recorded)}) (sb3-driqn evaluate: --frame-stack {int(recorded)})"
         )
     observation_space = getattr(policy, "observation_space", None)
     shape = getattr(observation_space, "shape", None)

@@ -130,6 +130,9 @@ def test_wrong_names_are_refused_with_the_allowed_values():
         "DRIQN-QP-only-auto",
         "IQN-balanced",
         *STABILITY_SCREEN_METHODS,
+        "DQN-k4",
+        "IQN-k4",
+        "DRIQN-k4",
     }
 
 
@@ -197,7 +200,7 @@ def test_studies_run_their_arms_on_their_setting():
     assert get_table(1).stem == "table1" and get_table(1).caption_name == "Table 1"
     with pytest.raises(ValueError, match="cannot change the setting of a study"):
         build_units(["dro-rare-hard"], preset, levels=[0.4])
-    with pytest.raises(ValueError, match=r"or a study: \['dro-gp0.6', 'dro-rare-hard', 'stability-screen'\]"):
+    with pytest.raises(ValueError, match=r"or a study: \['dro-gp0.6', 'dro-rare-hard', 'perception-four0.5', "):
         get_table("dro-study")
 
 

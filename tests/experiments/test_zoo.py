@@ -96,3 +96,67 @@ def test_usage_errors():
         main(["fly"])
     with pytest.raises(SystemExit):  # rl_zoo3's own parser: not one of its --algo choices
         main(["train", "--algo", "not_an_algo"])
+
+
+def test_frame_stack_becomes_the_frame_history_wrapper_not_vec_frame_stack():
+    from sb3_driqn.zoo import frame_history_hyperparams
+
+    entry = {"policy": "NavigationPolicy", "policy_kwargs": "dict(net_arch=[64, 64])", "frame_stack": 4, "n_timesteps": 1}
+    converted = frame_history_hyperparams(entry)
+    assert "frame_stack" not in converted and converted["env_wrapper"] == [{"usv_nav.history.FrameHistory": {"n_frames": 4}}]
+    assert converted["policy_kwargs"] == {"net_arch": [64, 64], "features_extractor_kwargs": {"n_frames": 4}}
+    mine = frame_history_hyperparams({"env_wrapper": "my.Wrapper", "frame_stack": 2})
+    assert mine["env_wrapper"] == ["my.Wrapper", {"usv_nav.history.FrameHistory": {"n_frames": 2}}], "the history outermost"
+    assert frame_history_hyperparams({"policy": "MlpPolicy"}) == {"policy": "MlpPolicy"}
+    assert frame_history_hyperparams({"frame_stack": 1}) == {}
+    with pytest.raises(ValueError, match="hyperparameter frame_stack=2.5 must be a positive integer"):
+        frame_history_hyperparams({"frame_stack": 2.5})
+
+
+def test_rl_zoo3_builds_the_history_and_the_extractor_from_frame_stack(tmp_path):
+    import numpy as np
+    from rl_zoo3.exp_manager import ExperimentManager
+    from usv_nav.history import FrameHistory
+
+    register()
+    config = tmp_path / "iqn.yml"
+    entries = yaml.safe_load(hyperparams_path("iqn").read_text())
+    config.write_text(
+        yaml.safe_dump({"usv_nav/MarineNavNoisy-v0": {**entries["usv_nav/MarineNavNoisy-v0"], "frame_stack": 4}})
+    )
+    manager = ExperimentManager(argparse.Namespace(), "iqn", "usv_nav/MarineNavNoisy-v0", str(tmp_path), config=str(config))
+    hyperparams, _ = manager.read_hyperparameters()
+    processed, env_wrapper, _, _ = manager._preprocess_hyperparams(hyperparams)
+    manager.env_wrapper = env_wrapper
+    assert manager.frame_stack is None and processed["policy_kwargs"]["features_extractor_kwargs"] == {"n_frames": 4}
+    env = manager.create_envs(1)
+    assert env.observation_space.shape == (104,)
+    import gymnasium as gym
+
+    base = gym.make("usv_nav/MarineNavNoisy-v0").observation_space
+    np.testing.assert_array_equal(env.observation_space.low, np.tile(base.low, 4))  # VecFrameStack: np.repeat
+    assert env.get_attr("n_frames") == [4] and isinstance(env.envs[0], FrameHistory)
+    # enjoy's test environment, from the saved config (frame_stack still in it)
+    import rl_zoo3.enjoy
+    from stable_baselines3.common.vec_env import VecFrameStack
+
+    test_env = rl_zoo3.enjoy.create_test_env(
+        "usv_nav/MarineNavNoisy-v0",
+        n_envs=1,
+        stats_path=str(tmp_path),
+        should_render=False,
+        hyperparams={"frame_stack": 4, "normalize": False},
+    )
+    assert not isinstance(test_env, VecFrameStack) and isinstance(test_env.envs[0], FrameHistory)
+
+
+def test_train_and_enjoy_with_frame_stack_in_process(tmp_path):
+    from sb3_driqn.iqn import IQN
+
+    arguments = ["--algo", "iqn", "--env", "usv_nav/MarineNavNoisy-v0", "-n", "200", "-f", str(tmp_path), "--eval-freq", "-1"]
+    main(["train", *arguments, "-params", "learning_starts:100", "buffer_size:1000", "frame_stack:4", "--seed", "0"])
+    run = tmp_path / "iqn" / "usv_nav-MarineNavNoisy-v0_1"
+    model = IQN.load(run / "usv_nav-MarineNavNoisy-v0.zip", device="cpu")
+    assert model.observation_space.shape == (104,) and model.policy.quantile_net.features_extractor.n_frames == 4
+    # enjoy rebuilds the same history from the saved config (rl_zoo3 would stack with VecFrameStack)
+    main(["enjoy", "--algo", "iqn", "--env", "usv_nav/MarineNavNoisy-v0", "-f", str(tmp_path), "-n", "20", "--no-render"])
