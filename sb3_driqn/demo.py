@@ -24,7 +24,7 @@ from tqdm.auto import tqdm
 from usv_nav.planners import make_planner
 
 from sb3_driqn.common.io import atomic_write_json
-from sb3_driqn.experiments.models import make_env_factory
+from sb3_driqn.experiments.models import make_env_factory, model_frame_stack
 from sb3_driqn.experiments.presets import get_preset
 from sb3_driqn.experiments.tables import paper_table1_column, results_table, table_legend
 from sb3_driqn.navigation.evaluation import evaluate_navigation
@@ -74,6 +74,8 @@ def run_demo(level: float | None = None, n_scenarios: int = 15, progress: bool =
     for row, source, strategy in tqdm(DEMO_ROWS, desc="demo", unit="row", disable=not progress, file=sys.stderr):
         if source not in policies:
             policies[source] = make_planner(source) if source in PLANNER_LABELS else load_pretrained(source)
+        # a shipped model trained on an observation history is evaluated with the same history
+        frames = 1 if source in PLANNER_LABELS else model_frame_stack(policies[source])
         evaluation = evaluate_navigation(
             policies[source],
             scenarios,
@@ -81,7 +83,7 @@ def run_demo(level: float | None = None, n_scenarios: int = 15, progress: bool =
             seed=suite_seed,
             n_envs=None,
             noise_groups="all",
-            env_factory=env_factory,
+            env_factory=env_factory if frames == 1 else make_env_factory(env_id, env_kwargs, frames),
         )
         summaries[row] = evaluation.summary
     return {"rows": summaries, "env_id": env_id, "env_kwargs": env_kwargs, "suite_seed": suite_seed, "models": models}

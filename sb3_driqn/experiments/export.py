@@ -13,9 +13,11 @@ from pathlib import Path
 from typing import Any
 
 from sb3_driqn.common.io import atomic_output_path, atomic_write_json, sha256_file
+from sb3_driqn.experiments.models import model_frame_stack
 from sb3_driqn.experiments.presets import get_method
 from sb3_driqn.experiments.protocol import best_checkpoint_heldout
 from sb3_driqn.experiments.rundir import finished_runs
+from sb3_driqn.iqn.iqn import read_model_data
 from sb3_driqn.pretrained import MANIFEST_FILE, MODELS_DIR
 
 __all__ = ["export_best_models"]
@@ -92,6 +94,8 @@ def export_best_models(
             "seed": int(result["seed"]),
             "total_timesteps": int(result["total_timesteps"]),
             "checkpoint_timesteps": int(best["timesteps"]),
+            # the observation history it needs (its model.zip records it too): the evaluations rebuild it
+            "frame_stack": model_frame_stack(read_model_data(run_dir / "best_model.zip")),
             "selected_by": (
                 f"highest {best['metric']} ({best['strategy']}) among the best checkpoints of {len(candidates)} seed(s) "
                 f"on the {config['n_eval_scenarios']}-scenario evaluation suite (seed {config['eval_suite_seed']})"

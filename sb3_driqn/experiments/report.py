@@ -49,6 +49,7 @@ from sb3_driqn.experiments.protocol import (
     evaluate_best_checkpoints,
     is_current_heldout_file,
     reevaluate_heldout,
+    reevaluate_sonar_under_noise,
 )
 from sb3_driqn.experiments.reproduce import render_tables, row_summaries, table_columns, write_figures
 from sb3_driqn.experiments.rundir import HELDOUT_EVALUATION_FILE, finished_runs
@@ -78,6 +79,7 @@ __all__ = [
     "is_current_heldout_file",
     "paired_comparison",
     "reevaluate_heldout",
+    "reevaluate_sonar_under_noise",
     "sr_by_condition",
     "sr_intervals",
     "values_by_seed",
@@ -656,8 +658,9 @@ def _count_by_method(records: dict[str, Any]) -> dict[str, int]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m sb3_driqn.experiments.report reevaluate RUNS``: :func:`reevaluate_heldout` of a sweep directory
-    (evaluation only; resumable), with one torch thread by default."""
+    """``python -m sb3_driqn.experiments.report reevaluate RUNS``: :func:`reevaluate_heldout` of a sweep directory;
+    ``... sonar-under-noise RUNS``: :func:`reevaluate_sonar_under_noise` (both evaluation only and resumable, with one
+    torch thread by default)."""
     import argparse
 
     parser = argparse.ArgumentParser(prog="python -m sb3_driqn.experiments.report", description=main.__doc__)
@@ -666,6 +669,13 @@ def main(argv: list[str] | None = None) -> int:
     reevaluate.add_argument("runs", type=Path, help="the sweep directory (<reproduce output>/runs)")
     reevaluate.add_argument("--n-envs", type=int, default=None, help="environments side by side (default: one per episode)")
     reevaluate.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    under_noise = commands.add_parser(
+        "sonar-under-noise",
+        help="the sonar reliance under the same noise of every run with a held-out grid (evaluation only, resumable)",
+    )
+    under_noise.add_argument("runs", type=Path, help="the sweep directory (<reproduce output>/runs)")
+    under_noise.add_argument("--n-envs", type=int, default=None, help="environments side by side (default: one per episode)")
+    under_noise.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     args = parser.parse_args(argv)
     if not args.runs.is_dir():
         parser.error(f"{args.runs} is not a directory")
@@ -674,7 +684,8 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(args.threads)
     for algo in TRAINABLE_ALGOS:  # every algorithm imported once, at the start
         algorithm_class(algo)
-    written = reevaluate_heldout(args.runs, args.n_envs, log=lambda line: print(line, flush=True))
+    command = reevaluate_heldout if args.command == "reevaluate" else reevaluate_sonar_under_noise
+    written = command(args.runs, args.n_envs, log=lambda line: print(line, flush=True))
     print(f"{len(written)} files written", flush=True)
     return 0
 

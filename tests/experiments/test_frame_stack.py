@@ -198,7 +198,7 @@ def test_evaluate_model_rebuilds_the_history_and_refuses_another(stacked_run, tm
     assert len(error) == 1 and "was trained on a history of 4 frames (frame_stack=4)" in error[0], error
 
 
-def test_the_sonar_reliance_under_noise_is_recomputed_for_a_finished_run(stacked_run):
+def test_the_sonar_reliance_under_noise_is_recomputed_for_a_finished_run(stacked_run, capsys):
     runs, run_dir, unit = stacked_run
     result = json.loads((run_dir / "result.json").read_text())
     original = result["heldout_sonar_noise"]
@@ -214,6 +214,13 @@ def test_the_sonar_reliance_under_noise_is_recomputed_for_a_finished_run(stacked
     assert json.loads((run_dir / "result.json").read_text())["heldout_sonar_noise"] == original
     assert reevaluate_sonar_under_noise(runs) == [], "resumable: nothing left to do"
     assert sonar_under_noise_of(run_dir, unit.config, json.loads((run_dir / "result.json").read_text())) == []
+    # the command line of the recomputation
+    from sb3_driqn.experiments.report import main as report_main
+
+    (run_dir / HELDOUT_SONAR_NOISE_FILE).unlink()
+    assert report_main(["sonar-under-noise", str(runs)]) == 0
+    assert "1 files written" in capsys.readouterr().out and (run_dir / HELDOUT_SONAR_NOISE_FILE).is_file()
+    assert json.loads((run_dir / "result.json").read_text())["heldout_sonar_noise"] == original
 
 
 # -- resuming mid-episode: the history is part of the checkpoint ------------------------------------------------------
