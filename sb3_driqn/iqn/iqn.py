@@ -25,7 +25,9 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayB
 from stable_baselines3.common.utils import LinearSchedule, get_parameters_by_name, polyak_update
 
 from sb3_driqn.common.guards import DEFAULT_MAX_CONSECUTIVE_NONFINITE, check_max_consecutive_nonfinite, guarded_gradient_check
+from sb3_driqn.common.inferred_groups import observation_frames
 from sb3_driqn.common.risk import adaptive_cvar, check_cvar, check_strategy, evenly_spaced_fractions, robust_adaptive_cvar
+from sb3_driqn.common.torch_layers import NavigationFeaturesExtractor
 from sb3_driqn.iqn.policies import (
     CnnPolicy,
     ImplicitQuantileNetwork,
@@ -336,7 +338,27 @@ class IQN(OffPolicyAlgorithm):
         sonar_range = self._environment_attribute("sonar_range")
         return float(sonar_range) if isinstance(sonar_range, (int, float)) else 10.0
 
+    def _frames_from_environment(self) -> None:
+        """Tell the navigation features extractor how many frames the environment's observations hold (an
+        observation history: ``usv_nav.history.FrameHistory``, SB3's ``VecFrameStack``) when the caller did not:
+        without it the extractor would read the stacked vector as one frame. Put into ``self.policy_kwargs``, so that
+        the model is saved, and loads, with it."""
+        frames = observation_frames(self.env) if self.env is not None else 1
+        if frames <= 1:
+            return
+        policy_kwargs = dict(self.policy_kwargs or {})
+        extractor = policy_kwargs.get("features_extractor_class")
+        if extractor is None:
+            navigation = isinstance(self.policy_class, type) and issubclass(self.policy_class, NavigationPolicy)
+        else:
+            navigation = isinstance(extractor, type) and issubclass(extractor, NavigationFeaturesExtractor)
+        extractor_kwargs = dict(policy_kwargs.get("features_extractor_kwargs") or {})
+        if navigation and "n_frames" not in extractor_kwargs:
+            extractor_kwargs["n_frames"] = frames
+            self.policy_kwargs = {**policy_kwargs, "features_extractor_kwargs": extractor_kwargs}
+
     def _setup_model(self) -> None:
+        self._frames_from_environment()
         # The policy gets IQN's n_cosines and n_policy_quantiles; self.policy_kwargs (saved, and compared by load)
         # stays the dict the user passed.
         user_policy_kwargs = self.policy_kwargs

@@ -268,11 +268,20 @@ class _LabelRecorder(gym.Wrapper):
         return observation, reward, terminated, truncated, info
 
 
-def test_labelled_groups_are_the_episodes_whatever_the_history():
-    from sb3_driqn import DRIQN
+@pytest.mark.parametrize("algo", ["dqn", "iqn", "driqn"])
+def test_labelled_groups_are_the_episodes_whatever_the_history(algo):
+    from stable_baselines3 import DQN
+
+    from sb3_driqn import DRIQN, IQN
+    from sb3_driqn.common.buffers import GroupedReplayBuffer
 
     recorder = _LabelRecorder(FrameHistory(gym.make(ENV_ID, max_episode_steps=20), 4))
-    model = DRIQN("NavigationPolicy", DummyVecEnv([lambda: recorder]), learning_starts=10_000, buffer_size=500, seed=2)
+    env = DummyVecEnv([lambda: recorder])
+    common = dict(learning_starts=10_000, buffer_size=500, seed=2)
+    if algo == "driqn":
+        model = DRIQN("NavigationPolicy", env, **common)
+    else:  # the grouped buffer (labels from info) under DQN and IQN, as a hyperparameter file can ask
+        model = {"dqn": DQN, "iqn": IQN}[algo]("MlpPolicy", env, replay_buffer_class=GroupedReplayBuffer, **common)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # no gradient step: the buffer alone is tested
         model.learn(150)
@@ -315,6 +324,19 @@ def test_inferred_groups_read_the_newest_frame_and_driqn_says_how_many_there_are
     assert model.replay_buffer.n_frames == 4 and model.replay_buffer_kwargs["n_frames"] == 4
     with pytest.raises(ValueError, match="n_frames=3 must be a positive integer that divides the observation's 104"):
         InferredGroupReplayBuffer(10, env.observation_space, env.action_space, n_frames=3, grouping=EpisodeGrouper())
+
+
+def test_iqn_tells_the_navigation_extractor_the_environments_frames():
+    """Plain Python, no hyperparameter file: IQN (and DRIQN) on a FrameHistory environment read k from it."""
+    from sb3_driqn import IQN
+
+    model = IQN("NavigationPolicy", FrameHistory(gym.make(ENV_ID), 4), learning_starts=10)
+    assert model.policy.quantile_net.features_extractor.n_frames == 4
+    assert model.policy_kwargs == {"features_extractor_kwargs": {"n_frames": 4}}, "saved with the model: it loads so"
+    plain = IQN("NavigationPolicy", gym.make(ENV_ID), learning_starts=10)
+    assert plain.policy.quantile_net.features_extractor.n_frames == 1 and plain.policy_kwargs == {}
+    mlp = IQN("MlpPolicy", FrameHistory(gym.make(ENV_ID), 4), learning_starts=10)
+    assert mlp.policy_kwargs == {}, "an MLP over the stacked vector needs nothing"
 
 
 # -- sonar reliance under the same noise ------------------------------------------------------------------------------
