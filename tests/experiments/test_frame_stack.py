@@ -399,3 +399,27 @@ def test_a_fresh_training_run_with_a_history_and_a_held_out_grid(tmp_path):
     assert record["frame_stack"] == 4 and set(record["heldout_sonar_noise"]) == {"greedy", "adaptive"}
     model = load_model(tmp_path / "model.zip")
     assert model.sonar_slice == slice(78 + 4, 104), "the adaptive strategy reads the newest frame's sonar"
+
+
+def test_a_planners_held_out_evaluation_has_the_reliance_under_noise(tmp_path):
+    from sb3_driqn.experiments.protocol import evaluate_planner
+
+    record = evaluate_planner("apf", tmp_path, env_kwargs={"level": 0.6}, n_eval_scenarios=1, n_heldout_scenarios=2)
+    reliance = record["heldout_sonar_noise"]["none"]
+    assert set(reliance["SR_blanked_by_condition"]) == {"gaussian", "poisson"}
+    assert reliance["SR_by_condition"] == record["heldout"]["none"]["SR_by_condition"]
+    assert reliance["SR_drop_clean_vs_blanked"] == record["heldout_sonar"]["none"]["SR_drop"]
+    blanked = json.loads((tmp_path / HELDOUT_SONAR_NOISE_FILE).read_text())["greedy"]
+    assert blanked["noise_groups"] == "all" and blanked["summary"]["n_episodes"] == 4
+
+
+def test_cli_train_with_a_history_is_extended_with_the_same_history(tmp_path, capsys):
+    tiny = ["learning_starts:100", "buffer_size:2000", "target_update_interval:200"]
+    arguments = ["train", "--algo", "iqn", "--frame-stack", "4", "--timesteps", "200", "--eval-freq", "100"]
+    arguments += ["--eval-scenarios", "1", "--strategies", "greedy", "--hyperparams", *tiny, "--output", str(tmp_path)]
+    assert main([*arguments, "--no-progress"]) == 0
+    assert json.loads((tmp_path / "run_config.json").read_text())["overrides"]["frame_stack"] == 4
+    assert main(["train", "--resume", str(tmp_path), "--timesteps", "300", "--no-progress"]) == 0
+    summary = json.loads((tmp_path / "train_summary.json").read_text())
+    assert summary["extended_from"] == 200 and summary["frame_stack"] == 4
+    assert model_frame_stack(read_model_data(tmp_path / "model.zip")) == 4
