@@ -48,6 +48,7 @@ from sb3_driqn.experiments.protocol import (
     evaluate_planner,
     final_and_heldout,
     navigation_callback,
+    noisy_sonar_blanked_env_factory,
     sonar_reliance_env_factory,
 )
 from sb3_driqn.experiments.return_evaluation import RETURN_STRATEGIES, ReturnEvalCallback, return_evaluation
@@ -382,7 +383,7 @@ def train_and_evaluate(
 
 def _train_new_run(spec: RunSpec, output_dir: Path, progress_bar: bool) -> dict[str, Any]:
     """A run from its first step: a new model from the spec's hyperparameters."""
-    env = Monitor(make_env_factory(spec.env_id, spec.env_kwargs)())
+    env = Monitor(_env_factory(spec)())
     model, constructor_arguments = build_model_from_arguments(
         spec.algo,
         env,
@@ -404,7 +405,7 @@ def _train_new_run(spec: RunSpec, output_dir: Path, progress_bar: bool) -> dict[
 
 def _resume_from_checkpoint(spec: RunSpec, output_dir: Path, progress_bar: bool) -> dict[str, Any]:
     """An unfinished run from its last checkpoint: model, buffer, environments and random states come from it."""
-    env = make_env_factory(spec.env_id, spec.env_kwargs)()  # only to tell its kind: the checkpoint has the training envs
+    env = _env_factory(spec)()  # only to tell its kind: the checkpoint has the training envs
     hyperparams = read_run_config(output_dir).get("hyperparams", {})
     callbacks = _start_run(spec, output_dir, env, hyperparams)
     checkpoint_dir = output_dir / CHECKPOINT_DIR
@@ -426,7 +427,7 @@ def _extend_finished_run(spec: RunSpec, output_dir: Path, progress_bar: bool) ->
     """A finished run continued from its ``model.zip`` to a larger total (a new replay buffer, new episodes)."""
     if not (output_dir / MODEL_FILE).is_file():
         raise ValueError(f"extend=True: {output_dir} has no {MODEL_FILE} to continue (the run has not finished)")
-    env = Monitor(make_env_factory(spec.env_id, spec.env_kwargs)())
+    env = Monitor(_env_factory(spec)())
     model = load_model(output_dir / MODEL_FILE, spec.algo, env=env)
     extended_from = int(model.num_timesteps)
     if spec.total_timesteps <= extended_from:
@@ -457,13 +458,13 @@ def _extend_finished_run(spec: RunSpec, output_dir: Path, progress_bar: bool) ->
 def _start_run(spec: RunSpec, output_dir: Path, env: Any, hyperparams: Mapping[str, Any]) -> list[Any]:
     """Record the run's arguments in ``run_config.json`` and build its callbacks: the periodic evaluation (on a
     navigation environment with ``eval_freq > 0``) and the checkpoints (``checkpoint_freq > 0``)."""
-    record = {**spec.config, "hyperparams": dict(hyperparams)}
+    record = {**spec.config, "frame_stack": spec.arguments.frame_stack, "hyperparams": dict(hyperparams)}
     if spec.identity is not None:
         record["run_identity"] = spec.identity
     atomic_write_json(output_dir / RUN_CONFIG_FILE, to_jsonable(record))
     callbacks: list[Any] = []
     if is_navigation_env(env) and spec.eval_freq > 0:
-        env_factory = make_env_factory(spec.env_id, spec.env_kwargs)
+        env_factory = _env_factory(spec)
         callbacks.append(
             navigation_callback(
                 output_dir,
@@ -479,7 +480,7 @@ def _start_run(spec: RunSpec, output_dir: Path, env: Any, hyperparams: Mapping[s
     elif spec.eval_freq > 0:  # any other environment: SB3's measure, the mean return of greedy episodes
         callbacks.append(
             ReturnEvalCallback(
-                make_env_factory(spec.env_id, spec.env_kwargs),
+                _env_factory(spec),
                 spec.eval_freq,
                 int(spec.n_eval_episodes or spec.n_eval_scenarios or 1),
                 spec.eval_suite_seed,
@@ -529,6 +530,7 @@ def _finish_run(
         "resumed_from": resumed_from,
         "extended_from": extended_from,
         "learning_starts": spec.learning_starts,
+        "frame_stack": spec.arguments.frame_stack,
         "train_time_s": train_time,
         "steps_per_second": steps_done / train_time if train_time > 0 and steps_done > 0 else None,
         "hyperparams": dict(hyperparams),
@@ -542,14 +544,21 @@ def _finish_run(
             final_and_heldout(
                 model,
                 spec.strategies,
-                make_env_factory(spec.env_id, spec.env_kwargs),
+                _env_factory(spec),
                 output_dir,
                 spec.n_eval_scenarios,
                 spec.eval_suite_seed,
                 spec.n_heldout_scenarios,
                 spec.heldout_suite_seed,
                 spec.eval_n_envs,
-                sonar_env_factory=sonar_reliance_env_factory(spec.env_id, spec.env_kwargs) if heldout else None,
+                sonar_env_factory=(
+                    sonar_reliance_env_factory(spec.env_id, spec.env_kwargs, spec.arguments.frame_stack) if heldout else None
+                ),
+                noisy_blanked_env_factory=(
+                    noisy_sonar_blanked_env_factory(spec.env_id, spec.env_kwargs, spec.arguments.frame_stack)
+                    if heldout
+                    else None
+                ),
             )
         )
     else:
@@ -565,13 +574,18 @@ def _final_return_evaluation(spec: RunSpec, model: Any, output_dir: Path) -> dic
     """The final evaluation off the navigation task: ``final_evaluation.json`` (every episode's return and length)
     and ``record["final"]`` (mean and std of the return per strategy); ``record["evaluation"] = "return"``."""
     episodes = int(spec.n_eval_episodes or spec.n_eval_scenarios or 1)
-    evaluations = return_evaluation(model, make_env_factory(spec.env_id, spec.env_kwargs), episodes, spec.eval_suite_seed)
+    evaluations = return_evaluation(model, _env_factory(spec), episodes, spec.eval_suite_seed)
     atomic_write_json(output_dir / FINAL_EVALUATION_FILE, evaluations)
     return {"evaluation": "return", "final": {strategy: value["summary"] for strategy, value in evaluations.items()}}
 
 
 def _tb_log_name(spec: RunSpec) -> str:
     return algorithm_class(spec.algo).__name__
+
+
+def _env_factory(spec: RunSpec) -> Any:
+    """The run's environment: its id and arguments, with the history of its hyperparameters (``frame_stack``)."""
+    return make_env_factory(spec.env_id, spec.env_kwargs, spec.arguments.frame_stack)
 
 
 def _guard_statistics(model: Any) -> dict[str, Any]:
@@ -627,6 +641,7 @@ def plan_resume(output_dir: str | os.PathLike, *, total_timesteps: int | None = 
     config.pop("hyperparams", None)
     import_gym_packages(config.get("gym_packages"))  # the packages that register the run's environment id
     recorded_identity = config.pop("run_identity", None)
+    config.pop("frame_stack", None)  # a record: the history is the hyperparameters' (overrides, file)
     has_checkpoint = bool(list_checkpoints(output_dir / CHECKPOINT_DIR))
     manifest = checkpoint_summary(output_dir / CHECKPOINT_DIR) if has_checkpoint else None
     if manifest is not None:
@@ -744,6 +759,8 @@ def execute_run(unit: SweepUnit, run_dir: Path) -> dict[str, Any]:
         record = evaluate_planner(method.algo, run_dir, **common)
     else:
         overrides = {**config.get("hyperparam_overrides", {}), **config.get("algo_kwargs", {})}
+        if "frame_stack" in config:  # the units of a history (a method's frame_stack, reproduce --frame-stack)
+            overrides["frame_stack"] = int(config["frame_stack"])
         record = train_and_evaluate(
             method.algo,
             run_dir,

@@ -131,6 +131,9 @@ def test_wrong_names_are_refused_with_the_allowed_values():
         "IQN-balanced",
         "DRIQN-inferred",
         *STABILITY_SCREEN_METHODS,
+        "DQN-k4",
+        "IQN-k4",
+        "DRIQN-k4",
     }
 
 
@@ -199,7 +202,9 @@ def test_studies_run_their_arms_on_their_setting():
     with pytest.raises(ValueError, match="cannot change the setting of a study"):
         build_units(["dro-rare-hard"], preset, levels=[0.4])
     with pytest.raises(
-        ValueError, match=r"or a study: \['dro-gp0.6', 'dro-rare-hard', 'inferred-groups', 'stability-screen'\]"
+        ValueError,
+        match=r"or a study: \['dro-gp0.6', 'dro-rare-hard', 'inferred-groups', 'perception-four0.5', 'perception-gp0.6', "
+        r"'stability-screen'\]",
     ):
         get_table("dro-study")
 
