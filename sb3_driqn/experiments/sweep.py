@@ -68,6 +68,7 @@ from typing import Any
 
 from sb3_driqn.common.dirlock import lock_directory
 from sb3_driqn.common.io import atomic_write_json, atomic_write_text, to_jsonable
+from sb3_driqn.common.orphan_guard import OrphanGuard
 
 __all__ = [
     "BACKENDS",
@@ -1054,17 +1055,25 @@ def _run_on_ray(
     A Ray instance started here (no ``ray_address``, Ray not initialised yet) is shut down when the sweep ends,
     also on Ctrl-C, SIGTERM and SIGHUP: ``ray.init`` sets its own SIGTERM handler, which is replaced by the
     sweep's, so that both signals stop the sweep as Ctrl-C does; the tasks are cancelled and ``ray.shutdown()``
-    stops the local cluster. What cannot be done: when the driver (the sweep process) is killed with SIGKILL, no
-    code of ours runs. Ray's own fate sharing then ends what ``ray.init`` started with the kernel's parent-death
-    signal (the raylet and the GCS, and with them the task workers), and the runs they held stay unfinished, but
-    some of Ray's helper processes (its dashboard and runtime-env agents) can stay: ``ray stop`` ends them. An
-    existing cluster (``ray_address``) is not ours to stop: its tasks end with the driver's job as Ray decides.
+    stops the local cluster. When the driver (the sweep process) is killed with SIGKILL, no code of ours runs in it:
+    Ray's own fate sharing ends the raylet and the GCS, and with them the task workers, but not its dashboard and
+    runtime-env agents, which rename themselves and stay. For a local instance, an
+    :class:`~sb3_driqn.common.orphan_guard.OrphanGuard` started before ``ray.init`` ends every process the driver
+    started that outlives it; the runs they held stay unfinished. An existing cluster (``ray_address``) is not ours
+    to stop: its tasks end with the driver's job as Ray decides.
     """
     ray = _import_ray()
     started_here = False
+    guard = None
     if not ray.is_initialized():
         init_kwargs = {"include_dashboard": False, **ray_init_kwargs}
-        ray.init(address=ray_address, **init_kwargs)
+        guard = OrphanGuard.start() if ray_address is None else None
+        try:
+            ray.init(address=ray_address, **init_kwargs)
+        except BaseException:
+            if guard is not None:
+                guard.release()
+            raise
         started_here = True
         stop_signals.install()  # take SIGTERM back from ray.init's handler
     # max_retries=0: a run that crashes its worker is reported, not silently retried by Ray.
@@ -1094,6 +1103,8 @@ def _run_on_ray(
     finally:
         if started_here:
             ray.shutdown()
+        if guard is not None:
+            guard.release()
 
 
 def remove_run(output_dir: str | os.PathLike, run_id: str) -> None:

@@ -424,6 +424,41 @@ def test_sigterm_to_a_ray_sweep_shuts_down_the_ray_instance_it_started(tmp_path)
         end_if_alive([int(p.read_text()) for p in pid_files if p.is_file() and p.read_text()])
 
 
+@pytest.mark.slow  # starts a local Ray instance
+@pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="the orphan guard reads /proc (Linux)")
+def test_sigkill_to_a_ray_sweep_leaves_no_ray_process_behind(tmp_path):
+    """A killed driver runs no code: the orphan guard ends what Ray started (its agents rename themselves and
+    would stay), and the runs stay unfinished."""
+    pytest.importorskip("ray")
+    from sb3_driqn.common.orphan_guard import descendants
+
+    out = tmp_path / "out"
+    script = tmp_path / "ray_sweep.py"
+    script.write_text(RAY_SWEEP_SCRIPT)
+    process = subprocess.Popen(
+        [sys.executable, str(script), str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
+    )
+    pid_files = [out / f"m/s/seed_{i}/pid" for i in range(2)]
+    started: dict[int, int] = {}
+    try:
+        wait_for(lambda: all(p.is_file() and p.read_text() for p in pid_files), 180, process, "both Ray tasks started")
+        time.sleep(2.0)  # the guard's next look sees the task workers too
+        started = descendants(process.pid)
+        assert len(started) > 3, started  # the guard, the GCS, the raylet, the agents, the workers
+        process.kill()
+        process.wait()
+        deadline = time.time() + 30
+        while [pid for pid in started if alive(pid)] and time.time() < deadline:
+            time.sleep(0.2)
+        left = [pid for pid in started if alive(pid)]
+        assert not left, f"processes of the killed Ray sweep still alive after 30 s: {left}"
+        assert [unit_state(out / f"m/s/seed_{i}") for i in range(2)] == ["unfinished", "unfinished"]
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+        end_if_alive([pid for pid in started if alive(pid)])
+
+
 def test_reproduce_into_a_directory_in_use_is_refused_with_one_line(tmp_path, capsys):
     """The command line: a second `reproduce` on one --output gets one line naming the first, exit status 2."""
     from sb3_driqn.cli import main
