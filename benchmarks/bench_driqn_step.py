@@ -9,7 +9,8 @@ reported ratio is the median over rounds, both of wall-clock time and of the pro
 sensitive to other processes on a shared machine). One torch thread. Results go to
 ``benchmarks/results/driqn_step.json``.
 
-Usage: ``python benchmarks/bench_driqn_step.py [--rounds 20] [--gradient-steps 20] [--batch-size 64]``
+Usage: ``python benchmarks/bench_driqn_step.py [--rounds 20] [--gradient-steps 20] [--batch-size 64]``, or
+``--per-group-batch 32`` for the navigation files' setting (32 transitions per group, IQN sampling J x 32).
 """
 
 from __future__ import annotations
@@ -83,10 +84,11 @@ def time_train(model, gradient_steps: int, batch_size: int) -> tuple[float, floa
 
 
 def run(n_groups: int, args) -> dict:
-    models = build_models(n_groups, args.batch_size, args.transitions, args.seed)
+    batch_size = args.batch_size if args.per_group_batch is None else args.per_group_batch * n_groups
+    models = build_models(n_groups, batch_size, args.transitions, args.seed)
     names = list(models)
     for name in names:  # warm-up (cvxpy compiles its problem on the first solve)
-        time_train(models[name], 5, args.batch_size if name == "IQN" else args.batch_size // n_groups)
+        time_train(models[name], 5, batch_size if name == "IQN" else batch_size // n_groups)
     times: dict[str, list[float]] = {name: [] for name in names}
     cpu_times: dict[str, list[float]] = {name: [] for name in names}
     ratios: dict[str, list[float]] = {name: [] for name in names if name != "IQN"}
@@ -95,7 +97,7 @@ def run(n_groups: int, args) -> dict:
         order = names[round_index % len(names) :] + names[: round_index % len(names)]
         this_round = {}
         for name in order:
-            batch = args.batch_size if name == "IQN" else args.batch_size // n_groups
+            batch = batch_size if name == "IQN" else batch_size // n_groups
             this_round[name] = time_train(models[name], args.gradient_steps, batch)
             times[name].append(this_round[name][0])
             cpu_times[name].append(this_round[name][1])
@@ -104,8 +106,8 @@ def run(n_groups: int, args) -> dict:
             cpu_ratios[name].append(this_round[name][1] / this_round["IQN"][1])
     result = {
         "n_groups": n_groups,
-        "transitions_per_step": args.batch_size,
-        "per_group_batch": args.batch_size // n_groups,
+        "transitions_per_step": batch_size,
+        "per_group_batch": batch_size // n_groups,
         "median_step_ms": {name: 1e3 * statistics.median(values) for name, values in times.items()},
         "median_step_cpu_ms": {name: 1e3 * statistics.median(values) for name, values in cpu_times.items()},
         "median_ratio_to_iqn": {name: statistics.median(values) for name, values in ratios.items()},
@@ -129,6 +131,12 @@ def main() -> None:
     parser.add_argument("--gradient-steps", type=int, default=20)
     parser.add_argument(
         "--batch-size", type=int, default=64, help="transitions per gradient step (IQN batch; J * group batch)"
+    )
+    parser.add_argument(
+        "--per-group-batch",
+        type=int,
+        default=None,
+        help="transitions per group (DRIQN's batch_size, the paper's 32); IQN then samples J times as many",
     )
     parser.add_argument("--transitions", type=int, default=5_000)
     parser.add_argument("--groups", type=int, nargs="+", default=[2, 4])

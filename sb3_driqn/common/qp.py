@@ -84,6 +84,8 @@ class SimplexQPResult:
     :param solve_time: seconds spent in the call (Gram matrix, normalisation, solve and checks).
     :param active: which groups entered the solve (boolean, shape (J,)).
     :param reason: why the requested backend's answer was rejected (empty when it was not).
+    :param gram: ``P = G G^T`` (float64, shape (J, J)) that the solve started from, before any group was left
+        out (``None`` for a result made without a solve).
     """
 
     weights: np.ndarray
@@ -95,6 +97,7 @@ class SimplexQPResult:
     solve_time: float
     active: np.ndarray
     reason: str = ""
+    gram: np.ndarray | None = None
 
     @property
     def lambda_(self) -> np.ndarray:
@@ -542,6 +545,7 @@ class SimplexQPSolver:
                 gradients = np.where(used[:, None], gradients, 0.0)
             direction = -self.eta * (result.weights @ gradients)
         object.__setattr__(result, "direction", direction)  # the result was created here: fill in the frozen fields
+        object.__setattr__(result, "gram", gram)
         object.__setattr__(result, "solve_time", time.perf_counter() - start)
         return result
 
@@ -558,7 +562,9 @@ class SimplexQPSolver:
         gram = np.asarray(gram, dtype=np.float64)
         if gram.ndim != 2 or gram.shape[0] != gram.shape[1]:
             raise ValueError(f"gram must be a square (J, J) matrix; got shape {gram.shape}")
-        return self._solve(gram, losses, active, np.isfinite(gram).all(axis=1), start)
+        result = self._solve(gram, losses, active, np.isfinite(gram).all(axis=1), start)
+        object.__setattr__(result, "gram", gram)
+        return result
 
     def _solve(
         self, gram: np.ndarray, losses: ArrayOrTensor, active: ArrayOrTensor | None, finite_rows: np.ndarray, start: float

@@ -109,27 +109,29 @@ class _StepDiagnostics:
             self.sums[key] += value
             self.counts[key] += 1
 
-    def add(
-        self, group_ids: list[int], weights: np.ndarray, losses: np.ndarray, gradients: th.Tensor | None, eta: float
-    ) -> None:
+    def add(self, group_ids: list[int], weights: np.ndarray, losses: np.ndarray, gram: np.ndarray | None, eta: float) -> None:
+        """One step: the groups sampled, lambda, their losses, ``P = G G^T`` of the QP (``None`` without a QP) and
+        eta."""
         self.steps += 1
         if len(self.lambda_sums) <= max(group_ids):
             self.lambda_sums = np.concatenate([self.lambda_sums, np.zeros(max(group_ids) + 1 - len(self.lambda_sums))])
         self.lambda_sums[group_ids] += weights
         positive = weights[weights > 0]
+        largest = float(weights.max())
         self._add("lambda_entropy", float(-(positive * np.log(positive)).sum()))
-        self._add("lambda_max", float(weights.max()))
-        self._add("lambda_max_ge_0.9", float(weights.max() >= 0.9))
+        self._add("lambda_max", largest)
+        self._add("lambda_max_ge_0.9", float(largest >= 0.9))
         self._add("qp_eta", eta)
         valid = np.isfinite(losses)
-        if valid.sum() >= 2:
+        n_valid = int(valid.sum())
+        if n_valid >= 2:
             highest = int(np.flatnonzero(valid)[np.argmax(losses[valid])])
             self.highest_loss_groups.append(group_ids[highest])
             self._add("highest_loss_group_weight", float(weights[highest]))
-        if gradients is None or gradients.shape[0] < 2 or valid.sum() < 2:
+        if gram is None or gram.shape[0] < 2 or n_valid < 2:
             return
-        rows = gradients[th.as_tensor(valid)].double()
-        gram = (rows @ rows.T).cpu().numpy()
+        if n_valid < len(valid):
+            gram = gram[np.ix_(valid, valid)]
         used = weights[valid]
         centred = losses[valid] - losses[valid].mean()
         loss_term = abs(float(used @ centred))
@@ -137,9 +139,11 @@ class _StepDiagnostics:
         if loss_term + quadratic_term > 0:
             self._add("qp_loss_share", loss_term / (loss_term + quadratic_term))
         norms = np.sqrt(np.clip(np.diag(gram), 0.0, None))
-        pairs = [(i, j) for i in range(len(norms)) for j in range(i + 1, len(norms)) if norms[i] > 0 and norms[j] > 0]
-        if pairs:
-            self._add("group_grad_cosine", float(np.mean([gram[i, j] / (norms[i] * norms[j]) for i, j in pairs])))
+        rows, columns = np.triu_indices(len(norms), 1)
+        paired = (norms[rows] > 0) & (norms[columns] > 0)
+        if paired.any():
+            rows, columns = rows[paired], columns[paired]
+            self._add("group_grad_cosine", float(np.mean(gram[rows, columns] / (norms[rows] * norms[columns]))))
 
     def means(self, labels: list[int]) -> dict[str, float]:
         """The means since the last reset (empty before the first step), ``lambda_<k>`` for the group ``labels[k]``
@@ -515,7 +519,7 @@ class DRIQN(IQN):
             dro_losses.append(float(result.weights @ np.nan_to_num(group_losses)))
             for group, group_loss in zip(group_ids, group_losses):
                 losses_by_group[group].append(float(group_loss))
-            diagnostics.add(group_ids, result.weights, group_losses, self._last_group_gradients, self._last_qp_eta)
+            diagnostics.add(group_ids, result.weights, group_losses, result.gram, self._last_qp_eta)
             quantiles = self._last_current_quantiles
             quantile_means.append(quantiles.mean().item())
             quantile_stds.append(quantiles.std(dim=1).mean().item() if quantiles.shape[1] > 1 else 0.0)

@@ -430,3 +430,15 @@ def test_property_interior_point_weights_on_simplex_and_kkt(problem, backend):
     assert np.all(result.weights >= 0)
     assert result.weights.sum() == pytest.approx(1.0, abs=1e-12)
     assert _kkt_violation_normalised(result.weights, gradients, losses) <= 1e-4
+
+
+def test_the_result_carries_the_gram_matrix_it_solved_from():
+    rng = np.random.default_rng(4)
+    gradients = rng.normal(size=(3, 7))
+    losses = rng.uniform(size=3)
+    solver = SimplexQPSolver("exact")
+    from_gradients = solver.solve(gradients, losses)
+    np.testing.assert_allclose(from_gradients.gram, gradients @ gradients.T, rtol=1e-12)
+    gram = gradients @ gradients.T
+    assert solver.solve_gram(gram, losses).gram is not None
+    np.testing.assert_array_equal(solver.solve_gram(gram, losses).gram, gram)

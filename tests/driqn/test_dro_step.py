@@ -237,3 +237,44 @@ def test_no_substitution_takes_the_mean_loss_gradient_of_the_balanced_batch():
     model._compute_quantile_loss(replay_data).backward()
     for written, expected in zip(captured["grads"], (parameter.grad for parameter in parameters), strict=True):
         assert th.allclose(written, expected, atol=1e-6, rtol=1e-5)
+
+
+def _cosines_from_rows(rows: np.ndarray) -> float:
+    norms = np.linalg.norm(rows, axis=1)
+    pairs = [(i, j) for i in range(len(rows)) for j in range(i + 1, len(rows)) if norms[i] > 0 and norms[j] > 0]
+    return float(np.mean([rows[i] @ rows[j] / (norms[i] * norms[j]) for i, j in pairs]))
+
+
+@pytest.mark.parametrize("nan_group", [None, 1])
+def test_the_step_diagnostics_from_the_qps_gram_equal_those_from_the_gradients(nan_group):
+    """The loss share and the mean cosine, taken from the QP's P (which the solve computed once), equal their
+    definitions on the rows of G of the groups with a finite loss; a zero row enters no cosine."""
+    from sb3_driqn.driqn.driqn import _StepDiagnostics
+
+    gradients, losses = _problem(3, n_groups=4)
+    gradients[2] = 0.0  # a group whose gradient vanished
+    if nan_group is not None:
+        losses[nan_group] = np.nan
+    solver = SimplexQPSolver("exact", eta=0.7)
+    result = solver.solve(th.as_tensor(gradients), losses)
+    np.testing.assert_allclose(result.gram, gradients @ gradients.T, rtol=1e-12, atol=1e-12)
+    diagnostics = _StepDiagnostics()
+    diagnostics.add([0, 1, 2, 3], result.weights, losses, result.gram, 0.7)
+    means = diagnostics.means([0, 1, 2, 3])
+    valid = np.isfinite(losses)
+    rows, weights = gradients[valid], result.weights[valid]
+    loss_term = abs(weights @ (losses[valid] - losses[valid].mean()))
+    quadratic_term = 0.5 * 0.7 * np.sum((weights @ rows) ** 2)
+    assert means["qp_loss_share"] == pytest.approx(loss_term / (loss_term + quadratic_term), rel=1e-10)
+    assert means["group_grad_cosine"] == pytest.approx(_cosines_from_rows(rows), rel=1e-10)
+    assert means["qp_eta"] == 0.7
+
+
+def test_the_step_diagnostics_without_a_qp_leave_out_the_gradient_terms():
+    from sb3_driqn.driqn.driqn import _StepDiagnostics
+
+    diagnostics = _StepDiagnostics()
+    diagnostics.add([0, 1], np.array([0.5, 0.5]), np.array([1.0, 2.0]), None, float("nan"))
+    means = diagnostics.means([0, 1])
+    assert "qp_loss_share" not in means and "group_grad_cosine" not in means and "qp_eta" not in means
+    assert means["lambda_0"] == means["lambda_1"] == 0.5 and means["highest_loss_group_weight"] == 0.5
