@@ -19,7 +19,9 @@ The summary compares each variant with the default IQN and with QR-DQN (``compar
 final return and of the AUC), over all seeds, and for a variant with a registered confirmatory test
 (``CONFIRMATORY_SEEDS``) over those seeds alone. ``registered_decisions`` applies the rule registered for making a
 variant the generic default (``DEFAULT_RULES``: n32 on Acrobot-v1, seeds 0-4): ``agree`` is true or false once every
-seed of the rule has run for the variant and the default IQN, ``None`` before.
+seed of the rule has run for the variant and the default IQN, ``None`` before. ``cheaper_default_decisions`` applies
+the rule registered for a cheaper default (issue 37: ``n16``, N = N' = 16, against the stored n32 runs and QR-DQN on
+CartPole-v1 seeds 0-9 and Acrobot-v1 seeds 0-4; ``CHEAPER_RULES``).
 
 The variants and their registered test were run against the default of the time, N = N' = 8. The rule agreed, so
 N = N' = 32 is the default now (``docs/iqn.md``): the stored entries keep the settings they ran with, and the
@@ -80,6 +82,7 @@ def _cosine_he(model: Any) -> None:
 VARIANTS: dict[str, tuple[dict[str, Any], Callable[[Any], None] | None, str]] = {
     "cosine_he": ({}, _cosine_he, "He-uniform weights, zero biases in the fraction embedding's linear layer"),
     "n32": (dict(n_quantiles=32, n_target_quantiles=32), None, "N = N' = 32 (K = 32)"),
+    "n16": (dict(n_quantiles=16, n_target_quantiles=16), None, "N = N' = 16 (K = 32): a cheaper generic default"),
     "no_clip": (dict(max_grad_norm=None), None, "max_grad_norm=None (no gradient clipping): QR-DQN's default"),
 }
 
@@ -187,6 +190,65 @@ def registered_decisions(runs: dict[str, dict[str, Any]], reference: dict[str, d
     return decisions
 
 
+#: A cheaper generic default (issue 37 item 5), registered on 2026-12-22 before any of its runs (docs/iqn.md): the
+#: variant, and per environment the seeds of its check against the stored n32 runs (the default today) and QR-DQN.
+CHEAPER_RULES: dict[str, dict[str, tuple[int, ...]]] = {
+    "n16": {"CartPole-v1": tuple(range(10)), "Acrobot-v1": (0, 1, 2, 3, 4)},
+}
+CHEAPER_REFERENCE_VARIANT = "n32"
+CHEAPER_RULE_TEXT = (
+    "on every environment, over its seeds: no Welch 95% interval of variant - n32 or of variant - QR-DQN (AUC, final "
+    "return) lies entirely below 0, and the variant's mean AUC is at most 5% of |n32's mean AUC| below n32's"
+)
+
+
+def _cheaper_check(variant: str, sides: dict[str, list[dict[str, Any]]], seeds: tuple[int, ...]) -> dict[str, Any]:
+    """The rule of :data:`CHEAPER_RULES` on one environment: ``sides`` holds the runs of the variant, of n32 and of
+    QR-DQN on it."""
+    sides = {name: [entry for entry in entries if entry["seed"] in seeds] for name, entries in sides.items()}
+    check: dict[str, Any] = dict(
+        seeds=list(seeds), seeds_run={name: sorted(entry["seed"] for entry in entries) for name, entries in sides.items()}
+    )
+    check["passes"] = None
+    if any(seeds_run != sorted(seeds) for seeds_run in check["seeds_run"].values()):
+        return check
+    metrics = {"auc": "auc", "final": "final_eval_return"}
+    values = {name: {label: [e[key] for e in entries] for label, key in metrics.items()} for name, entries in sides.items()}
+    others = (CHEAPER_REFERENCE_VARIANT, "QRDQN")
+    for other in others:
+        for label in metrics:
+            check[f"{label}_minus_{other}"] = harness.welch_difference(values[variant][label], values[other][label])
+    mine, theirs = (float(np.mean(values[name]["auc"])) for name in (variant, CHEAPER_REFERENCE_VARIANT))
+    check["mean_auc"] = {variant: round(mine, 2), CHEAPER_REFERENCE_VARIANT: round(theirs, 2)}
+    no_deficit = all(check[f"{label}_minus_{other}"]["interval"][1] >= 0 for other in others for label in metrics)
+    check["passes"] = bool(no_deficit and mine >= theirs - 0.05 * abs(theirs))
+    return check
+
+
+def cheaper_default_decisions(runs: dict[str, dict[str, Any]], reference: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """Per variant of :data:`CHEAPER_RULES`: whether it may replace N = N' = 32 as the generic default (``passes``:
+    ``None`` until every environment has every seed for the variant, n32 and QR-DQN), with the numbers it reads."""
+    decisions: dict[str, Any] = {}
+    by_key = grouped(runs)
+    for variant, environments in CHEAPER_RULES.items():
+        per_env = {
+            env_id: _cheaper_check(
+                variant,
+                {
+                    variant: by_key.get(f"{variant}/{env_id}", []),
+                    CHEAPER_REFERENCE_VARIANT: by_key.get(f"{CHEAPER_REFERENCE_VARIANT}/{env_id}", []),
+                    "QRDQN": harness.runs_of(reference, "QRDQN", env_id),
+                },
+                seeds,
+            )
+            for env_id, seeds in environments.items()
+        }
+        verdicts = [check["passes"] for check in per_env.values()]
+        passes = None if any(verdict is None for verdict in verdicts) else all(verdicts)
+        decisions[variant] = dict(rule=CHEAPER_RULE_TEXT, environments=per_env, passes=passes)
+    return decisions
+
+
 def extra_series(runs: dict[str, dict[str, Any]]) -> dict[str, dict[str, list[dict[str, Any]]]]:
     """The variants' runs as extra curves of :func:`benchmarks._harness.plot`: env id -> "IQN <variant>" -> runs."""
     series: dict[str, dict[str, list[dict[str, Any]]]] = {}
@@ -205,6 +267,7 @@ def write(path: Path, runs: dict[str, dict[str, Any]], reference: dict[str, dict
         summary=summarise(runs),
         comparisons=comparisons(runs, reference),
         registered_decisions=registered_decisions(runs, reference),
+        cheaper_default_decisions=cheaper_default_decisions(runs, reference),
         runs=dict(sorted(runs.items())),
     )
     atomic_write_json(path, results)
@@ -252,7 +315,8 @@ def main() -> None:
     if reference:
         figure = harness.plot(reference, args.output.with_suffix(".png"), extra_series=extra_series(runs), bands=False)
         print(f"figure {figure}")
-    print(json.dumps({key: written[key] for key in ("summary", "comparisons", "registered_decisions")}, indent=1))
+    keys = ("summary", "comparisons", "registered_decisions", "cheaper_default_decisions")
+    print(json.dumps({key: written[key] for key in keys}, indent=1))
 
 
 if __name__ == "__main__":

@@ -27,6 +27,7 @@ HARNESS_USERS = (
     "bench_iqn_activation_scale",
     "bench_training",
     "bench_driqn_learning",
+    "bench_iqn_cost",
 )
 
 
