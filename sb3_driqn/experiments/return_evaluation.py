@@ -69,7 +69,8 @@ class ReturnEvalCallback(EventCallback):
     """Every ``eval_freq`` steps, the mean return of ``n_episodes`` greedy episodes (``EvalCallback``'s measure).
 
     :param env_factory: builds the evaluation environment
-    :param eval_freq: steps between evaluations (> 0)
+    :param eval_freq: steps between evaluations (> 0): whenever the run's ``num_timesteps`` passes a multiple of it
+        (with several training environments a step of them all adds ``n_envs``)
     :param n_episodes: episodes per evaluation
     :param seed: the seed of the evaluation episodes (the same starts at every evaluation)
     :param log_path: folder of ``evaluations.npz``, ``evaluations.csv`` and ``best_model.zip`` (``None``: no files)
@@ -136,8 +137,10 @@ class ReturnEvalCallback(EventCallback):
         atomic_write_csv(self.log_path / "evaluations.csv", rows, fieldnames=fields)
 
     def _on_step(self) -> bool:
-        # at multiples of eval_freq of the run's steps (one training env), so that a resumed run keeps the grid
-        if self.eval_freq <= 0 or self.num_timesteps % self.eval_freq != 0:
+        # when the run's step count passes a multiple of eval_freq (a call steps every training env: with one, at the
+        # multiples themselves), so that a resumed run keeps the grid
+        step = self.training_env.num_envs if self.training_env is not None else 1
+        if self.eval_freq <= 0 or self.num_timesteps // self.eval_freq <= (self.num_timesteps - step) // self.eval_freq:
             return True
         evaluation = return_evaluation(self.model, self.env_factory, self.n_episodes, self.seed)["greedy"]
         summary = evaluation["summary"]

@@ -412,8 +412,11 @@ class IQN(OffPolicyAlgorithm):
         This method is called in ``collect_rollouts()`` after each step in the environment.
         """
         self._n_calls += 1
-        # Account for multiple environments: each call to step() corresponds to n_envs transitions
-        if self._n_calls % max(self.target_update_interval // self.n_envs, 1) == 0:
+        # Each call to step() gives n_envs transitions: update whenever the environment-step count passes a multiple
+        # of target_update_interval (with one environment: every target_update_interval calls, as SB3's DQN; SB3's
+        # target_update_interval // n_envs calls would drift when n_envs does not divide it)
+        steps = self._n_calls * self.n_envs
+        if steps // self.target_update_interval > (steps - self.n_envs) // self.target_update_interval:
             polyak_update(self.quantile_net.parameters(), self.quantile_net_target.parameters(), self.tau)
             # Copy running stats, see https://github.com/DLR-RM/stable-baselines3/issues/996
             polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
@@ -583,18 +586,45 @@ class IQN(OffPolicyAlgorithm):
         :return: the model's action and the next hidden state (used in recurrent policies)
         """
         level = self.risk_level(observation, strategy=strategy, cvar=cvar)
+        n_batch = self._batch_size_of(observation)
+        if not deterministic and n_batch > 1:
+            return self._explore_each(observation, state, episode_start, level, n_batch), state
         if not deterministic and np.random.rand() < self.exploration_rate:
-            if self.policy.is_vectorized_observation(observation):
-                if isinstance(observation, dict):
-                    n_batch = observation[next(iter(observation.keys()))].shape[0]
-                else:
-                    n_batch = observation.shape[0]
+            if n_batch:
                 action = np.array([self.action_space.sample() for _ in range(n_batch)])
             else:
                 action = np.array(self.action_space.sample())
         else:
             action, state = self.policy.predict(observation, state, episode_start, deterministic, cvar=level)
         return action, state
+
+    def _batch_size_of(self, observation: np.ndarray | dict[str, np.ndarray]) -> int:
+        """The number of observations in a batch (the training environments side by side); 0 for one observation."""
+        if not self.policy.is_vectorized_observation(observation):
+            return 0
+        if isinstance(observation, dict):
+            return int(observation[next(iter(observation.keys()))].shape[0])
+        return int(observation.shape[0])
+
+    def _explore_each(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None,
+        episode_start: np.ndarray | None,
+        level: float | np.ndarray,
+        n_batch: int,
+    ) -> np.ndarray:
+        """Epsilon-greedy for a batch of observations, one coin per observation: each environment of several
+        explores as one environment alone does (SB3's DQN tosses one coin for the whole batch). One batched forward
+        pass for the greedy ones (none when every coin says explore)."""
+        explore = np.random.rand(n_batch) < self.exploration_rate
+        if explore.all():
+            return np.array([self.action_space.sample() for _ in range(n_batch)])
+        action, _ = self.policy.predict(observation, state, episode_start, False, cvar=level)
+        action = np.array(action, copy=True)
+        for index in np.flatnonzero(explore):
+            action[index] = self.action_space.sample()
+        return action
 
     def learn(
         self: SelfIQN,

@@ -144,3 +144,30 @@ def test_driqn_trains_per_group_on_dict_observations():
     # both groups entered the QP (lambda logged for each), and the weights are a distribution
     weights = [model.logger.name_to_value[f"train/lambda_{group}"] for group in (0, 1)]
     assert min(weights) >= 0 and sum(weights) == pytest.approx(1.0)
+
+
+class ShiftedTwoGroupDictEnv(TwoGroupDictEnv):
+    """:class:`TwoGroupDictEnv` starting in group 1: beside one that starts in group 0, always the other group."""
+
+    def __init__(self):
+        super().__init__()
+        self.episode = 0
+
+
+def test_driqn_with_two_dict_envs_in_different_groups_at_every_step():
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    env = DummyVecEnv([TwoGroupDictEnv, ShiftedTwoGroupDictEnv])
+    model = DRIQN(
+        "MultiInputPolicy", env, learning_starts=20, buffer_size=200, batch_size=8, train_freq=4,
+        policy_kwargs=dict(net_arch=[16]), qp_backend="exact", seed=0,
+    )  # fmt: skip
+    model.learn(120)
+    buffer = model.replay_buffer
+    assert type(buffer) is GroupedDictReplayBuffer and buffer.n_envs == 2 and buffer.pos == 60
+    # episodes of 5 steps, env 0 in group 0, 1, 0, ... and env 1 in 1, 0, 1, ...
+    expected_env0 = (np.arange(60) // 5) % 2
+    np.testing.assert_array_equal(buffer.group_ids[:60, 0], expected_env0)
+    np.testing.assert_array_equal(buffer.group_ids[:60, 1], 1 - expected_env0)
+    buffer.check_consistency()
+    assert model._n_updates > 0

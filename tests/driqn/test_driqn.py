@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch as th
 from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
@@ -364,3 +365,43 @@ def test_the_navigation_entries_keep_the_paper_decay_and_cartpole_follows_learni
     navigation = model_arguments(load_hyperparams("driqn", "usv_nav/MarineNavNoisy-Level0.6-v0")).kwargs
     assert navigation["body_learning_rate"] == "paper_decay"
     assert "body_learning_rate" not in model_arguments(load_hyperparams("driqn", "CartPole-v1")).kwargs
+
+
+class SlotLabels(BaseCallback):
+    """A callback recording, at every call of ``env.step``, the buffer row the transitions go to and each
+    environment's ``info["noise_group"]`` (the callback runs before SB3 stores them)."""
+
+    def __init__(self):
+        super().__init__()
+        self.rows: dict[int, list[int]] = {}
+
+    def _on_step(self) -> bool:
+        labels = [int(info["noise_group"]) for info in self.locals["infos"]]
+        self.rows[int(self.model.replay_buffer.pos)] = labels
+        return True
+
+
+def test_each_navigation_env_files_its_transitions_under_its_own_episodes_group():
+    """Three noisy navigation envs side by side (episodes of 25 steps, each drawing its noise condition): every
+    transition is in the group of the episode its own env was running, also when the envs are in different
+    groups at the same step and when one env starts an episode of another group while the others go on."""
+    import usv_nav  # noqa: F401  (registers the ids)
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    def make():
+        return Monitor(gym.make("usv_nav/MarineNavNoisy-v0", max_episode_steps=25, noise=["gaussian", "poisson"], level=0.6))
+
+    env = DummyVecEnv([make, make, make])
+    model = DRIQN("MlpPolicy", env, learning_starts=90, batch_size=8, buffer_size=900, train_freq=4, seed=5, **SMALL)
+    recorder = SlotLabels()
+    model.learn(300, callback=recorder)
+    buffer = model.replay_buffer
+    assert isinstance(buffer, GroupedReplayBuffer) and buffer.n_envs == 3 and buffer.pos == len(recorder.rows) == 100
+    expected = np.array([recorder.rows[row] for row in range(buffer.pos)])
+    np.testing.assert_array_equal(buffer.group_ids[: buffer.pos], expected)
+    assert np.any(expected.min(axis=1) != expected.max(axis=1)), "no step had envs in different groups"
+    changed = expected[1:] != expected[:-1]
+    assert np.any(changed.any(axis=1) & ~changed.all(axis=1)), "no env changed group while another kept its own"
+    buffer.check_consistency()
+    assert model._n_updates > 0

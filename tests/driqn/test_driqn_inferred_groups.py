@@ -205,3 +205,58 @@ def test_inferred_groups_match_the_oracle_groups_of_labelled_driqn():
 def test_bad_arguments(kwargs, message):
     with pytest.raises(ValueError, match=message):
         DRIQN("MlpPolicy", DropoutCartPole(), **{**SMALL, **kwargs})
+
+
+def test_two_envs_side_by_side_group_each_of_their_episodes_whole(tmp_path):
+    """Two CartPoles with episodes of their own lengths (at most 9 steps in one, 13 in the other): each finished
+    episode's transitions join one group, in the env that ran it, while the other env's episode is still in
+    progress (not sampleable); the inferred groups match the true ones; the pair resumes exactly from a checkpoint."""
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    class Record(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.rows: list[tuple[int, list[bool]]] = []
+
+        def _on_step(self) -> bool:
+            self.rows.append((int(self.model.replay_buffer.pos), [bool(done) for done in self.locals["dones"]]))
+            return True
+
+    class Interrupt(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps >= 300:
+                raise StopAt
+            return True
+
+    def build() -> DRIQN:
+        env = DummyVecEnv([lambda steps=steps: DropoutCartPole(label=True, max_steps=steps) for steps in (9, 13)])
+        return DRIQN("MlpPolicy", env, **{**SMALL, "seed": 2, "grouping": grouper(), "group_key": "noise_group"})
+
+    th.set_num_threads(1)
+    model = build()
+    record = Record()
+    model.learn(400, callback=record)
+    buffer = model.replay_buffer
+    assert isinstance(buffer, InferredGroupReplayBuffer) and buffer.n_envs == 2 and buffer.grouping.is_fitted
+    assert buffer.grouping_summary()["adjusted_rand_index"] == 1.0
+    for env_index in range(2):
+        episode: list[int] = []
+        for row, dones in record.rows:
+            episode.append(row)
+            if dones[env_index]:  # a finished episode: all its transitions in one group
+                groups = np.unique(buffer.group_ids[episode, env_index])
+                assert len(groups) == 1 and groups[0] >= 0, (env_index, episode, groups)
+                episode = []
+        assert np.all(buffer.group_ids[episode, env_index] == -1), "the episode in progress is sampleable"
+    buffer.check_consistency()
+    assert model._n_updates > 0
+
+    interrupted = build()
+    with pytest.raises(StopAt):
+        interrupted.learn(400, callback=[TrainingCheckpointCallback(200, tmp_path), Interrupt()])
+    resumed = resume_training(tmp_path, 400)
+    for name, value in model.policy.state_dict().items():
+        assert th.equal(value, resumed.policy.state_dict()[name]), name
+    assert np.array_equal(buffer.group_ids, resumed.replay_buffer.group_ids)
+    assert buffer.grouping_summary() == resumed.replay_buffer.grouping_summary()

@@ -300,3 +300,108 @@ def test_a_model_saved_with_another_adam_eps_keeps_it_when_loaded(tmp_path):
     model.save(tmp_path / "old.zip")
     loaded = IQN.load(tmp_path / "old.zip")
     assert loaded.policy_kwargs == {} and [group["eps"] for group in loaded.policy.optimizer.param_groups] == [1e-8]
+
+
+@pytest.mark.filterwarnings("ignore:The number of environments used is greater")
+@pytest.mark.parametrize("n_envs, interval", [(1, 10), (3, 10), (4, 10), (12, 10)])
+def test_target_network_is_updated_whenever_the_step_count_passes_a_multiple_of_the_interval(monkeypatch, n_envs, interval):
+    """With ``n_envs`` envs a call of ``env.step`` is ``n_envs`` steps: the target network follows every
+    ``target_update_interval`` environment steps, not ``target_update_interval // n_envs`` calls (3 envs and an
+    interval of 10: 10 // 3 = 3 calls would be 9 steps)."""
+    from sb3_driqn.iqn import iqn as iqn_module
+
+    model = IQN("MlpPolicy", make_vec_env("CartPole-v1", n_envs=n_envs, seed=0), policy_kwargs=dict(net_arch=[8]), seed=0,
+                **{**FAST, "target_update_interval": interval})  # fmt: skip
+    updates_at: list[int] = []
+    polyak = iqn_module.polyak_update
+
+    def counting(params, target_params, tau):
+        params = list(params)
+        if params and params[0] is next(model.quantile_net.parameters()):
+            updates_at.append(model._n_calls * n_envs)
+        return polyak(params, target_params, tau)
+
+    monkeypatch.setattr(iqn_module, "polyak_update", counting)
+    calls = 60
+    model.learn(calls * n_envs)
+    assert model._n_calls == calls
+    steps = np.arange(1, calls + 1) * n_envs
+    expected = steps[steps // interval > (steps - n_envs) // interval].tolist()
+    assert updates_at == expected
+    assert len(updates_at) == min(calls * n_envs // interval, calls)
+
+
+def test_each_env_of_a_batch_explores_on_its_own_coin():
+    """``predict`` on a batch of observations (the training envs side by side) tosses one coin per observation:
+    about a half of 400 explore at epsilon 0.5, not all or none of them as one coin for the batch would give."""
+    model = IQN("MlpPolicy", "CartPole-v1", policy_kwargs=dict(net_arch=[8]), seed=0, **FAST)
+    observations = np.zeros((400, 4), dtype=np.float32)
+    greedy, _ = model.predict(observations, deterministic=True)
+    assert len(set(greedy.tolist())) == 1
+    model.exploration_rate = 0.5
+    np.random.seed(1)
+    actions, _ = model.predict(observations)
+    # a random action differs from the greedy one half of the time: 100 of 400 expected
+    assert actions.shape == (400,) and 60 < int(np.sum(actions != greedy)) < 140
+    model.exploration_rate = 0.0
+    assert np.array_equal(model.predict(observations)[0], greedy)
+    model.exploration_rate = 1.0
+    assert 140 < int(np.sum(model.predict(observations)[0] != greedy)) < 260
+
+
+class PreNEnvsIQN(IQN):
+    """IQN with the ``_on_step`` and ``predict`` of before several environments per step (main at ce11769), kept
+    here word for word as the reference of one environment."""
+
+    def _on_step(self) -> None:
+        self._n_calls += 1
+        if self._n_calls % max(self.target_update_interval // self.n_envs, 1) == 0:
+            iqn_polyak_update(self.quantile_net.parameters(), self.quantile_net_target.parameters(), self.tau)
+            iqn_polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+        self.exploration_rate = self.exploration_schedule(self._current_progress_remaining)
+        self.logger.record("rollout/exploration_rate", self.exploration_rate)
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=False, *, strategy=None, cvar=None):
+        level = self.risk_level(observation, strategy=strategy, cvar=cvar)
+        if not deterministic and np.random.rand() < self.exploration_rate:
+            if self.policy.is_vectorized_observation(observation):
+                if isinstance(observation, dict):
+                    n_batch = observation[next(iter(observation.keys()))].shape[0]
+                else:
+                    n_batch = observation.shape[0]
+                action = np.array([self.action_space.sample() for _ in range(n_batch)])
+            else:
+                action = np.array(self.action_space.sample())
+        else:
+            action, state = self.policy.predict(observation, state, episode_start, deterministic, cvar=level)
+        return action, state
+
+
+def iqn_polyak_update(*args):
+    from stable_baselines3.common.utils import polyak_update
+
+    return polyak_update(*args)
+
+
+@pytest.mark.parametrize("env_kind", ["env", "vec_env_of_one"])
+def test_one_env_trains_bit_for_bit_as_before_several_envs_per_step(env_kind):
+    """With one environment the target updates (every ``target_update_interval`` calls) and the exploration (one
+    coin, drawn before the forward pass) are those of before: the parameters, both networks, after a run that
+    explores, updates the target several times and trains, are equal to the reference's bit for bit."""
+
+    def trained(algorithm):
+        th.manual_seed(0)
+        env = gym.make("CartPole-v1") if env_kind == "env" else make_vec_env("CartPole-v1", n_envs=1, seed=3)
+        model = algorithm("MlpPolicy", env, policy_kwargs=dict(net_arch=[16]), seed=3,
+                          **{**FAST, "target_update_interval": 30, "exploration_fraction": 0.5})  # fmt: skip
+        model.learn(600)
+        return model
+
+    th.set_num_threads(1)
+    reference, model = trained(PreNEnvsIQN), trained(IQN)
+    assert model._n_updates == reference._n_updates > 100 and model.n_envs == 1
+    state, expected = model.policy.state_dict(), reference.policy.state_dict()
+    assert state.keys() == expected.keys() and any("target" in name for name in state)
+    for name, value in expected.items():
+        assert th.equal(state[name], value), name
+    assert model.num_timesteps == reference.num_timesteps and model._episode_num == reference._episode_num
