@@ -61,7 +61,7 @@ from sb3_driqn.experiments.rundir import CHECKPOINT_DIR, RUN_CONFIG_FILE, run_fi
 from sb3_driqn.experiments.scheduling import ORDERS, start_order
 from sb3_driqn.experiments.sweep import BACKENDS, SweepTerminated, ensure_writable_directory, unit_state
 from sb3_driqn.experiments.tables import results_table
-from sb3_driqn.experiments.training import plan_resume, resume_run, train_and_evaluate
+from sb3_driqn.experiments.training import plan_resume, resume_run, run_n_envs, train_and_evaluate
 from sb3_driqn.navigation.evaluation import evaluate_navigation
 from sb3_driqn.navigation.metrics import METRIC_NAMES, WORST_SR, condition_sr_column, summary_value
 from sb3_driqn.navigation.strategies import PLANNER_LABELS, default_strategies
@@ -167,6 +167,16 @@ def _add_frame_stack_argument(parser: argparse.ArgumentParser, default_help: str
     )
 
 
+def _add_n_envs_argument(parser: argparse.ArgumentParser, default_help: str) -> None:
+    parser.add_argument(
+        "--n-envs",
+        type=_positive_int,
+        metavar="N",
+        help="training environments stepped side by side (a DummyVecEnv, one batched predict per step), with the "
+        f"learning per environment step of one (gradient_steps x N per round) {default_help}",
+    )
+
+
 def _add_suite_arguments(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("evaluation suite")
     group.add_argument("--eval-scenarios", type=_positive_int, default=15, help="scenarios in the suite (default 15)")
@@ -221,6 +231,7 @@ def _add_train_command(commands: Any) -> None:
     _add_env_arguments(train)
     train.add_argument("--seed", type=_non_negative_int, default=0, help="training seed (default 0)")
     _add_frame_stack_argument(train, "(default: the hyperparameter file's frame_stack, else 1); recorded with the run")
+    _add_n_envs_argument(train, "(default: the hyperparameter file's n_envs, else 1); recorded with the run")
     train.add_argument("--timesteps", type=_positive_int, help="training steps (default: the hyperparameter file's)")
     train.add_argument("--hyperparams-file", type=Path, help="YAML file in rl-zoo format (default: the packaged one)")
     train.add_argument(
@@ -331,6 +342,7 @@ def _add_reproduce_command(commands: Any) -> None:
     _add_frame_stack_argument(
         reproduce, "for the learned methods: their registered variants (IQN-k4...), units and tables of their own"
     )
+    _add_n_envs_argument(reproduce, "in every learned run (default 1; units of their own: use another --output)")
     reproduce.add_argument(
         "--dry-run", action="store_true", help="list the runs (and which are finished) without running anything"
     )
@@ -428,6 +440,16 @@ def _frame_stack_overrides(args: argparse.Namespace, overrides: dict[str, Any]) 
             f"--frame-stack {args.frame_stack} contradicts --hyperparams frame_stack:{overrides['frame_stack']}; give one"
         )
     return {**overrides, "frame_stack": args.frame_stack}
+
+
+def _n_envs_overrides(args: argparse.Namespace, overrides: dict[str, Any]) -> dict[str, Any]:
+    """``train``: ``--n-envs N`` as the hyperparameter ``n_envs`` (rl_zoo3's key; recorded with the run's overrides,
+    so that ``--resume`` steps as many environments)."""
+    if args.n_envs is None:
+        return overrides
+    if overrides.get("n_envs", args.n_envs) != args.n_envs:
+        raise CommandError(f"--n-envs {args.n_envs} contradicts --hyperparams n_envs:{overrides['n_envs']}; give one")
+    return {**overrides, "n_envs": args.n_envs}
 
 
 def _evaluation_frame_stack(args: argparse.Namespace, policy: Any) -> int:
@@ -609,6 +631,8 @@ def _refuse_conflicting_resume_arguments(args: argparse.Namespace, config: dict[
             differs(flag, [name.strip() for name in value.split(",") if name.strip()], recorded_kwargs.get("noise"))
         elif dest == "level":
             differs(flag, value, recorded_kwargs.get("level"))
+        elif dest == "n_envs":  # the environments of a checkpoint are saved in it
+            differs(flag, value, run_n_envs(config))
         elif dest == "env_kwargs":
             for key, item in parse_assignments(value, flag).items():
                 differs(f"{flag} {key}:", item, recorded_kwargs.get(key))
@@ -775,6 +799,7 @@ def _train(args: argparse.Namespace) -> int:
         raise CommandError("--algo is required (or --resume DIR to continue a run)")
     algo = "driqn" if args.algo in ("driqn-w", "driqn-qp-only") else args.algo
     overrides = _frame_stack_overrides(args, parse_assignments(args.hyperparams, "--hyperparams"))
+    overrides = _n_envs_overrides(args, overrides)
     if args.algo == "driqn-w":
         overrides = {**_DRIQN_W_OVERRIDES, **overrides}
     if args.algo == "driqn-qp-only":
@@ -1093,6 +1118,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         figures=not args.no_figures,
         order=args.order,
         frame_stack=args.frame_stack or 1,
+        n_envs=args.n_envs or 1,
     )
     for number in sorted(result.tables):
         _print()
@@ -1113,7 +1139,9 @@ def _list_units(tables: list, preset: Any, output: Path, args: argparse.Namespac
     ``failed``, ``unfinished``, ``new``, or ``conflict`` for a directory made for another configuration, which the
     sweep would refuse)."""
 
-    units = build_units(tables, preset, methods=args.methods, levels=args.levels, frame_stack=args.frame_stack or 1)
+    units = build_units(
+        tables, preset, methods=args.methods, levels=args.levels, frame_stack=args.frame_stack or 1, n_envs=args.n_envs or 1
+    )
     if not units:
         raise CommandError(f"no runs: the methods {args.methods} are not in {', '.join(map(str, tables))}")
     # in the order the sweep would start them

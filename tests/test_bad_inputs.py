@@ -188,6 +188,15 @@ def resume_from(make_dir: Callable[[Path], Path]) -> Callable[[Path], Any]:
     return run
 
 
+def train_with(**kwargs: Any) -> Callable[[Path], Any]:
+    def run(tmp: Path) -> Any:
+        from sb3_driqn.experiments.training import train_and_evaluate
+
+        return train_and_evaluate("iqn", tmp / "out", **kwargs)
+
+    return run
+
+
 def empty_dir(tmp: Path) -> Path:
     path = tmp / "run"
     path.mkdir()
@@ -240,13 +249,16 @@ def copy_of_fixture_run(trigger: Callable[[Path], Any]) -> Callable[[Path], Any]
     return run
 
 
-def finished_run(trigger: Callable[[Path], Any]) -> Callable[[Path], Any]:
-    """``run/``: the run_config.json and a model.zip (its data entry only) of a run that finished at 200 steps."""
+def finished_run(trigger: Callable[[Path], Any], overrides: dict[str, Any] | None = None) -> Callable[[Path], Any]:
+    """``run/``: the run_config.json and a model.zip (its data entry only) of a run that finished at 200 steps
+    (with these hyperparameter ``overrides`` recorded)."""
 
     def run(tmp: Path) -> Any:
         import zipfile
 
         config = {"algo": "iqn", "env_id": "usv_nav/MarineNavNoisy-v0", "total_timesteps": 200, "checkpoint_freq": 0}
+        if overrides is not None:
+            config["overrides"] = overrides
         write(tmp, "run/run_config.json", json.dumps(config))
         with zipfile.ZipFile(tmp / "run" / "model.zip", "w") as archive:
             archive.writestr("data", json.dumps({"num_timesteps": 200}))
@@ -602,6 +614,53 @@ BAD_INPUTS: list[BadInput] = [
         "sb3-driqn train: error: hyperparameter learning_starts=2.5 must be an integer (e.g. learning_starts:1000 or "
         "learning_starts:1e3)",
         cli(*TRAIN, "--hyperparams", "learning_starts:2.5"),
+    ),
+    BadInput(
+        "CLI",
+        "`sb3-driqn train --algo iqn --n-envs 0` (or `-1`, `2.5`)",
+        "exit status 2",
+        "sb3-driqn train: error: argument --n-envs: '0' must be a positive integer (see sb3-driqn train --help)",
+        cli(*TRAIN, "--n-envs", "0"),
+    ),
+    BadInput(
+        "CLI",
+        "`sb3-driqn train --algo iqn --hyperparams n_envs:true` (or `n_envs:0`, `n_envs:2.5` in a YAML file)",
+        "exit status 2",
+        "sb3-driqn train: error: hyperparameter n_envs=True must be a positive integer: the number of training "
+        "environments stepped side by side (e.g. 4; 1: a single environment)",
+        cli(*TRAIN, "--hyperparams", "n_envs:true"),
+    ),
+    BadInput(
+        "CLI",
+        "`sb3-driqn train --algo iqn --n-envs 2 --hyperparams n_envs:4`",
+        "exit status 2",
+        "sb3-driqn train: error: --n-envs 2 contradicts --hyperparams n_envs:4; give one",
+        cli(*TRAIN, "--n-envs", "2", "--hyperparams", "n_envs:4"),
+    ),
+    BadInput(
+        "CLI",
+        "`sb3-driqn train --algo iqn --n-envs 2 --hyperparams 'train_freq:[1, episode]'`",
+        "exit status 2",
+        "sb3-driqn train: error: train_freq=(1, 'episode') counts episodes, which SB3 allows with one environment "
+        "only; with n_envs=2 give train_freq in steps (e.g. train_freq:4)",
+        cli(*TRAIN, "--n-envs", "2", "--hyperparams", "train_freq:[1, episode]"),
+    ),
+    BadInput(
+        "CLI",
+        "`sb3-driqn train --resume run --n-envs 3 --timesteps 300` (a run of `--n-envs 2`)",
+        "exit status 2",
+        "sb3-driqn train: error: --resume <tmp>/run continues the run as its run_config.json records it, and these "
+        "arguments differ from it: --n-envs 3 (the run's: 2); drop them (only --timesteps may be given, to set a new "
+        "total) or train a new run into another --output",
+        finished_run(cli("train", "--resume", "{tmp}/run", "--n-envs", "3", "--timesteps", "300"), overrides={"n_envs": 2}),
+    ),
+    BadInput(
+        "training",
+        "`train_and_evaluate('iqn', out, n_envs=True)` (or `0`, `2.5`)",
+        "ValueError",
+        "n_envs=True must be a positive integer: the number of training environments stepped side by side (e.g. 4; 1: "
+        "a single environment)",
+        train_with(n_envs=True),
     ),
     BadInput(
         "CLI",

@@ -26,8 +26,8 @@ versions and the same number of torch threads, bit for bit: see ``docs/checkpoin
     the state of the run's callbacks that keep one (:class:`CheckpointState`): the evaluation history of the
     :class:`~sb3_driqn.navigation.callbacks.NavigationEvalCallback` (when there is one).
 ``checkpoint.json``
-    the manifest: format version, algorithm, counters, why it was written, and the size and SHA-256 of every file;
-    written last.
+    the manifest: format version, algorithm, counters, the number of training environments (``n_envs``), why it
+    was written, and the size and SHA-256 of every file; written last.
 
 Atomicity: a checkpoint is written into a hidden temporary directory next to the others, every file is flushed to
 disk, then the directory is renamed to ``checkpoint_<num_timesteps>`` (one atomic rename) and the pointer file
@@ -300,6 +300,7 @@ def save_checkpoint(
             "num_timesteps": int(model.num_timesteps),
             "n_updates": int(getattr(model, "_n_updates", 0)),
             "episode_num": int(getattr(model, "_episode_num", 0)),
+            "n_envs": int(getattr(model, "n_envs", 1)),
             "reason": reason,
             "created": time.time(),
             "exact_resume": reason in ("periodic", "final"),

@@ -13,9 +13,11 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 import usv_nav  # noqa: F401  (registers the usv_nav ids)
 from stable_baselines3 import DQN
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 from usv_nav.history import FrameHistory, frame_history_of
 
 from sb3_driqn.common.io import read_json
@@ -37,10 +39,13 @@ __all__ = [
     "detect_algorithm",
     "import_gym_packages",
     "env_frame_stack",
+    "first_env",
     "is_navigation_env",
     "is_navigation_env_id",
     "load_model",
+    "per_environment_schedule",
     "make_env_factory",
+    "make_training_env",
     "model_file",
     "model_frame_stack",
     "resolve_hyperparameters",
@@ -277,10 +282,59 @@ def make_env_factory(
     return factory
 
 
+def make_training_env(env_factory: Callable[[], Any], n_envs: int = 1) -> Any:
+    """The training environment of a run: one ``Monitor``-wrapped environment of ``env_factory`` (SB3 puts it in a
+    ``DummyVecEnv`` of one), or, for ``n_envs > 1``, a ``DummyVecEnv`` of ``n_envs`` of them, stepped one after
+    the other in this process (one batched ``predict`` for all of them per step). A ``DummyVecEnv``, not a
+    ``SubprocVecEnv``: the checkpoints pickle the training environments whole, mid-episode, and on a machine of a
+    few cores a simulator step is cheap next to the network's forward pass (``benchmarks/bench_n_envs.py``).
+    SB3 seeds environment ``i`` with ``seed + i``."""
+    from sb3_driqn.hyperparams import check_n_envs
+
+    n_envs = check_n_envs(n_envs)
+    if n_envs == 1:
+        return Monitor(env_factory())
+    return DummyVecEnv([lambda: Monitor(env_factory()) for _ in range(n_envs)])
+
+
+def per_environment_schedule(kwargs: Mapping[str, Any], n_envs: int) -> dict[str, Any]:
+    """The constructor arguments that keep, with ``n_envs`` environments stepped side by side, the learning of one
+    environment: the same number of gradient steps per environment step (update-to-data ratio).
+
+    SB3 counts ``train_freq`` in calls of ``env.step`` (each gives ``n_envs`` transitions) and makes
+    ``gradient_steps`` gradient steps per training round; the hyperparameter files give both for one environment.
+    So a positive ``gradient_steps`` is multiplied by ``n_envs`` (``-1``, as many gradient steps as transitions
+    collected, already scales). Everything else is already counted in environment steps (``learning_starts``,
+    ``buffer_size``, the exploration and learning-rate schedules, ``num_timesteps``) or divided by ``n_envs``
+    where it is counted in calls (``target_update_interval``: IQN and DRIQN update the target network whenever the
+    environment-step count passes a multiple of it; SB3's DQN every ``target_update_interval // n_envs`` calls).
+
+    :raises ValueError: ``train_freq`` counted in episodes with ``n_envs > 1`` (SB3 collects by steps then)
+    """
+    kwargs = dict(kwargs)
+    if n_envs == 1:
+        return kwargs
+    train_freq = kwargs.get("train_freq", 4)
+    if isinstance(train_freq, list | tuple) and len(train_freq) == 2 and train_freq[1] != "step":
+        raise ValueError(
+            f"train_freq={tuple(train_freq)!r} counts episodes, which SB3 allows with one environment only; with "
+            f"n_envs={n_envs} give train_freq in steps (e.g. train_freq:4)"
+        )
+    gradient_steps = kwargs.get("gradient_steps", 1)
+    if isinstance(gradient_steps, int | np.integer) and not isinstance(gradient_steps, bool) and gradient_steps > 0:
+        kwargs["gradient_steps"] = int(gradient_steps) * n_envs
+    return kwargs
+
+
+def first_env(env: Any) -> Any:
+    """The first environment of a vector environment of this process (a ``DummyVecEnv``), else ``env`` itself."""
+    return env.envs[0] if isinstance(env, DummyVecEnv) else env
+
+
 def is_navigation_env(env: Any) -> bool:
     """Whether ``env`` is the navigation simulator (its observation has named channels): it gets the navigation
-    evaluations; other environments (CartPole) are trained without them."""
-    return isinstance(getattr(env.unwrapped, "observation_channels", None), Mapping)
+    evaluations; other environments (CartPole) are trained without them. A ``DummyVecEnv`` answers for its first."""
+    return isinstance(getattr(first_env(env).unwrapped, "observation_channels", None), Mapping)
 
 
 def build_model(
@@ -326,10 +380,17 @@ def build_model_from_arguments(
 
     :return: the model and the constructor arguments it got (for the record)
     """
-    kwargs = {**arguments.kwargs, "seed": seed, "tensorboard_log": tensorboard_log, "verbose": verbose, "device": device}
+    kwargs = per_environment_schedule(arguments.kwargs, arguments.n_envs)
+    kwargs = {**kwargs, "seed": seed, "tensorboard_log": tensorboard_log, "verbose": verbose, "device": device}
     if algo == "dqn":  # SB3's DQN takes a zero train_freq unchecked and fails with an AssertionError in learn
         check_training_schedule(kwargs.get("train_freq", 4), kwargs.get("gradient_steps", 1))
     check_frame_history(arguments.frame_stack, env_frame_stack(env), f"frame_stack={arguments.frame_stack}: the model")
+    given_envs = env.num_envs if isinstance(env, VecEnv) else 1
+    if given_envs != arguments.n_envs:
+        raise ValueError(
+            f"n_envs={arguments.n_envs}: the hyperparameters are for {arguments.n_envs} environment(s) but the "
+            f"environment given has {given_envs} (make it with make_training_env(factory, {arguments.n_envs}))"
+        )
     try:
         model = algorithm_class(algo)(arguments.policy, env, **kwargs)
     except TypeError as error:  # an unknown hyperparameter name

@@ -20,6 +20,7 @@ from typing import Any
 from usv_nav.noise import NOISY_ENV_PRESETS
 
 from sb3_driqn.experiments.sweep import SweepUnit
+from sb3_driqn.hyperparams import check_n_envs
 from sb3_driqn.navigation.strategies import DEFAULT_RISK_STRATEGIES, PLANNER_LABELS
 from sb3_driqn.navigation.suites import DEFAULT_HELDOUT_SUITE_SEED, STABILITY_SCREEN_SUITE_SEED
 
@@ -774,6 +775,7 @@ def build_units(
     methods: Iterable[str] | None = None,
     levels: Sequence[float] | None = None,
     frame_stack: int = 1,
+    n_envs: int = 1,
 ) -> list[SweepUnit]:
     """The run units the given tables need under ``preset``, without duplicates.
 
@@ -790,7 +792,11 @@ def build_units(
     :param frame_stack: the learned methods on this many observations (their registered variants,
         :meth:`TableSpec.with_frame_stack`; ``methods`` may name them or their one-frame originals); a unit of a
         method with a history has ``frame_stack`` in its config, one of one frame has none (as always)
+    :param n_envs: training environments stepped side by side in each learned method's run (the same learning per
+        environment step, see :func:`~sb3_driqn.experiments.training.train_and_evaluate`); more than 1 puts
+        ``n_envs`` into the units' config (a different run from one of one environment), 1 puts nothing (as always)
     """
+    n_envs = check_n_envs(n_envs)
     specs = [table if isinstance(table, TableSpec) else get_table(table) for table in tables]
     if not specs:
         raise ValueError("tables must name at least one table (1, 2 or 3)")
@@ -823,6 +829,8 @@ def build_units(
             for method, seed in pairs:
                 identifier = run_id(method.name, setting, seed)
                 history = {"frame_stack": method.frame_stack} if method.frame_stack > 1 else {}
+                if n_envs > 1 and method.trained:
+                    history["n_envs"] = n_envs
                 units[identifier] = SweepUnit(
                     identifier,
                     {

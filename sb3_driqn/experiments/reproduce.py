@@ -252,6 +252,7 @@ def reproduce(
     figures: bool = True,
     order: str | None = None,
     frame_stack: int = 1,
+    n_envs: int = 1,
 ) -> ReproductionResult:
     """Run (or resume) the sweep of ``tables`` (paper table numbers, or study names of
     :data:`~sb3_driqn.experiments.presets.STUDIES`) under ``preset``, then write the tables and the figures.
@@ -261,7 +262,8 @@ def reproduce(
     ``figures/*.png``; with a held-out suite (``preset.n_heldout_scenarios > 0``) also
     ``tables/table<N>_heldout.{md,tex}``. Re-running the same call skips the finished runs. ``frame_stack``: the
     learned methods on that many observations (their registered variants, e.g. ``IQN-k4``; tables
-    ``table<N>-k<frames>``).
+    ``table<N>-k<frames>``). ``n_envs``: training environments stepped side by side in each learned run (the same
+    learning per environment step; :func:`~sb3_driqn.experiments.presets.build_units`).
 
     ``order`` is the order the units start in (:data:`~sb3_driqn.experiments.scheduling.ORDERS`); by default
     longest first when runs go in parallel (``workers > 1`` or Ray), which shortens the sweep, and seed-major when
@@ -269,7 +271,7 @@ def reproduce(
     """
     output_dir = Path(output_dir)
     units = start_order(
-        build_units(tables, preset, methods=methods, levels=levels, frame_stack=frame_stack),
+        build_units(tables, preset, methods=methods, levels=levels, frame_stack=frame_stack, n_envs=n_envs),
         output_dir,
         order,
         parallel=backend == "ray" or workers > 1,

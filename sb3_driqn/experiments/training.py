@@ -24,7 +24,6 @@ from typing import Any
 
 import torch as th
 from stable_baselines3.common.logger import Logger, make_output_format
-from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.utils import get_latest_run_id
 
 from sb3_driqn.common.checkpoint import TrainingCheckpointCallback, checkpoint_summary, list_checkpoints, resume_training
@@ -40,6 +39,8 @@ from sb3_driqn.experiments.models import (
     is_navigation_env_id,
     load_model,
     make_env_factory,
+    make_training_env,
+    per_environment_schedule,
     resolve_hyperparameters,
     training_budget,
 )
@@ -61,7 +62,7 @@ from sb3_driqn.experiments.rundir import (
     read_run_config,
 )
 from sb3_driqn.experiments.sweep import SweepUnit
-from sb3_driqn.hyperparams import ModelArguments, load_hyperparams
+from sb3_driqn.hyperparams import ModelArguments, check_n_envs, load_hyperparams
 from sb3_driqn.iqn.iqn import read_model_data
 from sb3_driqn.navigation.callbacks import NavigationEvalCallback
 from sb3_driqn.navigation.strategies import default_strategies
@@ -76,6 +77,7 @@ __all__ = [
     "resolve_run_spec",
     "resume_run",
     "run_identity",
+    "run_n_envs",
     "train_and_evaluate",
     "training_logger",
 ]
@@ -131,14 +133,17 @@ def resolve_run_spec(
     keep_checkpoints: bool,
     gym_packages: Sequence[str] | None = None,
     n_eval_episodes: int | None = None,
+    n_envs: int | None = None,
 ) -> RunSpec:
     """Validate the arguments of :func:`train_and_evaluate` and resolve them into a :class:`RunSpec`.
 
     :raises ValueError: an unknown algorithm or environment, a non-positive budget, a bad ``checkpoint_freq``,
-        a navigation-only option (adaptive strategies, a held-out suite) on another environment
+        a navigation-only option (adaptive strategies, a held-out suite) on another environment, a bad ``n_envs``
+        or one that contradicts the ``overrides``
     """
     if algo not in TRAINABLE_ALGOS:
         raise ValueError(f"algo={algo!r} is not a learning algorithm; choose one of {list(TRAINABLE_ALGOS)}")
+    overrides = _n_envs_overrides(n_envs, overrides)
     import_gym_packages(gym_packages)
     check_env_id(env_id)
     arguments = resolve_hyperparameters(algo, env_id, hyperparams_file, overrides)
@@ -174,13 +179,28 @@ def resolve_run_spec(
         config.update(_return_evaluation_config(env_id, config, strategies, n_eval_episodes))
     elif isinstance(n_eval_scenarios, bool) or not isinstance(n_eval_scenarios, int) or n_eval_scenarios < 1:
         raise ValueError(f"n_eval_scenarios={n_eval_scenarios!r} must be a positive integer (the suite's scenarios)")
+    per_environment_schedule(arguments.kwargs, arguments.n_envs)  # refused now, before anything is written
     learning_starts = int(arguments.kwargs.get("learning_starts", default_learning_starts(algo)))
     return RunSpec(config, arguments, learning_starts, run_identity(config))
 
 
+def _n_envs_overrides(n_envs: int | None, overrides: Mapping[str, Any] | None) -> dict[str, Any] | None:
+    """``train_and_evaluate(n_envs=...)`` as the hyperparameter ``n_envs`` (rl_zoo3's key), recorded with the
+    run's overrides so that a resumed run steps as many environments. ``None``: the entry's (1 without one)."""
+    if n_envs is None:
+        return None if overrides is None else dict(overrides)
+    n_envs = check_n_envs(n_envs)
+    overrides = dict(overrides or {})
+    if "n_envs" in overrides and overrides["n_envs"] != n_envs:
+        raise ValueError(f"n_envs={n_envs} contradicts the hyperparameter override n_envs={overrides['n_envs']!r}; give one")
+    overrides["n_envs"] = n_envs
+    return overrides
+
+
 #: The entry's keys that do not change what a run is: the step budget (``--resume --timesteps`` sets a new total)
-#: and the environment's keyword arguments (compared on their own).
-_NOT_HASHED = ("n_timesteps", "env_kwargs")
+#: and the environment's keyword arguments (compared on their own); ``n_envs`` is compared on its own too, so
+#: that the hash of a run of one environment is the same with or without ``n_envs: 1`` written.
+_NOT_HASHED = ("n_timesteps", "env_kwargs", "n_envs")
 
 
 def hyperparameters_sha256(
@@ -196,20 +216,32 @@ def hyperparameters_sha256(
 
 def run_identity(config: Mapping[str, Any]) -> dict[str, Any]:
     """What makes a run this run, from its recorded arguments (``run_config.json``): the algorithm, the environment
-    (id and keyword arguments: the noise and its level), the seed and the hyperparameters' hash
-    (:func:`hyperparameters_sha256`). Written into ``run_config.json`` and into every checkpoint's manifest as
-    ``"run_identity"``; ``--resume`` refuses a directory where the two differ."""
-    return to_jsonable(
-        {
-            "algo": config["algo"],
-            "env_id": config["env_id"],
-            "env_kwargs": dict(config.get("env_kwargs") or {}),
-            "seed": config["seed"],
-            "hyperparams_sha256": hyperparameters_sha256(
-                config["algo"], config["env_id"], config.get("hyperparams_file"), config.get("overrides")
-            ),
-        }
-    )
+    (id and keyword arguments: the noise and its level), the seed, the number of training environments stepped
+    side by side (``n_envs``, written when more than 1: an identity without it is of one environment, as every
+    run before ``n_envs`` was) and the hyperparameters' hash (:func:`hyperparameters_sha256`). Written into
+    ``run_config.json`` and into every checkpoint's manifest as ``"run_identity"``; ``--resume`` refuses a
+    directory where the two differ."""
+    identity = {
+        "algo": config["algo"],
+        "env_id": config["env_id"],
+        "env_kwargs": dict(config.get("env_kwargs") or {}),
+        "seed": config["seed"],
+        "hyperparams_sha256": hyperparameters_sha256(
+            config["algo"], config["env_id"], config.get("hyperparams_file"), config.get("overrides")
+        ),
+    }
+    n_envs = run_n_envs(config)
+    if n_envs > 1:
+        identity["n_envs"] = n_envs
+    return to_jsonable(identity)
+
+
+def run_n_envs(config: Mapping[str, Any]) -> int:
+    """The number of training environments of a run from its recorded arguments: the ``n_envs`` of its
+    hyperparameter entry with its overrides (1 without one)."""
+    entry = {**load_hyperparams(config["algo"], config["env_id"], config.get("hyperparams_file"))}
+    entry.update(config.get("overrides") or {})
+    return check_n_envs(entry.get("n_envs"), "hyperparameter n_envs")
 
 
 _IDENTITY_LABELS = {
@@ -217,6 +249,7 @@ _IDENTITY_LABELS = {
     "env_id": "env id",
     "env_kwargs": "env kwargs (noise, level)",
     "seed": "seed",
+    "n_envs": "n_envs (training environments)",
     "hyperparams_sha256": "hyperparameters' SHA-256",
 }
 
@@ -234,6 +267,8 @@ def check_run_identity(output_dir: Path, recorded: Mapping[str, Any] | None, che
     written = checkpoint.get("run_identity")
     if not isinstance(recorded, Mapping) or not isinstance(written, Mapping):
         return
+    # an identity without n_envs is of one environment
+    written, recorded = {"n_envs": 1, **written}, {"n_envs": 1, **recorded}
     differences = [
         f"{label} {written[key]!r} in the checkpoint, {recorded[key]!r} in {RUN_CONFIG_FILE}"
         for key, label in _IDENTITY_LABELS.items()
@@ -294,6 +329,7 @@ def train_and_evaluate(
     extend: bool = False,
     gym_packages: Sequence[str] | None = None,
     n_eval_episodes: int | None = None,
+    n_envs: int | None = None,
 ) -> dict[str, Any]:
     """Train one model, evaluating it during training, then save it and evaluate it once more.
 
@@ -345,6 +381,12 @@ def train_and_evaluate(
         ``--resume``
     :param n_eval_episodes: episodes per evaluation on an environment other than the navigation simulator
         (default: ``n_eval_scenarios``); unused on the navigation task
+    :param n_envs: training environments stepped side by side (a ``DummyVecEnv``: one batched ``predict`` per
+        step for all of them), the hyperparameter ``n_envs`` (rl_zoo3's key; ``None``: the entry's, else 1). The
+        learning per environment step stays that of one environment: the entry's ``gradient_steps`` (per
+        ``train_freq`` steps of each environment) is multiplied by ``n_envs``
+        (:func:`~sb3_driqn.experiments.models.per_environment_schedule`); every other count is of environment
+        steps. Part of the run's identity: a checkpoint of another ``n_envs`` is not resumed
     :return: a JSON-ready record: final summaries per strategy, timings, QP statistics (DRIQN), skipped steps
     """
     spec = resolve_run_spec(
@@ -369,6 +411,7 @@ def train_and_evaluate(
         keep_checkpoints=keep_checkpoints,
         gym_packages=gym_packages,
         n_eval_episodes=n_eval_episodes,
+        n_envs=n_envs,
     )
     output_dir = Path(output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
@@ -383,7 +426,7 @@ def train_and_evaluate(
 
 def _train_new_run(spec: RunSpec, output_dir: Path, progress_bar: bool) -> dict[str, Any]:
     """A run from its first step: a new model from the spec's hyperparameters."""
-    env = Monitor(_env_factory(spec)())
+    env = make_training_env(_env_factory(spec), spec.arguments.n_envs)
     model, constructor_arguments = build_model_from_arguments(
         spec.algo,
         env,
@@ -405,12 +448,14 @@ def _train_new_run(spec: RunSpec, output_dir: Path, progress_bar: bool) -> dict[
 
 def _resume_from_checkpoint(spec: RunSpec, output_dir: Path, progress_bar: bool) -> dict[str, Any]:
     """An unfinished run from its last checkpoint: model, buffer, environments and random states come from it."""
+    checkpoint_dir = output_dir / CHECKPOINT_DIR
+    manifest = checkpoint_summary(checkpoint_dir)
+    _check_checkpoint_n_envs(spec, manifest)
     env = _env_factory(spec)()  # only to tell its kind: the checkpoint has the training envs
     hyperparams = read_run_config(output_dir).get("hyperparams", {})
     callbacks = _start_run(spec, output_dir, env, hyperparams)
-    checkpoint_dir = output_dir / CHECKPOINT_DIR
     started = time.time()
-    resumed_from = int(checkpoint_summary(checkpoint_dir)["num_timesteps"])
+    resumed_from = int(manifest["num_timesteps"])
     model = resume_training(
         checkpoint_dir,
         spec.total_timesteps,
@@ -423,11 +468,30 @@ def _resume_from_checkpoint(spec: RunSpec, output_dir: Path, progress_bar: bool)
     return _finish_run(spec, output_dir, model, env, hyperparams, started, resumed_from=resumed_from, extended_from=None)
 
 
+def _check_checkpoint_n_envs(spec: RunSpec, manifest: Mapping[str, Any]) -> None:
+    """A checkpoint holds its training environments: resumed with another ``n_envs`` it would go on with its own
+    number of them under the other schedule. Refused in one line (a checkpoint written before the manifest had
+    ``n_envs`` is of one environment: more were refused then)."""
+    written = int(manifest.get("n_envs", 1))
+    if written != spec.arguments.n_envs:
+        raise ValueError(
+            f"n_envs={spec.arguments.n_envs}: the checkpoint {manifest.get('path')} is of a run of n_envs={written} "
+            f"(its training environments are saved in it); resume it with n_envs={written}, or start a new run in "
+            "another output directory"
+        )
+
+
 def _extend_finished_run(spec: RunSpec, output_dir: Path, progress_bar: bool) -> dict[str, Any]:
     """A finished run continued from its ``model.zip`` to a larger total (a new replay buffer, new episodes)."""
     if not (output_dir / MODEL_FILE).is_file():
         raise ValueError(f"extend=True: {output_dir} has no {MODEL_FILE} to continue (the run has not finished)")
-    env = Monitor(_env_factory(spec)())
+    saved_envs = int(read_model_data(output_dir / MODEL_FILE).get("n_envs", 1))
+    if saved_envs != spec.arguments.n_envs:
+        raise ValueError(
+            f"n_envs={spec.arguments.n_envs}: the finished run in {output_dir} was trained with n_envs={saved_envs} "
+            f"(its gradient steps per training round are set for that many); extend it with n_envs={saved_envs}"
+        )
+    env = make_training_env(_env_factory(spec), spec.arguments.n_envs)
     model = load_model(output_dir / MODEL_FILE, spec.algo, env=env)
     extended_from = int(model.num_timesteps)
     if spec.total_timesteps <= extended_from:
@@ -458,7 +522,12 @@ def _extend_finished_run(spec: RunSpec, output_dir: Path, progress_bar: bool) ->
 def _start_run(spec: RunSpec, output_dir: Path, env: Any, hyperparams: Mapping[str, Any]) -> list[Any]:
     """Record the run's arguments in ``run_config.json`` and build its callbacks: the periodic evaluation (on a
     navigation environment with ``eval_freq > 0``) and the checkpoints (``checkpoint_freq > 0``)."""
-    record = {**spec.config, "frame_stack": spec.arguments.frame_stack, "hyperparams": dict(hyperparams)}
+    record = {
+        **spec.config,
+        "frame_stack": spec.arguments.frame_stack,
+        "n_envs": spec.arguments.n_envs,
+        "hyperparams": dict(hyperparams),
+    }
     if spec.identity is not None:
         record["run_identity"] = spec.identity
     atomic_write_json(output_dir / RUN_CONFIG_FILE, to_jsonable(record))
@@ -531,6 +600,7 @@ def _finish_run(
         "extended_from": extended_from,
         "learning_starts": spec.learning_starts,
         "frame_stack": spec.arguments.frame_stack,
+        "n_envs": spec.arguments.n_envs,
         "train_time_s": train_time,
         "steps_per_second": steps_done / train_time if train_time > 0 and steps_done > 0 else None,
         "hyperparams": dict(hyperparams),
@@ -642,6 +712,7 @@ def plan_resume(output_dir: str | os.PathLike, *, total_timesteps: int | None = 
     import_gym_packages(config.get("gym_packages"))  # the packages that register the run's environment id
     recorded_identity = config.pop("run_identity", None)
     config.pop("frame_stack", None)  # a record: the history is the hyperparameters' (overrides, file)
+    config.pop("n_envs", None)  # a record too: the number of environments is the hyperparameters' (overrides, file)
     has_checkpoint = bool(list_checkpoints(output_dir / CHECKPOINT_DIR))
     manifest = checkpoint_summary(output_dir / CHECKPOINT_DIR) if has_checkpoint else None
     if manifest is not None:
@@ -761,6 +832,8 @@ def execute_run(unit: SweepUnit, run_dir: Path) -> dict[str, Any]:
         overrides = {**config.get("hyperparam_overrides", {}), **config.get("algo_kwargs", {})}
         if "frame_stack" in config:  # the units of a history (a method's frame_stack, reproduce --frame-stack)
             overrides["frame_stack"] = int(config["frame_stack"])
+        if "n_envs" in config:  # reproduce --n-envs: training environments side by side
+            overrides["n_envs"] = int(config["n_envs"])
         record = train_and_evaluate(
             method.algo,
             run_dir,

@@ -24,6 +24,7 @@ __all__ = [
     "HYPERPARAMS_DIR",
     "ModelArguments",
     "check_frame_stack",
+    "check_n_envs",
     "evaluation_namespace",
     "frame_history_policy_kwargs",
     "hyperparams_path",
@@ -201,6 +202,10 @@ class ModelArguments:
     :param env_kwargs: keyword arguments of the environment
     :param frame_stack: how many observations the policy sees side by side (the entry's ``frame_stack``, 1 without
         it): the environment is wrapped in :class:`usv_nav.history.FrameHistory` of that many frames
+    :param n_envs: how many environments are stepped side by side (the entry's ``n_envs``, rl_zoo3's key; 1
+        without it): ``kwargs`` are those of one environment (``gradient_steps`` per ``train_freq`` steps of each
+        environment); :func:`~sb3_driqn.experiments.models.build_model_from_arguments` scales them for the
+        environments together
     """
 
     policy: Any
@@ -208,6 +213,7 @@ class ModelArguments:
     n_timesteps: int = 0
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     frame_stack: int = 1
+    n_envs: int = 1
 
 
 def check_frame_stack(value: Any, what: str = "frame_stack") -> int:
@@ -225,6 +231,25 @@ def check_frame_stack(value: Any, what: str = "frame_stack") -> int:
         raise ValueError(
             f"{what}={value!r} must be a positive integer: the number of observations the policy sees side by side "
             "(1: the current one only, e.g. 4)"
+        )
+    return int(value)
+
+
+def check_n_envs(value: Any, what: str = "n_envs") -> int:
+    """``value`` as a number of training environments stepped side by side (a positive integer; ``None``: 1).
+
+    :param value: the value given (a hyperparameter entry's ``n_envs``, ``--n-envs``, ``train_and_evaluate``'s)
+    :param what: how the message names it
+    :raises ValueError: anything but a positive integer (``0``, ``-1``, ``2.5``, ``"4"``, ``True``)
+    """
+    if value is None:
+        return 1
+    import numpy as np
+
+    if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer) or value < 1:
+        raise ValueError(
+            f"{what}={value!r} must be a positive integer: the number of training environments stepped side by side "
+            "(e.g. 4; 1: a single environment)"
         )
     return int(value)
 
@@ -272,10 +297,12 @@ def model_arguments(hyperparams: Mapping[str, Any], overrides: Mapping[str, Any]
         ``policy_kwargs``/``replay_buffer_kwargs``/``replay_buffer_class``); ``policy_kwargs`` given as a mapping
         is merged into the entry's
     :raises ValueError: for keys rl_zoo3 handles that this reader cannot (``normalize``, ``env_wrapper``,
-        ``callback``, ``n_envs > 1``), strings that do not evaluate, or a ``frame_stack`` that is not a positive
-        integer. ``frame_stack: k`` (rl_zoo3's key) is read: the caller wraps the environment in
-        :class:`usv_nav.history.FrameHistory` (``k`` frames, bounds tiled frame by frame; rl_zoo3's ``VecFrameStack``
-        lays the values out the same way) and the navigation features extractor gets ``n_frames=k``
+        ``callback``), strings that do not evaluate, or a ``frame_stack`` or ``n_envs`` that is not a positive
+        integer. ``n_envs: n`` (rl_zoo3's key) is read into :attr:`ModelArguments.n_envs`: the caller steps ``n``
+        environments side by side (a ``DummyVecEnv``). ``frame_stack: k`` (rl_zoo3's key) is read: the caller wraps
+        the environment in :class:`usv_nav.history.FrameHistory` (``k`` frames, bounds tiled frame by frame;
+        rl_zoo3's ``VecFrameStack`` lays the values out the same way) and the navigation features extractor gets
+        ``n_frames=k``
     """
     entry = copy.deepcopy(dict(hyperparams))
     overrides = dict(overrides or {})
@@ -290,9 +317,8 @@ def model_arguments(hyperparams: Mapping[str, Any], overrides: Mapping[str, Any]
     _check_env_kwargs(entry.get("env_kwargs"), "in --hyperparams" if "env_kwargs" in overrides else "in the hyperparameters")
     entry = integer_hyperparameters(entry)
     frame_stack = check_frame_stack(entry.get("frame_stack"), "hyperparameter frame_stack")
+    n_envs = check_n_envs(entry.get("n_envs"), "hyperparameter n_envs")
     unsupported = [key for key in ("normalize", "env_wrapper", "callback") if entry.get(key)]
-    if int(entry.get("n_envs", 1)) != 1:
-        unsupported.append("n_envs")
     if unsupported:
         raise ValueError(f"hyperparameters {unsupported} need rl_zoo3: run them with `python -m sb3_driqn.zoo train`")
     for key in ("learning_rate", "body_learning_rate"):
@@ -308,4 +334,4 @@ def model_arguments(hyperparams: Mapping[str, Any], overrides: Mapping[str, Any]
         policy_kwargs = frame_history_policy_kwargs(policy, kwargs.get("policy_kwargs"), frame_stack)
         if policy_kwargs:
             kwargs["policy_kwargs"] = policy_kwargs
-    return ModelArguments(policy, kwargs, n_timesteps, env_kwargs, frame_stack)
+    return ModelArguments(policy, kwargs, n_timesteps, env_kwargs, frame_stack, n_envs)

@@ -430,3 +430,49 @@ def test_a_sweep_resumes_its_unfinished_training_run_from_the_checkpoint(tmp_pat
     assert [outcome.status for outcome in summary.outcomes] == ["done"]
     assert summary.results()[unit.run_id]["resumed_from"] == 120
     assert load_evaluations(run_dir / "evaluations.npz").timesteps == [80, 160, 240]
+
+
+SMALL_NET = {"net_arch": [16]}
+
+
+def test_a_run_of_two_envs_interrupted_mid_episode_resumes_exactly_and_refuses_another_n_envs(tmp_path, monkeypatch):
+    """``train_and_evaluate(n_envs=2)`` stopped right after its checkpoint (both navigation episodes in progress)
+    and resumed ends with the parameters, buffer and evaluations of the uninterrupted run; a resume with another
+    ``n_envs`` is refused in one line before anything is trained."""
+    from sb3_driqn import IQN
+    from sb3_driqn.common import checkpoint as checkpoint_module
+    from sb3_driqn.experiments.training import train_and_evaluate
+
+    th.set_num_threads(1)
+    arguments = dict(
+        total_timesteps=320,
+        overrides={"learning_starts": 64, "buffer_size": 1000, "target_update_interval": 100, "policy_kwargs": SMALL_NET},
+        eval_freq=80,
+        n_eval_scenarios=2,
+        strategies=["greedy"],
+        checkpoint_freq=160,
+        n_envs=2,
+    )
+    straight = train_and_evaluate("iqn", tmp_path / "straight", **arguments)
+    save = checkpoint_module.TrainingCheckpointCallback.save
+
+    def save_then_interrupt(self, *args, **kwargs):
+        save(self, *args, **kwargs)
+        episode_steps = [len(rewards) for rewards in self.model.get_env().get_attr("rewards")]  # Monitor's
+        assert self.model.num_timesteps == 160 and min(episode_steps) > 0, episode_steps  # mid-episode, both envs
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(checkpoint_module.TrainingCheckpointCallback, "save", save_then_interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        train_and_evaluate("iqn", tmp_path / "killed", **arguments)
+    monkeypatch.setattr(checkpoint_module.TrainingCheckpointCallback, "save", save)
+    with pytest.raises(ValueError, match=r"^n_envs=3: the checkpoint .* is of a run of n_envs=2 \(its training"):
+        train_and_evaluate("iqn", tmp_path / "killed", resume=True, **{**arguments, "n_envs": 3})
+    resumed = train_and_evaluate("iqn", tmp_path / "killed", resume=True, **arguments)
+    assert resumed["resumed_from"] == 160 and resumed["n_envs"] == straight["n_envs"] == 2
+    assert resumed["guard"] == straight["guard"] and straight["guard"]["gradient_steps"] == 64  # (320 - 64) / 4
+    assert_same_parameters(IQN.load(tmp_path / "straight" / "model.zip"), IQN.load(tmp_path / "killed" / "model.zip"))
+    assert_same_history(
+        load_evaluations(tmp_path / "straight" / "evaluations.npz"), load_evaluations(tmp_path / "killed" / "evaluations.npz")
+    )
+    assert load_evaluations(tmp_path / "killed" / "evaluations.npz").timesteps == [80, 160, 240, 320]

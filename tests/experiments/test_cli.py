@@ -223,3 +223,67 @@ def test_the_stability_screen_refuses_a_heldout_suite(tmp_path, capsys):
     error = capsys.readouterr().err
     assert "study stability-screen evaluates its final models on its own grid (100 scenarios from seed 47110733)" in error
     assert "drop --heldout-seed" in error
+
+
+def test_train_n_envs_keeps_the_gradient_steps_per_environment_step_and_resume_keeps_the_envs(tmp_path, capsys):
+    """``--n-envs 2``: two envs side by side, ``gradient_steps`` doubled per round of ``train_freq`` calls, so the
+    run makes the gradient steps of the run of one env; recorded with the run (its identity included), kept by
+    ``--resume`` and extended with as many envs; ``--resume --n-envs 3`` is refused."""
+    common = ["train", "--algo", "iqn", "--timesteps", "320", "--eval-freq", "160", "--eval-scenarios", "2"]
+    common += ["--strategies", "greedy", "--hyperparams", "learning_starts:64", "buffer_size:1000", "--no-progress"]
+    assert main([*common, "--output", str(tmp_path / "one")]) == 0
+    assert main([*common, "--n-envs", "2", "--output", str(tmp_path / "two")]) == 0
+    one = json.loads((tmp_path / "one" / "train_summary.json").read_text())
+    two = json.loads((tmp_path / "two" / "train_summary.json").read_text())
+    assert (one["n_envs"], two["n_envs"]) == (1, 2)
+    assert one["guard"]["gradient_steps"] == two["guard"]["gradient_steps"] == (320 - 64) // 4
+    assert (one["hyperparams"]["gradient_steps"], two["hyperparams"]["gradient_steps"]) == ("1", "2")
+    config = json.loads((tmp_path / "two" / "run_config.json").read_text())
+    assert config["overrides"]["n_envs"] == 2 and config["run_identity"]["n_envs"] == 2
+    assert "n_envs" not in json.loads((tmp_path / "one" / "run_config.json").read_text())["run_identity"]
+    assert (
+        config["run_identity"]["hyperparams_sha256"]
+        == json.loads((tmp_path / "one" / "run_config.json").read_text())["run_identity"]["hyperparams_sha256"]
+    ), "n_envs is compared on its own, not through the hash"
+    capsys.readouterr()
+
+    assert main(["train", "--resume", str(tmp_path / "two"), "--n-envs", "3", "--timesteps", "400", "--no-progress"]) == 2
+    assert "differ from it: --n-envs 3 (the run's: 2)" in capsys.readouterr().err
+    assert main(["train", "--resume", str(tmp_path / "two"), "--n-envs", "2", "--timesteps", "400", "--no-progress"]) == 0
+    extended = json.loads((tmp_path / "two" / "train_summary.json").read_text())
+    assert extended["extended_from"] == 320 and extended["n_envs"] == 2
+    assert extended["guard"]["gradient_steps"] == 64 + (400 - 320 - 64) // 4  # as one env: after the refill
+
+
+def test_reproduce_n_envs_gives_units_of_their_own(tmp_path, capsys, monkeypatch):
+    """``reproduce --n-envs 2``: the learned units carry ``n_envs`` (a directory of the one-env unit is a
+    ``conflict`` in ``--dry-run``), the planners' do not, and the sweep is called with it."""
+    from sb3_driqn.cli import CommandError
+    from sb3_driqn.experiments import reproduce as reproduce_module
+    from sb3_driqn.experiments.presets import build_units, get_preset
+
+    arguments = ["reproduce", "--table", "1", "--methods", "APF", "IQN", "--levels", "0.6", "--preset", "quick"]
+    arguments += ["--seeds", "1", "--output", str(tmp_path)]
+    (iqn,) = build_units([1], get_preset("quick").with_overrides(n_seeds=1), methods=["IQN"], levels=[0.6])
+    run_dir = tmp_path / "runs" / iqn.run_id
+    run_dir.mkdir(parents=True)
+    (run_dir / "unit.json").write_text(json.dumps(iqn.to_json()))
+    capsys.readouterr()
+    assert main([*arguments, "--dry-run"]) == 0
+    states = {line.split()[1]: line.split()[0] for line in capsys.readouterr().out.splitlines()[:-1]}
+    assert states == {iqn.run_id: "unfinished", "APF/gaussian+poisson-0.6/seed_0": "new"}
+    assert main([*arguments, "--dry-run", "--n-envs", "2"]) == 0
+    states = {line.split()[1]: line.split()[0] for line in capsys.readouterr().out.splitlines()[:-1]}
+    assert states == {iqn.run_id: "conflict", "APF/gaussian+poisson-0.6/seed_0": "new"}
+
+    called = {}
+
+    def record(*args, **kwargs):
+        called.update(kwargs)
+        raise CommandError("stopped here")
+
+    monkeypatch.setattr(reproduce_module, "reproduce", record)
+    assert main([*arguments, "--n-envs", "2", "--no-progress"]) == 2
+    assert called["n_envs"] == 2
+    assert main([*arguments, "--no-progress"]) == 2
+    assert called["n_envs"] == 1

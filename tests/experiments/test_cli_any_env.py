@@ -196,3 +196,13 @@ def test_a_checkpointed_run_off_the_navigation_task_resumes_its_evaluation_histo
     assert "resuming" in printed and "trained 200 steps (steps 400 to 600)" in printed
     with np.load(run / "evaluations.npz") as arrays:
         assert list(arrays["timesteps"]) == [200, 400, 600] and arrays["results"].shape == (3, 2)
+
+
+def test_the_return_evaluation_with_three_training_envs_keeps_its_grid(user_env, tmp_path):
+    """Three envs add 3 steps a call, so ``num_timesteps`` skips most multiples of ``--eval-freq 200``: the return
+    evaluation runs when the count passes one (at 201, 402), not only at the multiples of 600 it lands on."""
+    run = tmp_path / "run"
+    assert train_reach(run, user_env, "--env", "reach_h38:ReachH38-v0", "--n-envs", "3") == 0
+    with np.load(run / "evaluations.npz") as arrays:
+        assert list(arrays["timesteps"]) == [201, 402]
+    assert json.loads((run / "train_summary.json").read_text())["n_envs"] == 3

@@ -423,3 +423,34 @@ def test_cli_train_with_a_history_is_extended_with_the_same_history(tmp_path, ca
     summary = json.loads((tmp_path / "train_summary.json").read_text())
     assert summary["extended_from"] == 200 and summary["frame_stack"] == 4
     assert model_frame_stack(read_model_data(tmp_path / "model.zip")) == 4
+
+
+def test_each_of_several_training_envs_keeps_its_own_history(tmp_path):
+    """``frame_stack: 2`` with ``n_envs: 2``: every env is wrapped in its own history (the newest frame of a stored
+    observation is the older frame of its next observation, in the same env; an episode after a reset starts with
+    the zero padding), and a run of ``train_and_evaluate`` records both."""
+    from sb3_driqn.experiments.models import build_model_from_arguments, make_training_env
+
+    arguments = model_arguments(
+        load_hyperparams("iqn", ENV_ID),
+        {"frame_stack": 2, "n_envs": 2, "learning_starts": 60, "buffer_size": 1000, "policy_kwargs": {"net_arch": [16]}},
+    )
+    env = make_training_env(make_env_factory(ENV_ID, {"max_episode_steps": 30}, arguments.frame_stack), arguments.n_envs)
+    model, _ = build_model_from_arguments("iqn", env, arguments, ENV_ID, seed=1)
+    assert model.n_envs == 2 and model.policy.quantile_net.features_extractor.n_frames == 2
+    model.learn(200)
+    buffer = model.replay_buffer
+    rows, width = buffer.pos, buffer.observations.shape[-1] // 2
+    observations, next_observations = buffer.observations[:rows], buffer.next_observations[:rows]
+    np.testing.assert_array_equal(next_observations[:, :, :width], observations[:, :, width:])
+    assert not np.array_equal(observations[:, 0], observations[:, 1]), "the two envs run episodes of their own"
+    dones = buffer.dones[: rows - 1].astype(bool)
+    assert dones.any(), "no episode ended"
+    assert np.all(observations[1:][dones][:, :width] == 0), "an episode after a reset starts with the padding"
+
+    record = train_and_evaluate(
+        "iqn", tmp_path, total_timesteps=160, overrides={"frame_stack": 2, "learning_starts": 60, "buffer_size": 1000},
+        eval_freq=0, n_eval_scenarios=2, strategies=["greedy"], checkpoint_freq=0, n_envs=2,
+    )  # fmt: skip
+    assert (record["frame_stack"], record["n_envs"]) == (2, 2)
+    assert model_frame_stack(load_model(tmp_path / "model.zip")) == 2

@@ -299,3 +299,21 @@ def test_a_driqn_inferred_unit_trains_with_inferred_groups(tmp_path):
     assert (
         model.replay_buffer_class is InferredGroupReplayBuffer and model.replay_buffer_kwargs["reference_key"] == "noise_group"
     )
+
+
+def test_n_envs_goes_into_the_units_of_the_learned_methods_only():
+    preset = get_preset("quick").with_overrides(n_seeds=1)
+    plain = {unit.run_id: unit.config for unit in build_units([1], preset, methods=["APF", "IQN", "DRIQN"])}
+    wide = {unit.run_id: unit.config for unit in build_units([1], preset, methods=["APF", "IQN", "DRIQN"], n_envs=4)}
+    assert plain.keys() == wide.keys()
+    for run_id, config in wide.items():
+        assert "n_envs" not in plain[run_id], "units of one env are those of the runs made so far"
+        if config["trained"]:
+            assert config["n_envs"] == 4 and {k: v for k, v in config.items() if k != "n_envs"} == plain[run_id]
+        else:
+            assert config == plain[run_id], "a planner steps no training env"
+    assert {unit.run_id: unit.config for unit in build_units([1], preset, methods=["IQN"], n_envs=1)} == {
+        run_id: config for run_id, config in plain.items() if run_id.startswith("IQN/")
+    }
+    with pytest.raises(ValueError, match=r"^n_envs=0 must be a positive integer"):
+        build_units([1], preset, n_envs=0)

@@ -285,3 +285,48 @@ def test_a_study_table_is_rendered_under_its_own_name(tmp_path):
     assert rows["DRIQN-auto-greedy"]["SR_worst"]["mean"] == pytest.approx(0.5)
     with pytest.raises(ValueError, match="no finished runs for dro-gp0.6; run `sb3-driqn reproduce --study dro-gp0.6`"):
         render_tables(["dro-gp0.6"], runs)
+
+
+def test_n_envs_1_given_or_not_is_the_same_run_bit_for_bit(tmp_path):
+    """``train_and_evaluate(n_envs=1)`` is the run made without ``n_envs`` (as every run before it): DRIQN's
+    parameters, both networks, and its evaluation history are equal bit for bit, and the run identity is the same
+    (so the runs of before resume)."""
+    import torch as th
+
+    th.set_num_threads(1)
+    common = dict(total_timesteps=300, overrides=TINY, eval_freq=150, n_eval_scenarios=2, strategies=["greedy"], seed=2)
+    without = train_and_evaluate("driqn", tmp_path / "without", **common)
+    given = train_and_evaluate("driqn", tmp_path / "given", n_envs=1, **common)
+    assert without["n_envs"] == given["n_envs"] == 1 and given["guard"] == without["guard"]
+    state = load_model(tmp_path / "given" / "model.zip").policy.state_dict()
+    expected = load_model(tmp_path / "without" / "model.zip").policy.state_dict()
+    assert state.keys() == expected.keys() and any("target" in name for name in state)
+    for name, value in expected.items():
+        assert th.equal(state[name], value), name
+    with (
+        np.load(tmp_path / "given" / "evaluations.npz") as given_arrays,
+        np.load(tmp_path / "without" / "evaluations.npz") as arrays,
+    ):
+        assert given_arrays.files == arrays.files and list(arrays["timesteps"]) == [150, 300]
+        for key in arrays.files:
+            same_nan = arrays[key].dtype.kind == "f"
+            assert np.array_equal(given_arrays[key], arrays[key], equal_nan=same_nan), key
+    identities = [json.loads((tmp_path / run / "run_config.json").read_text())["run_identity"] for run in ("given", "without")]
+    assert identities[0] == identities[1] and "n_envs" not in identities[0]
+
+
+def test_a_sweep_unit_of_n_envs_2_trains_two_envs_with_the_gradient_steps_of_one(tmp_path):
+    """``reproduce --n-envs 2``'s units: ``execute_run`` trains on two envs, ``gradient_steps`` doubled per round."""
+    preset = tiny_preset(n_seeds=1)
+    (unit,) = build_units([1], preset, methods=["IQN"], levels=[0.6], n_envs=2)
+    assert unit.config["n_envs"] == 2
+    summary = run_sweep([unit], execute_run, tmp_path, progress=False)
+    assert summary.complete, summary.format()
+    run_dir = tmp_path / unit.run_id
+    record = load_results(tmp_path)[unit.run_id]
+    # rounds of 4 calls (8 steps) end at 104, 112, ..., 400, 2 gradient steps each; one env: 1 at 104, 108, ..., 400
+    assert record["n_envs"] == 2 and record["guard"]["gradient_steps"] == 2 * len(range(104, 401, 8)) == 76
+    assert abs(record["guard"]["gradient_steps"] - len(range(104, 401, 4))) <= 2, "the ratio of one env, to a round"
+    assert json.loads((run_dir / "run_config.json").read_text())["run_identity"]["n_envs"] == 2
+    model = load_model(run_dir / "model.zip")
+    assert (model.n_envs, model.gradient_steps, model.num_timesteps) == (2, 2, 400)
