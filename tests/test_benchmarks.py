@@ -27,6 +27,7 @@ HARNESS_USERS = (
     "bench_iqn_activation_scale",
     "bench_training",
     "bench_driqn_learning",
+    "bench_n_envs",
 )
 
 
@@ -97,3 +98,30 @@ def test_scripts_still_run_as_scripts(name, tmp_path):
     )
     assert result.returncode == 0, result.stderr
     assert "usage:" in result.stdout
+
+
+def test_bench_n_envs_quick_writes_a_pair_side_by_side(tmp_path):
+    """``bench_n_envs.py --quick``: one pair (n_envs 1 and 4) of short ``train_and_evaluate`` runs in subprocesses,
+    the ratio of the pair and the load averages in the results file; both settings make the same gradient steps
+    per environment step (the file is checked for its contents, not for any speed)."""
+    output = tmp_path / "n_envs_speed.json"
+    environment = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), str(ROOT / "envs")]))
+    result = subprocess.run(
+        [sys.executable, str(BENCHMARKS / "bench_n_envs.py"), "--quick", "--output", str(output)],
+        cwd=ROOT,
+        env=environment,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    stored = json.loads(output.read_text())
+    (pair,) = stored["per_pair"]
+    assert pair["order"] == [1, 4] and set(pair["runs"]) == {"1", "4"}
+    one, four = pair["runs"]["1"], pair["runs"]["4"]
+    assert pair["ratio_4_over_1"] == four["steps_per_s"] / one["steps_per_s"] == stored["summary"]["median_ratio_4_over_1"]
+    assert one["measured_steps"] == four["measured_steps"] == 300
+    assert abs(one["gradient_steps"] - four["gradient_steps"]) <= 4  # 75 and 76: one round's boundary
+    assert stored["gradient_steps_per_round"] == {"1": 1, "4": 4}
+    assert len(stored["load_average_at_start"]) == 3 and len(one["load_average_before"]) == 3
+    assert isinstance(stored["other_processes_at_start"], list) and isinstance(stored["other_processes_at_end"], list)
