@@ -206,3 +206,25 @@ def test_the_return_evaluation_with_three_training_envs_keeps_its_grid(user_env,
     with np.load(run / "evaluations.npz") as arrays:
         assert list(arrays["timesteps"]) == [201, 402]
     assert json.loads((run / "train_summary.json").read_text())["n_envs"] == 3
+
+
+def test_n_envs_in_the_yaml_entry_trains_that_many_envs_and_is_kept_by_resume(user_env, tmp_path, capsys):
+    """rl-zoo's ``n_envs: 2`` in the user's YAML entry: two training envs, the entry's ``gradient_steps: 2`` doubled
+    per round of ``train_freq`` calls; recorded in the run's identity, and ``--resume --n-envs 1`` is refused."""
+    from sb3_driqn.experiments.models import load_model
+
+    entry = ENTRY.replace("{policy: MlpPolicy,", "{policy: MlpPolicy, n_envs: 2,")
+    user_env.write_text(f"ReachH38-v0: {entry}\n")
+    run = tmp_path / "run"
+    env = ["--env", "reach_h38:ReachH38-v0"]
+    arguments = ["train", "--algo", "iqn", "--timesteps", "400", "--eval-freq", "0", "--eval-scenarios", "2", *env]
+    arguments += ["--hyperparams-file", str(user_env), "--checkpoint-freq", "200", "--no-progress", "--output", str(run)]
+    assert main([*arguments, "--hyperparams", *SMALL_IQN]) == 0
+    summary = json.loads((run / "train_summary.json").read_text())
+    assert summary["n_envs"] == 2 and summary["hyperparams"]["gradient_steps"] == "4"
+    assert json.loads((run / "run_config.json").read_text())["run_identity"]["n_envs"] == 2
+    model = load_model(run / "model.zip")
+    assert (model.n_envs, model.gradient_steps) == (2, 4)
+    capsys.readouterr()
+    assert main(["train", "--resume", str(run), "--n-envs", "1", "--timesteps", "600", "--no-progress"]) == 2
+    assert "--n-envs 1 (the run's: 2)" in capsys.readouterr().err
