@@ -7,9 +7,13 @@ this test is the part that fits the suite.
 
 from __future__ import annotations
 
+import concurrent.futures
+import fcntl
+import hashlib
 import subprocess
 import sys
 import tarfile
+import tempfile
 import zipfile
 from pathlib import Path
 
@@ -28,19 +32,48 @@ def package_data() -> list[str]:
     return data
 
 
+#: One build at a time in this checkout: setuptools writes ``build/`` and ``*.egg-info`` into the source tree, and
+#: under ``pytest -n 2`` this module's tests may run in both workers, each building in its own fixture.
+BUILD_LOCK = Path(tempfile.gettempdir()) / f"sb3-driqn-build-{hashlib.sha256(str(ROOT).encode()).hexdigest()[:16]}.lock"
+
+
+def build_distributions(outdir: Path) -> subprocess.CompletedProcess:
+    """``python -m build`` of this checkout into ``outdir`` (``--no-isolation``: this environment's setuptools,
+    without fetching a build environment), holding :data:`BUILD_LOCK` while it runs."""
+    with open(BUILD_LOCK, "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        return subprocess.run(
+            [sys.executable, "-m", "build", "--no-isolation", "--sdist", "--wheel", "--outdir", str(outdir), str(ROOT)],
+            capture_output=True,
+            text=True,
+        )
+
+
+def _failed(built: subprocess.CompletedProcess) -> str:
+    return f"python -m build failed ({built.returncode}):\n{built.stdout[-3000:]}\n{built.stderr[-5000:]}"
+
+
 @pytest.fixture(scope="module")
 def distributions(tmp_path_factory) -> dict[str, Path]:
     outdir = tmp_path_factory.mktemp("dist")
-    # --no-isolation: build with this environment's setuptools, without fetching a build environment
-    subprocess.run(
-        [sys.executable, "-m", "build", "--no-isolation", "--sdist", "--wheel", "--outdir", str(outdir), str(ROOT)],
-        check=True,
-        capture_output=True,
-        text=True,
-    )
+    built = build_distributions(outdir)
+    if built.returncode != 0:  # the build's own words, not only its exit status
+        pytest.fail(_failed(built))
     (wheel,) = outdir.glob("*.whl")
     (sdist,) = outdir.glob("*.tar.gz")
     return {"wheel": wheel, "sdist": sdist}
+
+
+def test_two_builds_at_once_both_succeed(tmp_path):
+    """What ``pytest -n 2`` does when it gives this module's tests to both workers: two builds of the checkout
+    started together. Without the lock they share ``build/`` and the ``egg-info`` and one of them can fail (it did,
+    in CI)."""
+    outdirs = [tmp_path / "a", tmp_path / "b"]
+    with concurrent.futures.ThreadPoolExecutor(2) as pool:
+        results = list(pool.map(build_distributions, outdirs))
+    for built, outdir in zip(results, outdirs, strict=True):
+        assert built.returncode == 0, _failed(built)
+        assert len(list(outdir.glob("*.whl"))) == 1 and len(list(outdir.glob("*.tar.gz"))) == 1
 
 
 def test_twine_check_passes(distributions):
