@@ -331,6 +331,7 @@ def write_report(
     lines += _interval_section(records, best_records, has_heldout, paper_rows, interval, table)
     lines += _condition_section(records, best_records, setting, has_heldout, table)
     lines += _sonar_section(records, best_records, table)
+    lines += _sonar_noise_section(records, table)
     lines += _comparison_section(records, best_records, has_heldout, comparisons, table)
     if notes is not None:
         lines += [Path(notes).read_text().rstrip(), ""]
@@ -620,6 +621,42 @@ def _sonar_section(records, best_records, table=1) -> list[str]:
         for label in clean:
             cells = [_mean_std_text(list(values.get(label, {}).values())) for values in (clean, blanked, drop)]
             lines.append(f"| {label} | {what} | " + " | ".join(cells) + " |")
+    return [*lines, ""]
+
+
+def _sonar_noise_section(records, table=1) -> list[str]:
+    """The sonar reliance under the same noise of the final models, per row: the drop from each noise condition of
+    the held-out grid to the same condition with the sonar blanked, the worst (smallest) of those drops, the drop
+    over the whole grid, and the clean-vs-blanked drop as the named secondary (``result.json``'s
+    ``heldout_sonar_noise``; empty when no run has it)."""
+    source = "heldout_sonar_noise"
+    conditions: list[str] = []
+    for record in records.values():
+        for entry in (record.get(source) or {}).values():
+            conditions += [condition for condition in entry.get("SR_drop_by_condition", {}) if condition not in conditions]
+    worst = values_by_seed(records, source, "SR_drop_worst", table)
+    if not worst:
+        return []
+    metrics = [f"SR_drop[{condition}]" for condition in conditions] + ["SR_drop_worst", "SR_drop", "SR_drop_clean_vs_blanked"]
+    header = [f"drop under {condition}" for condition in conditions]
+    header += ["worst drop (primary)", "drop over the grid", "clean − blanked (secondary)"]
+    lines = [
+        "## Sonar reliance under the same noise (held-out suite)",
+        "",
+        "The held-out grid once more, every episode under its own noise condition with the sonar blanked on top "
+        "(same scenarios, same noise on velocity and goal). Per condition the drop is SR under it minus SR under it "
+        "with the sonar blanked; the worst drop is the smallest of those, how much the sonar matters at least under "
+        "every condition. The clean-vs-blanked drop of the section above stays beside it as the secondary: clean "
+        "observations are off the training distribution of an agent trained under noise. Final models, greedy and "
+        "adaptive rows; mean ± sample std over seeds.",
+        "",
+        "| Row | runs | " + " | ".join(header) + " |",
+        "|---|---|" + "---|" * len(header),
+    ]
+    values = [values_by_seed(records, source, metric, table) for metric in metrics]
+    for label, seeds in worst.items():
+        cells = [_mean_std_text(list(by_label.get(label, {}).values())) for by_label in values]
+        lines.append(f"| {label} | {len(seeds)} | " + " | ".join(cells) + " |")
     return [*lines, ""]
 
 

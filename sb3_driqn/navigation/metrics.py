@@ -211,12 +211,14 @@ def condition_sr_column(condition: str) -> str:
 
 
 def summary_value(summary: Mapping[str, Any], metric: str) -> Any:
-    """One entry of a summary: a metric (``"SR"``, ``"SR_worst"``...) or a per-condition SR ``"SR[<condition>]"``
-    (from ``SR_by_condition``; ``None`` when the summary has no such condition)."""
+    """One entry of a summary: a metric (``"SR"``, ``"SR_worst"``...) or a per-condition value ``"<name>[<condition>]"``
+    from the summary's ``<name>_by_condition`` (``"SR[gaussian]"`` from ``SR_by_condition``, ``"SR_drop[gaussian]"``
+    from the sonar reliance's ``SR_drop_by_condition``); ``None`` when the summary has no such entry."""
     if metric in summary:
         return summary[metric]
-    if metric.startswith("SR[") and metric.endswith("]"):
-        return (summary.get("SR_by_condition") or {}).get(metric[3:-1])
+    name, bracket, condition = metric.partition("[")
+    if bracket and condition.endswith("]"):
+        return (summary.get(f"{name}_by_condition") or {}).get(condition[:-1])
     return None
 
 

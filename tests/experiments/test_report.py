@@ -354,3 +354,57 @@ def test_a_damaged_run_is_named_on_the_page_and_left_out_of_the_tables(sweep, tm
     assert "> **1 finished run(s) left out**" in page
     assert "`DQN/gaussian+poisson-0.6/seed_1`:" in page and "result.json" in page
     assert "Runs: APF 1, DQN 1, DRIQN 1" in page
+
+
+def _sonar_noise_entry(gaussian: float, poisson: float, clean_drop: float) -> dict:
+    drops = {"gaussian": gaussian, "poisson": poisson}
+    return {
+        "SR_drop_by_condition": drops,
+        "SR_drop_worst": min(drops.values()),
+        "worst_condition": min(drops, key=drops.get),
+        "SR_drop": (gaussian + poisson) / 2,
+        "SR_drop_clean_vs_blanked": clean_drop,
+    }
+
+
+def test_the_sonar_reliance_under_noise_has_a_section_per_condition_with_the_worst_drop(sweep, tmp_path):
+    """Issue 34: the drop from each noise condition to the same condition with the sonar blanked, the worst of them
+    (primary) and the clean-vs-blanked drop beside it (secondary), mean ± std over seeds; none without the record."""
+    from sb3_driqn.experiments.report import _sonar_noise_section
+    from sb3_driqn.navigation.metrics import summary_value
+
+    entry = _sonar_noise_entry(0.16, 0.21, 0.02)
+    assert summary_value(entry, "SR_drop[poisson]") == 0.21 and summary_value(entry, "SR_drop[rain]") is None
+    assert summary_value({"SR_by_condition": {"gaussian": 0.5}}, "SR[gaussian]") == 0.5
+    records = {
+        f"IQN/gaussian+poisson-0.6/seed_{seed}": {
+            "method": "IQN",
+            "seed": seed,
+            "heldout_sonar_noise": {"greedy": _sonar_noise_entry(*drops)},
+        }
+        for seed, drops in enumerate([(0.16, 0.22, 0.02), (0.30, 0.18, 0.10)])
+    }
+    records["APF/gaussian+poisson-0.6/seed_0"] = {"method": "APF", "seed": 0}  # no record: no row
+    lines = _sonar_noise_section(records)
+    assert lines[0] == "## Sonar reliance under the same noise (held-out suite)"
+    header = next(line for line in lines if line.startswith("| Row"))
+    assert header.split(" | ")[2:] == [
+        "drop under gaussian",
+        "drop under poisson",
+        "worst drop (primary)",
+        "drop over the grid",
+        "clean − blanked (secondary) |",
+    ]
+    (row,) = [line for line in lines if line.startswith("| IQN")]
+    cells = row.strip("| ").split(" | ")
+    assert cells[1] == "2"  # two seeds
+    assert cells[2].startswith("0.23 ± ") and cells[3].startswith("0.20 ± ")  # per condition
+    assert cells[4].startswith("0.17 ± ")  # the worst drops, 0.16 and 0.18
+    assert cells[6].startswith("0.06 ± ")
+    assert _sonar_noise_section({"x": {"method": "IQN", "seed": 0}}) == []
+    # the sweep's own runs record it (a held-out evaluation writes it), so their page has the section
+    page = write_report(sweep, tmp_path / "results.md", tmp_path / "figures")
+    records_have_it = any(
+        json.loads(path.read_text()).get("heldout_sonar_noise") for path in (sweep / "runs").rglob("result.json")
+    )
+    assert ("## Sonar reliance under the same noise (held-out suite)" in page.read_text()) == records_have_it
