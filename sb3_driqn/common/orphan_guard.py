@@ -22,20 +22,23 @@ import sys
 import time
 from pathlib import Path
 
-__all__ = ["OrphanGuard", "descendants"]
+__all__ = ["OrphanGuard", "descendants", "end_processes"]
 
 #: What the guarded process writes before closing the pipe when it has ended its descendants itself.
 RELEASE = b"release\n"
 
 
 def _stat(pid: int) -> tuple[int, int] | None:
-    """``(parent pid, start time in clock ticks)`` of ``pid``, or ``None`` if it is gone."""
+    """``(parent pid, start time in clock ticks)`` of ``pid``, or ``None`` if it is gone (a zombie, ended and waiting
+    for its parent to read its status, counts as gone)."""
     try:
         text = Path(f"/proc/{pid}/stat").read_text()
     except OSError:
         return None
     # the command name is in parentheses and may hold spaces: the fields after its last ")" are fixed
     fields = text[text.rindex(")") + 2 :].split()
+    if fields[0] == "Z":
+        return None
     return int(fields[1]), int(fields[19])
 
 
@@ -61,8 +64,9 @@ def descendants(root: int) -> dict[int, int]:
     return found
 
 
-def _end(seen: dict[int, int], grace_s: float) -> None:
-    """SIGTERM to the processes of ``seen`` still alive (same start time), then SIGKILL after ``grace_s``."""
+def end_processes(seen: dict[int, int], grace_s: float = 3.0) -> None:
+    """SIGTERM to the processes of ``seen`` (PID -> start time, as :func:`descendants` gives them) that are still
+    alive with the same start time, then SIGKILL to those left after ``grace_s`` seconds."""
 
     def alive() -> list[int]:
         return [pid for pid, start in seen.items() if pid != os.getpid() and (_stat(pid) or (0, None))[1] == start]
@@ -93,7 +97,7 @@ def _watch(root: int, poll_s: float, grace_s: float) -> int:
             if data.startswith(RELEASE):
                 return 0
             if not data:  # the pipe closed: the guarded process is gone
-                _end(seen, grace_s)
+                end_processes(seen, grace_s)
                 return 0
 
 

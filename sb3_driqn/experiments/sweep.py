@@ -68,7 +68,7 @@ from typing import Any
 
 from sb3_driqn.common.dirlock import lock_directory
 from sb3_driqn.common.io import atomic_write_json, atomic_write_text, to_jsonable
-from sb3_driqn.common.orphan_guard import OrphanGuard
+from sb3_driqn.common.orphan_guard import OrphanGuard, descendants, end_processes
 
 __all__ = [
     "BACKENDS",
@@ -111,6 +111,11 @@ TERMINATION_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGHU
 PARENT_WATCH_INTERVAL_S = 0.5
 #: How long an orphaned worker gives its run to end on SIGTERM before it exits regardless (seconds).
 ORPHAN_GRACE_S = 10.0
+#: How often a local Ray instance is started before the sweep gives up. Ray waits a fixed 30 s for its raylet to
+#: register (``ray/_private/node.py``), which a machine busy with other work can exceed; that failure, and only that,
+#: is tried again, after ending what the failed start left running.
+RAY_START_ATTEMPTS = 3
+RAY_START_TIMEOUT_MESSAGE = "timed out during startup"
 
 RunFunction = Callable[["SweepUnit", Path], Mapping[str, Any] | None]
 ResultValidator = Callable[[Any], None]
@@ -1040,6 +1045,28 @@ def _import_ray():
     return ray
 
 
+def _start_ray(ray: Any, ray_address: str | None, init_kwargs: Mapping[str, Any]) -> None:
+    """``ray.init``; for a local instance (no ``ray_address``) whose start timed out (Ray's fixed wait for its
+    raylet), the processes that start left behind are ended and the start is tried again, up to
+    :data:`RAY_START_ATTEMPTS` times in all, with a warning each time. Any other error is raised at once."""
+    before = descendants(os.getpid()) if ray_address is None and sys.platform.startswith("linux") else None
+    for attempt in range(1, RAY_START_ATTEMPTS + 1):
+        try:
+            ray.init(address=ray_address, **init_kwargs)
+            return
+        except Exception as error:
+            if before is None or RAY_START_TIMEOUT_MESSAGE not in str(error) or attempt == RAY_START_ATTEMPTS:
+                raise
+            ray.shutdown()
+            end_processes({pid: start for pid, start in descendants(os.getpid()).items() if pid not in before})
+            warnings.warn(
+                f"the local Ray instance did not start in time (attempt {attempt} of {RAY_START_ATTEMPTS}: {error}); "
+                "what it had started was ended, and Ray is started again",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+
+
 def _run_on_ray(
     pending: Sequence[SweepUnit],
     run_function: RunFunction,
@@ -1069,7 +1096,7 @@ def _run_on_ray(
         init_kwargs = {"include_dashboard": False, **ray_init_kwargs}
         guard = OrphanGuard.start() if ray_address is None else None
         try:
-            ray.init(address=ray_address, **init_kwargs)
+            _start_ray(ray, ray_address, init_kwargs)
         except BaseException:
             if guard is not None:
                 guard.release()
