@@ -315,6 +315,13 @@ def _add_evaluate_command(commands: Any) -> None:
     )
     evaluate.add_argument("--output", type=Path, help="write the summaries and episodes to this JSON file")
     evaluate.add_argument("--no-progress", action="store_true", help="no progress bar")
+    evaluate.add_argument(
+        "--threads",
+        type=_positive_int,
+        default=1,
+        help="torch threads (default 1: the networks are small, and more "
+        "threads only wait on each other when the machine is busy)",
+    )
 
 
 def _add_reproduce_command(commands: Any) -> None:
@@ -911,6 +918,9 @@ def _train_summary(name: str, record: dict[str, Any], output: Path) -> str:
 
 def _evaluate(args: argparse.Namespace) -> int:
 
+    import torch as th
+
+    th.set_num_threads(args.threads)
     if args.output is not None:
         _writable_output_file(args.output)
     import_gym_packages(args.gym_packages)

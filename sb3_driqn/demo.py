@@ -20,6 +20,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import torch
 from tqdm.auto import tqdm
 from usv_nav.planners import make_planner
 
@@ -53,7 +54,18 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--eval-scenarios", type=int, default=15, help="scenarios in the suite (default 15)")
     parser.add_argument("--output", type=Path, help="also write the summaries to this JSON file")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--threads", type=_positive_int, default=1, help="torch threads (default 1)")
     return parser
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a positive integer")
+    return value
 
 
 def run_demo(level: float | None = None, n_scenarios: int = 15, progress: bool = True) -> dict[str, Any]:
@@ -92,6 +104,9 @@ def run_demo(level: float | None = None, n_scenarios: int = 15, progress: bool =
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the demo; returns 0 on success, 2 for a bad argument."""
     args = build_parser().parse_args(argv)
+    # One torch thread: the networks are small, and on a busy machine the threads of one forward pass wait on each
+    # other (the demo took 110 s instead of 8 with torch's 2 threads beside two other CPU-bound processes).
+    torch.set_num_threads(args.threads)
 
     started = time.time()
     try:

@@ -77,6 +77,20 @@ def test_evaluate_a_model_and_a_planner(trained_dqn, tmp_path, capsys):
     assert "has no risk-aware action selection" in capsys.readouterr().err
 
 
+def test_evaluate_runs_torch_on_one_thread_unless_told(monkeypatch, capsys):
+    import torch
+
+    threads = []
+    monkeypatch.setattr(torch, "set_num_threads", threads.append)
+    common = ["--eval-scenarios", "1", "--no-progress", "--level", "0.2"]
+    assert main(["evaluate", "--planner", "apf", *common]) == 0
+    assert main(["evaluate", "--planner", "apf", *common, "--threads", "2"]) == 0
+    assert threads == [1, 2]
+    with pytest.raises(SystemExit):
+        main(["evaluate", "--planner", "apf", "--threads", "0"])
+    assert "'0' must be a positive integer" in capsys.readouterr().err
+
+
 def test_reproduce_then_table_and_plot(tmp_path, capsys):
     output = tmp_path / "results"
     arguments = ["reproduce", "--table", "1", "--methods", "APF", "BA", "--levels", "0.4", "--eval-scenarios", "3"]

@@ -34,3 +34,25 @@ def test_demo_refuses_a_negative_level():
         [sys.executable, "-m", "sb3_driqn.demo", "--level", "-1", "--no-progress"], capture_output=True, text=True, timeout=300
     )
     assert result.returncode == 2 and "demo: error:" in result.stderr and "level" in result.stderr
+
+
+def test_demo_runs_torch_on_one_thread_unless_told_and_refuses_zero(monkeypatch, capsys):
+    """The networks are small: torch's default of a thread per core only makes the forward passes wait on each
+    other on a busy machine (the demo took 110 s instead of 8 on 2 cores beside two CPU-bound processes)."""
+    import pytest
+    import torch
+
+    from sb3_driqn import demo
+
+    threads = []
+    monkeypatch.setattr(torch, "set_num_threads", threads.append)
+
+    def stop(*args, **kwargs):
+        raise ValueError("stopped before the evaluation")
+
+    monkeypatch.setattr(demo, "run_demo", stop)
+    assert demo.main(["--no-progress"]) == 2 and demo.main(["--no-progress", "--threads", "3"]) == 2
+    assert threads == [1, 3]
+    with pytest.raises(SystemExit) as exit_info:
+        demo.main(["--threads", "0"])
+    assert exit_info.value.code == 2 and "'0' must be a positive integer" in capsys.readouterr().err

@@ -19,6 +19,7 @@ class Killed(Exception):
 def _model(seed: int = 3):
     model = harness.make_model("IQN", "CartPole-v1", seed)
     model.learning_starts = 100  # the zoo's 1000 would leave nothing to train in TINY's steps
+    model.gradient_steps = 16  # the zoo's 128 per round of 256 steps: 8x the time, and nothing more to resume
     return model
 
 
