@@ -395,7 +395,7 @@ def _add_report_command(commands: Any) -> None:
     report.add_argument(
         "--table",
         default="1",
-        help="the table the runs make: 1, 2, 3, or a study's name (dro-gp0.6, dro-rare-hard); default 1",
+        help=f"the table the runs make: 1, 2, 3, or a study's name ({', '.join(sorted(STUDIES))}); default 1",
     )
     report.add_argument(
         "--level",

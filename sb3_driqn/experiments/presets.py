@@ -38,6 +38,7 @@ __all__ = [
     "INFERRED_GROUPS_STUDY_METHODS",
     "RARE_HARD_STUDY_METHODS",
     "STABILITY_SCREEN_METHODS",
+    "STABILITY_CONFIRM_METHODS",
     "PERCEPTION_STUDY_METHODS",
     "NoiseSetting",
     "MethodSpec",
@@ -362,6 +363,14 @@ METHODS: dict[str, MethodSpec] = {
             algo_kwargs={"tau": 0.005, "target_update_interval": 4},
             description="IQN with a soft (Polyak) target update, tau 0.005 at every gradient step",
         ),
+        # the stability confirmation (issue 33): the screen's chosen change (IQN-soft) on DRIQN too
+        MethodSpec(
+            "DRIQN-soft",
+            "driqn",
+            ("greedy",),
+            algo_kwargs={"tau": 0.005, "target_update_interval": 4},
+            description="DRIQN with a soft (Polyak) target update, tau 0.005 at every gradient step",
+        ),
         # observation history (issue 34): the last 4 observations, one shared per-frame encoder
         MethodSpec("DQN-k4", "dqn", ("greedy",), description="DQN on the last 4 observations", frame_stack=4),
         MethodSpec("IQN-k4", "iqn", STRATEGIES, description="IQN on the last 4 observations", frame_stack=4),
@@ -557,17 +566,22 @@ PERCEPTION_STUDY_METHODS = ("IQN", "IQN-k4", "DQN-k4")
 STABILITY_SCREEN_METHODS = ("IQN-double", "IQN-even", "IQN-AL", "IQN-soft")
 #: The screen's own grid: 100 scenarios from a seed that no other suite uses, each under both conditions.
 STABILITY_SCREEN_SUITE = (100, STABILITY_SCREEN_SUITE_SEED)
+#: The arms of the stability confirmation (issue 33, ``results/stability-confirm/PREREGISTRATION.md``): the screen's
+#: choice on IQN and on DRIQN, and DQN as the packaged reference that does not fall.
+STABILITY_CONFIRM_METHODS = ("IQN-soft", "DRIQN-soft", "DQN")
 
 
 def _study(
     key: str,
     title: str,
-    setting: NoiseSetting,
+    setting: NoiseSetting | tuple[NoiseSetting, ...],
     methods: tuple[str, ...] = DRO_STUDY_METHODS,
     final_suite: tuple[int, int] | None = None,
 ) -> TableSpec:
+    """A study's table: its arms' rows on one noise setting, or on several (one page per level, as Table 1's)."""
     rows = tuple((method, strategy) for method in methods for strategy in METHODS[method].strategies)
-    return TableSpec(0, title, (setting,), rows, TABLES[1].columns, "", key=key, final_suite=final_suite)
+    settings = setting if isinstance(setting, tuple) else (setting,)
+    return TableSpec(0, title, settings, rows, TABLES[1].columns, "", key=key, final_suite=final_suite)
 
 
 #: The studies beyond the paper, by name: ``sb3-driqn reproduce --study <name>`` runs their arms on their setting.
@@ -599,6 +613,13 @@ STUDIES: dict[str, TableSpec] = {
             NoiseSetting(MAIN_CONDITIONS, 0.4),
             STABILITY_SCREEN_METHODS,
             final_suite=STABILITY_SCREEN_SUITE,
+        ),
+        _study(
+            "stability-confirm",
+            "Stability confirmation: the soft target update on IQN and DRIQN, DQN beside, gaussian + poisson at 0.6 "
+            "and 0.4, on the held-out grid",
+            (NoiseSetting(MAIN_CONDITIONS, 0.6), NoiseSetting(MAIN_CONDITIONS, 0.4)),
+            STABILITY_CONFIRM_METHODS,
         ),
         _study(
             "perception-gp0.6",

@@ -11,6 +11,7 @@ from sb3_driqn.experiments.presets import (
     RARE_HARD,
     RARE_HARD_ENV_ID,
     RARE_HARD_STUDY_METHODS,
+    STABILITY_CONFIRM_METHODS,
     STABILITY_SCREEN_METHODS,
     STUDIES,
     NoiseSetting,
@@ -131,6 +132,7 @@ def test_wrong_names_are_refused_with_the_allowed_values():
         "IQN-balanced",
         "DRIQN-inferred",
         *STABILITY_SCREEN_METHODS,
+        "DRIQN-soft",
         "DQN-k4",
         "IQN-k4",
         "DRIQN-k4",
@@ -204,7 +206,7 @@ def test_studies_run_their_arms_on_their_setting():
     with pytest.raises(
         ValueError,
         match=r"or a study: \['dro-gp0.6', 'dro-rare-hard', 'inferred-groups', 'perception-four0.5', 'perception-gp0.6', "
-        r"'stability-screen'\]",
+        r"'stability-confirm', 'stability-screen'\]",
     ):
         get_table("dro-study")
 
@@ -235,6 +237,30 @@ def test_the_stability_screen_evaluates_on_its_own_grid_never_the_heldout_suite(
         build_units(["stability-screen"], preset.with_overrides(n_heldout_scenarios=100, heldout_suite_seed=5))
     # the DRO studies keep the preset's held-out suite
     assert {unit.config["heldout_suite_seed"] for unit in build_units(["dro-gp0.6"], preset)} == {DEFAULT_HELDOUT_SUITE_SEED}
+
+
+def test_the_stability_confirmation_trains_the_screens_choice_on_fresh_seeds_at_both_levels():
+    """The confirmation (results/stability-confirm/PREREGISTRATION.md): IQN-soft, DRIQN-soft and DQN at 0.6 and 0.4,
+    seeds 1000-1004 (no earlier run used them), evaluated on the preset's held-out grid, not the screen's."""
+    preset = get_preset("paper").with_overrides(
+        n_seeds=5, first_seed=1000, total_timesteps=500_000, n_heldout_scenarios=100
+    )
+    spec = get_table("stability-confirm")
+    assert spec.methods == STABILITY_CONFIRM_METHODS == ("IQN-soft", "DRIQN-soft", "DQN")
+    assert spec.settings == tuple(NoiseSetting(("gaussian", "poisson"), level) for level in (0.6, 0.4))
+    units = build_units(["stability-confirm"], preset)
+    assert len(units) == 30 and {unit.config["seed"] for unit in units} == set(range(1000, 1005))
+    kwargs = {unit.config["method"]: unit.config["algo_kwargs"] for unit in units}
+    soft = {"tau": 0.005, "target_update_interval": 4}
+    assert kwargs == {"IQN-soft": soft, "DRIQN-soft": soft, "DQN": {}}
+    assert {unit.config["algo"] for unit in units} == {"iqn", "driqn", "dqn"}
+    assert {(unit.config["n_heldout_scenarios"], unit.config["heldout_suite_seed"]) for unit in units} == {
+        (100, DEFAULT_HELDOUT_SUITE_SEED)
+    }
+    # the IQN-soft unit at 0.4 is the screen's arm (same config) but on seeds the screen never used
+    screen = {unit.config["method"]: unit.config for unit in build_units(["stability-screen"], preset)}
+    confirm = {(unit.config["method"], unit.config["setting"]["level"]): unit.config for unit in units}
+    assert confirm[("IQN-soft", 0.4)]["algo_kwargs"] == screen["IQN-soft"]["algo_kwargs"]
 
 
 def test_setting_1_of_the_study_reuses_the_committed_table_1_runs():
