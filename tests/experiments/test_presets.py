@@ -242,9 +242,7 @@ def test_the_stability_screen_evaluates_on_its_own_grid_never_the_heldout_suite(
 def test_the_stability_confirmation_trains_the_screens_choice_on_fresh_seeds_at_both_levels():
     """The confirmation (results/stability-confirm/PREREGISTRATION.md): IQN-soft, DRIQN-soft and DQN at 0.6 and 0.4,
     seeds 1000-1004 (no earlier run used them), evaluated on the preset's held-out grid, not the screen's."""
-    preset = get_preset("paper").with_overrides(
-        n_seeds=5, first_seed=1000, total_timesteps=500_000, n_heldout_scenarios=100
-    )
+    preset = get_preset("paper").with_overrides(n_seeds=5, first_seed=1000, total_timesteps=500_000, n_heldout_scenarios=100)
     spec = get_table("stability-confirm")
     assert spec.methods == STABILITY_CONFIRM_METHODS == ("IQN-soft", "DRIQN-soft", "DQN")
     assert spec.settings == tuple(NoiseSetting(("gaussian", "poisson"), level) for level in (0.6, 0.4))
