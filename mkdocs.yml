@@ -22,6 +22,7 @@ nav:
   - Noise: noise.md
   - IQN: iqn.md
   - DRIQN: driqn.md
+  - Stable learning: stability.md
   - Training speed: speed.md
   - Groups without labels: grouping.md
   - Evaluation: evaluation.md

@@ -46,6 +46,7 @@ __all__ = [
     "learning_curve",
     "plot_group_weights",
     "plot_learning_curves",
+    "plot_training_diagnostics",
     "plot_trajectories",
     "save_figure",
 ]
@@ -132,6 +133,7 @@ class _ignore_empty_slices:
         self._catcher.__enter__()
         warnings.filterwarnings("ignore", message="Mean of empty slice")
         warnings.filterwarnings("ignore", message="Degrees of freedom <= 0")
+        warnings.filterwarnings("ignore", message="All-NaN slice encountered")
 
     def __exit__(self, *exc: Any) -> None:
         self._catcher.__exit__(*exc)
@@ -291,6 +293,104 @@ def read_run_progress(run_dir: str | os.PathLike) -> dict[str, np.ndarray]:
         key: np.concatenate([piece.get(key, np.full(len(next(iter(piece.values()))), np.nan)) for piece in pieces])
         for key in keys
     }
+
+
+#: The panels of :func:`plot_training_diagnostics`: ``(source, column, label)``; ``evaluations`` is the greedy rows
+#: of a run's ``evaluations.csv``, ``progress`` its training log (:func:`read_run_progress`).
+TRAINING_DIAGNOSTICS = (
+    ("evaluations", "SR", "Greedy SR (periodic suite)"),
+    ("evaluations", "value_bias", "eval/value_bias"),
+    ("progress", "train/quantile_mean", "train/quantile_mean"),
+    ("progress", "train/loss", "train/loss"),
+)
+
+
+def _greedy_evaluations(run_dir: Path, column: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(timesteps, column)`` of the greedy rows of a run's ``evaluations.csv`` (empty cells and missing columns
+    left out)."""
+    import csv
+
+    path = run_dir / "evaluations.csv"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} does not exist: the run has no periodic evaluations")
+    steps, values = [], []
+    with path.open(newline="") as stream:
+        for row in csv.DictReader(stream):
+            if row.get("strategy") == "greedy" and row.get(column) not in (None, ""):
+                steps.append(float(row["timesteps"]))
+                values.append(float(row[column]))
+    return np.asarray(steps), np.asarray(values)
+
+
+def plot_training_diagnostics(
+    runs: Mapping[str, Sequence[str | os.PathLike]],
+    path: str | os.PathLike | None = None,
+    title: str | None = None,
+    panels: Sequence[tuple[str, str, str]] = TRAINING_DIAGNOSTICS,
+    grid_step: int = 10_000,
+) -> Figure:
+    """What a run's training does to its values, per arm: one panel per diagnostic of :data:`TRAINING_DIAGNOSTICS`
+    (the periodic greedy SR, ``eval/value_bias``, ``train/quantile_mean``, ``train/loss``), one line per arm: the
+    mean over its runs, with a band from the lowest to the highest run. Each run's values are put on a common grid
+    of ``grid_step`` steps by linear interpolation within its own range (no extrapolation); an arm whose runs never
+    logged a diagnostic has no line in that panel (runs of older code have no ``value_bias``).
+
+    :param runs: ``{arm: [run directory, ...]}`` (directories of ``sb3-driqn reproduce`` runs)
+    :param path: if given, save PNG and PDF there (see :func:`save_figure`)
+    :param title: figure title
+    :param panels: ``(source, column, label)`` per panel, ``source`` ``"evaluations"`` or ``"progress"``
+    :param grid_step: the common grid's step
+    """
+    if not runs or not all(runs.values()):
+        raise ValueError("runs is empty: give {arm: [run directories, at least one]}")
+    for source, _, _ in panels:
+        if source not in ("evaluations", "progress"):
+            raise ValueError(f"panel source {source!r} is not 'evaluations' or 'progress'")
+    figure, axes = plt.subplots(1, len(panels), figsize=(3.7 * len(panels), 3.9), squeeze=False)
+    cycle = plt.rcParams["axes.prop_cycle"].by_key().get("color", ["C0"])
+    for index, (arm, run_dirs) in enumerate(runs.items()):
+        color = cycle[index % len(cycle)]
+        logs = [
+            read_run_progress(run_dir) if any(source == "progress" for source, _, _ in panels) else {} for run_dir in run_dirs
+        ]
+        for axis, (source, column, _) in zip(axes[0], panels):
+            curves = []
+            for run_dir, log in zip(run_dirs, logs):
+                if source == "evaluations":
+                    steps, values = _greedy_evaluations(Path(run_dir), column)
+                else:
+                    if column not in log or "time/total_timesteps" not in log:
+                        continue
+                    steps, values = _one_value_per_step(log["time/total_timesteps"], log[column])
+                if len(steps) < 2:
+                    continue
+                grid = np.arange(grid_step, steps.max() + 1, grid_step, dtype=float)
+                curve = np.interp(grid, steps, values, left=np.nan, right=np.nan)
+                curves.append((grid, curve))
+            if not curves:
+                continue
+            length = max(len(grid) for grid, _ in curves)
+            grid = np.arange(1, length + 1, dtype=float) * grid_step
+            stacked = np.full((len(curves), length), np.nan)
+            for row, (_, curve) in enumerate(curves):
+                stacked[row, : len(curve)] = curve
+            with _ignore_empty_slices(), np.errstate(invalid="ignore"):
+                mean, low, high = np.nanmean(stacked, 0), np.nanmin(stacked, 0), np.nanmax(stacked, 0)
+            label = f"{arm} ({len(curves)} run{'s' if len(curves) > 1 else ''})"
+            axis.plot(grid, mean, color=color, linewidth=1.6, label=label)
+            axis.fill_between(grid, low, high, color=color, alpha=0.15, linewidth=0)
+    handles: dict[str, Any] = {}
+    for axis, (_, column, label) in zip(axes[0], panels):
+        axis.set_xlabel("Timesteps")
+        axis.set_ylabel(label)
+        if column == "SR":
+            axis.set_ylim(-0.02, 1.02)
+        axis.grid(alpha=0.3)
+        axis.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
+        for handle, name in zip(*axis.get_legend_handles_labels()):
+            handles.setdefault(name, handle)
+    caption = "Lines: mean over an arm's runs, not smoothed; bands: from the lowest to the highest run"
+    return _finish_figure(figure, title, path, caption=caption, legend=(list(handles.values()), list(handles)))
 
 
 def _one_value_per_step(steps: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -173,3 +173,42 @@ def test_save_figure_formats(tmp_path):
     assert written == [tmp_path / "f.svg"] and written[0].read_text().lstrip().startswith("<?xml")
     with pytest.raises(ValueError, match="formats is empty"):
         save_figure(figure, tmp_path / "f", formats=())
+
+
+def _diagnostic_run(run_dir, srs, biases=None, quantile_step=1.0):
+    import csv
+
+    run_dir.mkdir(parents=True)
+    with (run_dir / "evaluations.csv").open("w", newline="") as stream:
+        writer = csv.writer(stream)
+        writer.writerow(["timesteps", "strategy", "SR"] + (["value_bias"] if biases is not None else []))
+        for index, sr in enumerate(srs):
+            extra = [biases[index]] if biases is not None else []
+            writer.writerow([10_000 * (index + 1), "greedy", sr, *extra])
+            writer.writerow([10_000 * (index + 1), "adaptive", 0.0, *([99.0] if biases is not None else [])])
+    with (run_dir / "progress.csv").open("w", newline="") as stream:
+        writer = csv.writer(stream)
+        writer.writerow(["time/total_timesteps", "train/quantile_mean", "train/loss"])
+        for steps in range(5_000, 10_000 * len(srs) + 1, 5_000):
+            writer.writerow([steps, quantile_step * steps / 10_000, 1.0])
+
+
+def test_training_diagnostics_average_each_arms_runs_on_a_common_grid_and_skip_what_a_run_never_logged(tmp_path):
+    from sb3_driqn.experiments.plots import plot_training_diagnostics
+
+    _diagnostic_run(tmp_path / "a0", [0.2, 0.4, 0.6], biases=[10.0, 20.0, 30.0])
+    _diagnostic_run(tmp_path / "a1", [0.4, 0.6, 0.8, 1.0], biases=[30.0, 40.0, 50.0, 60.0], quantile_step=3.0)
+    _diagnostic_run(tmp_path / "old", [0.5, 0.5, 0.5])  # older code: no value_bias column
+    figure = plot_training_diagnostics({"new": [tmp_path / "a0", tmp_path / "a1"], "old": [tmp_path / "old"]})
+    sr, bias, quantile, loss = figure.axes[:4]
+    assert [line.get_label() for line in sr.get_lines()] == ["new (2 runs)", "old (1 run)"]
+    assert [line.get_label() for line in bias.get_lines()] == ["new (2 runs)"], "no line for an arm without the column"
+    x, y = sr.get_lines()[0].get_data()
+    # the greedy rows only; past the shorter run's last evaluation the mean is the longer run's value alone
+    assert list(x) == [10_000, 20_000, 30_000, 40_000] and list(y) == pytest.approx([0.3, 0.5, 0.7, 1.0])
+    assert list(bias.get_lines()[0].get_data()[1]) == pytest.approx([20.0, 30.0, 40.0, 60.0])
+    assert list(quantile.get_lines()[0].get_data()[1][:3]) == pytest.approx([2.0, 4.0, 6.0])  # mean of 1x and 3x
+    with pytest.raises(ValueError, match="runs is empty"):
+        plot_training_diagnostics({"new": []})
+    with pytest.raises(FileNotFoundError, match="no periodic evaluations"):
+        plot_training_diagnostics({"missing": [tmp_path / "nowhere"]}, panels=[("evaluations", "SR", "SR")])

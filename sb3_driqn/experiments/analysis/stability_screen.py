@@ -328,12 +328,33 @@ def sentences(analysis: dict[str, Any]) -> list[str]:
     return lines
 
 
+def training_figure(results_dir: Path, control_runs: Path, figures_dir: Path) -> Path:
+    """The periodic greedy SR, ``eval/value_bias``, ``train/quantile_mean`` and ``train/loss`` over training of the
+    control's runs and of every arm's (:func:`~sb3_driqn.experiments.plots.plot_training_diagnostics`), as
+    ``<figures_dir>/training_diagnostics.png`` and ``.pdf``; the control predates ``value_bias``."""
+    from sb3_driqn.experiments.plots import plot_training_diagnostics  # matplotlib: only when drawing
+
+    noise = setting()
+    runs = {f"{CONTROL} (control)": sorted((Path(control_runs) / CONTROL / noise.name).glob("seed_*"))}
+    for arm in STABILITY_SCREEN_METHODS:
+        runs[arm] = sorted((Path(results_dir) / "runs" / arm / noise.name).glob("seed_*/done"))
+        runs[arm] = [done.parent for done in runs[arm]]
+    runs = {arm: run_dirs for arm, run_dirs in runs.items() if run_dirs}
+    path = Path(figures_dir) / "training_diagnostics"
+    figure = plot_training_diagnostics(runs, path, title=f"Stability screen: IQN at {noise.label}")
+    import matplotlib.pyplot as plt
+
+    plt.close(figure)
+    return path.with_suffix(".png")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("results_dir", type=Path, help="the screen's results directory (results/stability-screen)")
     parser.add_argument("--control-runs", type=Path, default=CONTROL_RUNS, help="the Table 1 runs directory of the control")
     parser.add_argument("--no-evaluate", action="store_true", help="do not evaluate the control (its files must exist)")
     parser.add_argument("--allow-incomplete", action="store_true", help="analyse a screen with runs missing (partial)")
+    parser.add_argument("--figures", type=Path, help="also draw the training diagnostics of every arm into this folder")
     args = parser.parse_args(argv)
     try:
         if not args.no_evaluate:
@@ -343,6 +364,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {error}", file=sys.stderr)
         return 2
     write_analysis(args.results_dir / "analysis", analysis, markdown_tables(analysis), sentences(analysis))
+    if args.figures is not None:
+        print(f"figure: {training_figure(args.results_dir, args.control_runs, args.figures)}")
     return 0
 
 
