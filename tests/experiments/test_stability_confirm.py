@@ -110,3 +110,13 @@ def test_the_registration_names_the_commands_and_the_studys_seeds():
     assert "sb3_driqn/experiments/analysis/stability_confirm.py" in registration
     arms = re.findall(r"^\| `([A-Za-z-]+)` \|", registration, flags=re.MULTILINE)
     assert tuple(arms) == STABILITY_CONFIRM_METHODS and confirm.ARMS == ("IQN-soft", "DRIQN-soft")
+
+
+def test_the_figures_draw_each_level_with_the_paper_settings_runs_beside(tmp_path):
+    results = make_study(tmp_path)
+    paper = tmp_path / "table1"
+    for level in (0.6, 0.4):
+        write_run(paper, "IQN", level, 0, 0.5, 40.0, [0.5] * 50)
+    written = confirm.training_figures(results, tmp_path / "figures", paper_runs={0.6: paper / "runs", 0.4: paper / "runs"})
+    assert [path.name for path in written] == ["training_diagnostics_0.6.png", "training_diagnostics_0.4.png"]
+    assert all(path.is_file() and path.with_suffix(".pdf").is_file() for path in written)

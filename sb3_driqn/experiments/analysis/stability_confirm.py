@@ -316,10 +316,49 @@ def sentences(analysis: dict[str, Any]) -> list[str]:
     return lines
 
 
+#: The paper-settings IQN runs drawn beside the arms in the figures (Table 1's, seeds 0-4; before the fix), per level,
+#: relative to the repository root.
+PAPER_IQN_RUNS = {
+    0.6: Path("results/table1-level0.6-5e5/runs"),
+    0.4: Path("results/table1-levels0.4-0.2-5e5/runs"),
+}
+
+
+def training_figures(results_dir: Path, figures_dir: Path, paper_runs: dict[float, Path] | None = None) -> list[Path]:
+    """Per level, the training diagnostics (:func:`~sb3_driqn.experiments.plots.plot_training_diagnostics`) of the
+    arms' finished runs and of the paper-settings IQN runs of Table 1 (before the fix; they predate
+    ``value_bias``): ``<figures_dir>/training_diagnostics_<level>.png`` and ``.pdf``."""
+    import matplotlib.pyplot as plt
+
+    from sb3_driqn.experiments.plots import plot_training_diagnostics  # matplotlib: only when drawing
+
+    paper_runs = PAPER_IQN_RUNS if paper_runs is None else paper_runs
+    written = []
+    for setting in STUDIES[STUDY].settings:
+        level = float(np.max(setting.level))
+        runs = {}
+        if level in paper_runs:
+            runs["IQN (paper settings, Table 1)"] = [
+                done.parent for done in sorted((Path(paper_runs[level]) / "IQN" / setting.name).glob("seed_*/done"))
+            ]
+        for method in STABILITY_CONFIRM_METHODS:
+            runs[method] = [
+                done.parent for done in sorted((Path(results_dir) / "runs" / method / setting.name).glob("seed_*/done"))
+            ]
+        runs = {name: run_dirs for name, run_dirs in runs.items() if run_dirs}
+        if not runs:
+            continue
+        path = Path(figures_dir) / f"training_diagnostics_{level:g}"
+        plt.close(plot_training_diagnostics(runs, path, title=f"Stability confirmation: {setting.label}"))
+        written.append(path.with_name(f"{path.name}.png"))  # not with_suffix: the level has a dot
+    return written
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("results_dir", type=Path, help="the confirmation's results directory (results/stability-confirm)")
     parser.add_argument("--allow-incomplete", action="store_true", help="analyse with runs missing (partial, decides nothing)")
+    parser.add_argument("--figures", type=Path, help="also draw the training diagnostics per level into this folder")
     args = parser.parse_args(argv)
     try:
         analysis = analyze(args.results_dir, allow_incomplete=args.allow_incomplete)
@@ -327,6 +366,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {error}", file=sys.stderr)
         return 2
     write_analysis(args.results_dir / "analysis", analysis, markdown_tables(analysis), sentences(analysis))
+    if args.figures is not None:
+        for path in training_figures(args.results_dir, args.figures):
+            print(f"figure: {path}")
     return 0
 
 
