@@ -40,6 +40,7 @@ __all__ = [
     "STABILITY_SCREEN_METHODS",
     "STABILITY_CONFIRM_METHODS",
     "PERCEPTION_STUDY_METHODS",
+    "PERCEPTION_STABLE_STUDY_METHODS",
     "NoiseSetting",
     "MethodSpec",
     "TableSpec",
@@ -375,6 +376,14 @@ METHODS: dict[str, MethodSpec] = {
         MethodSpec("DQN-k4", "dqn", ("greedy",), description="DQN on the last 4 observations", frame_stack=4),
         MethodSpec("IQN-k4", "iqn", STRATEGIES, description="IQN on the last 4 observations", frame_stack=4),
         MethodSpec("DRIQN-k4", "driqn", STRATEGIES, description="DRIQN on the last 4 observations", frame_stack=4),
+        MethodSpec(
+            "IQN-soft-k4",
+            "iqn",
+            ("greedy",),
+            algo_kwargs={"tau": 0.005, "target_update_interval": 4},
+            description="IQN-soft on the last 4 observations",
+            frame_stack=4,
+        ),
     )
 }
 
@@ -561,6 +570,9 @@ INFERRED_GROUPS_STUDY_METHODS = ("IQN", "DRIQN", "DRIQN-inferred")
 
 #: The arms of the perception study (issue 34): IQN on one frame (Table 1's IQN), IQN and DQN on the last 4 frames.
 PERCEPTION_STUDY_METHODS = ("IQN", "IQN-k4", "DQN-k4")
+#: The same arms on the stable settings (the soft target update), which the perception study's registration
+#: (``results/perception-study/PREREGISTRATION.md``) runs if the stability confirmation adopts them.
+PERCEPTION_STABLE_STUDY_METHODS = ("IQN-soft", "IQN-soft-k4", "DQN-k4")
 
 #: The new arms of the stability screen (issue 33; its control is Table 1's IQN at 0.4, reused, not a unit here).
 STABILITY_SCREEN_METHODS = ("IQN-double", "IQN-even", "IQN-AL", "IQN-soft")
@@ -632,6 +644,20 @@ STUDIES: dict[str, TableSpec] = {
             "Perception study: one frame against the last 4, four noise types at 0.5, on the held-out grid",
             NoiseSetting(FOUR_CONDITIONS, 0.5),
             PERCEPTION_STUDY_METHODS,
+        ),
+        _study(
+            "perception-stable-gp0.6",
+            "Perception study on the stable settings: one frame against the last 4, gaussian + poisson at 0.6, on the "
+            "held-out grid",
+            NoiseSetting(MAIN_CONDITIONS, 0.6),
+            PERCEPTION_STABLE_STUDY_METHODS,
+        ),
+        _study(
+            "perception-stable-four0.5",
+            "Perception study on the stable settings: one frame against the last 4, four noise types at 0.5, on the "
+            "held-out grid",
+            NoiseSetting(FOUR_CONDITIONS, 0.5),
+            PERCEPTION_STABLE_STUDY_METHODS,
         ),
     )
 }

@@ -8,6 +8,7 @@ from sb3_driqn.experiments.presets import (
     DRO_STUDY_METHODS,
     FOUR_CONDITIONS,
     METHODS,
+    PERCEPTION_STABLE_STUDY_METHODS,
     RARE_HARD,
     RARE_HARD_ENV_ID,
     RARE_HARD_STUDY_METHODS,
@@ -16,6 +17,7 @@ from sb3_driqn.experiments.presets import (
     STUDIES,
     NoiseSetting,
     build_units,
+    frame_stack_variant,
     get_method,
     get_preset,
     get_table,
@@ -136,6 +138,7 @@ def test_wrong_names_are_refused_with_the_allowed_values():
         "DQN-k4",
         "IQN-k4",
         "DRIQN-k4",
+        "IQN-soft-k4",
     }
 
 
@@ -206,7 +209,7 @@ def test_studies_run_their_arms_on_their_setting():
     with pytest.raises(
         ValueError,
         match=r"or a study: \['dro-gp0.6', 'dro-rare-hard', 'inferred-groups', 'perception-four0.5', 'perception-gp0.6', "
-        r"'stability-confirm', 'stability-screen'\]",
+        r"'perception-stable-four0.5', 'perception-stable-gp0.6', 'stability-confirm', 'stability-screen'\]",
     ):
         get_table("dro-study")
 
@@ -259,6 +262,25 @@ def test_the_stability_confirmation_trains_the_screens_choice_on_fresh_seeds_at_
     screen = {unit.config["method"]: unit.config for unit in build_units(["stability-screen"], preset)}
     confirm = {(unit.config["method"], unit.config["setting"]["level"]): unit.config for unit in units}
     assert confirm[("IQN-soft", 0.4)]["algo_kwargs"] == screen["IQN-soft"]["algo_kwargs"]
+
+
+def test_the_stable_perception_study_reuses_the_confirmations_one_frame_runs_and_adds_the_history_arms():
+    """results/perception-study/PREREGISTRATION.md: in the stable variant, IQN-soft at 0.6 is the confirmation's run
+    (the same units, so a copy of its run directories is skipped); IQN-soft-k4 differs from it in the history alone."""
+    preset = get_preset("paper").with_overrides(n_seeds=5, first_seed=1000, total_timesteps=500_000, n_heldout_scenarios=100)
+    confirm = {unit.run_id: unit.config for unit in build_units(["stability-confirm"], preset)}
+    perception = {unit.run_id: unit.config for unit in build_units(["perception-stable-gp0.6"], preset)}
+    assert get_table("perception-stable-gp0.6").methods == PERCEPTION_STABLE_STUDY_METHODS
+    one_frame = [run for run in perception if run.startswith("IQN-soft/")]
+    assert len(one_frame) == 5 and all(perception[run] == confirm[run] for run in one_frame)
+    history = perception["IQN-soft-k4/gaussian+poisson-0.6/seed_1000"]
+    assert history["frame_stack"] == 4
+    assert {key: value for key, value in history.items() if key not in ("frame_stack", "method")} == {
+        key: value for key, value in perception["IQN-soft/gaussian+poisson-0.6/seed_1000"].items() if key != "method"
+    }
+    four = build_units(["perception-stable-four0.5"], preset)
+    assert len(four) == 15 and {unit.config["setting"]["level"] for unit in four} == {0.5}
+    assert frame_stack_variant("IQN-soft", 4) == "IQN-soft-k4"
 
 
 def test_setting_1_of_the_study_reuses_the_committed_table_1_runs():
