@@ -1,0 +1,278 @@
+"""The pre-registered analysis of the perception study (issue 34 item 3), written with its registration
+(``results/perception-study/PREREGISTRATION.md``) before any of its runs existed.
+
+The study trains IQN on the current frame (k = 1) and on the last 4 frames (k = 4), and DQN on the last 4, in two
+settings: A, gaussian + poisson at 0.6 (``results/perception-study/gp0.6``) and B, the four noise types at 0.5
+(``.../four0.5``). It runs on the stable settings (``IQN-soft``, ``IQN-soft-k4``, ``DQN-k4``) or on the paper's
+(``IQN``, ``IQN-k4``, ``DQN-k4``), as the stability confirmation's adoption rule decides; the analysis finds which
+variant a directory holds from its runs, and refuses a mix.
+
+Per run (greedy, final model, held-out grid): the worst-condition SR (primary), the mean SR, fallen (SR < 0.3), the
+sonar reliance under the same noise (``SR_drop_worst``, the smallest drop over the conditions; the drop per
+condition) and the clean-vs-blanked drop (named secondary).
+
+**Primary**, per setting: IQN k = 4 − IQN k = 1 in worst-condition SR, Welch's 95% t-interval and the two-sided
+permutation test over runs, with Holm's adjustment over the two settings; the paired difference by seed as
+secondary. **Reading rule**: history wins when A's interval lies entirely above 0 and B's does not lie entirely
+below 0. **Goal** (setting A): every IQN k = 4 seed reaches a worst-condition SR of at least 0.85 with an
+``SR_drop_worst`` of at least 0.2.
+
+Usage: ``python -m sb3_driqn.experiments.analysis.perception_study results/perception-study`` writes
+``analysis.json`` and ``analysis.md`` there. It refuses an incomplete study (an arm with fewer than 5 finished runs
+in a setting) unless ``--allow-incomplete``, which marks the output ``"complete": false`` and decides nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sb3_driqn.experiments.analysis.shared import write_analysis
+from sb3_driqn.experiments.presets import PERCEPTION_STABLE_STUDY_METHODS, PERCEPTION_STUDY_METHODS
+from sb3_driqn.experiments.stats import format_number, format_signed, paired_difference, welch_difference
+from sb3_driqn.experiments.sweep import load_results
+
+#: The settings' subdirectories of the study's results directory, in the registration's order (A, then B).
+SETTINGS = {"A": "gp0.6", "B": "four0.5"}
+#: The arms of each variant: (IQN k = 1, IQN k = 4, DQN k = 4).
+VARIANTS = {"stable": PERCEPTION_STABLE_STUDY_METHODS, "paper": PERCEPTION_STUDY_METHODS}
+N_SEEDS = 5
+FALLEN_SR = 0.3
+GOAL_SR = 0.85
+GOAL_DROP = 0.2
+
+
+def run_metrics(record: dict[str, Any]) -> dict[str, Any]:
+    """The registered per-run metrics from a run's ``result.json``."""
+    grid = record["heldout"]["greedy"]
+    noise = (record.get("heldout_sonar_noise") or {}).get("greedy") or {}
+    clean = (record.get("heldout_sonar") or {}).get("greedy") or {}
+    return {
+        "seed": int(record["seed"]),
+        "SR_worst": float(grid["SR_worst"]),
+        "SR": float(grid["SR"]),
+        "fallen": bool(grid["SR"] < FALLEN_SR),
+        "SR_drop_worst": float(noise.get("SR_drop_worst", math.nan)),
+        "SR_drop_by_condition": dict(noise.get("SR_drop_by_condition", {})),
+        "SR_drop_clean_vs_blanked": float(clean.get("SR_drop", math.nan)),
+    }
+
+
+def _mean(values: list[float]) -> float:
+    finite = [value for value in values if math.isfinite(value)]
+    return float(np.mean(finite)) if finite else math.nan
+
+
+def arm_summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    return {
+        "n_runs": len(runs),
+        "seeds": [run["seed"] for run in runs],
+        "SR_worst_mean": _mean([run["SR_worst"] for run in runs]),
+        "SR_worst_min": min((run["SR_worst"] for run in runs), default=math.nan),
+        "SR_mean": _mean([run["SR"] for run in runs]),
+        "fallen": sum(run["fallen"] for run in runs),
+        "SR_drop_worst_mean": _mean([run["SR_drop_worst"] for run in runs]),
+        "SR_drop_clean_vs_blanked_mean": _mean([run["SR_drop_clean_vs_blanked"] for run in runs]),
+    }
+
+
+def compare(first: list[dict[str, Any]], second: list[dict[str, Any]], metric: str = "SR_worst") -> dict[str, Any] | None:
+    """``first - second`` in ``metric``: Welch over runs (primary), and paired by seed (secondary)."""
+    if len(first) < 2 or len(second) < 2:
+        return None
+    welch = welch_difference([run[metric] for run in first], [run[metric] for run in second])
+    by_seed = [{run["seed"]: run[metric] for run in side} for side in (first, second)]
+    paired = paired_difference(*by_seed) if len(set(by_seed[0]) & set(by_seed[1])) >= 2 else None
+    return {"welch": welch, "paired": paired}
+
+
+def holm(p_values: dict[str, float]) -> dict[str, float]:
+    """Holm's step-down adjustment of the p-values (NaN stays NaN and is not counted)."""
+    finite = sorted((p, key) for key, p in p_values.items() if math.isfinite(p))
+    adjusted: dict[str, float] = {key: math.nan for key in p_values}
+    running = 0.0
+    for rank, (p, key) in enumerate(finite):
+        running = max(running, min(1.0, (len(finite) - rank) * p))
+        adjusted[key] = running
+    return adjusted
+
+
+def _variant_of(methods: set[str], where: Path) -> str:
+    matching = [name for name, arms in VARIANTS.items() if methods <= set(arms)]
+    if not methods:
+        raise ValueError(f"no finished runs of the study's arms under {where}")
+    if not matching:
+        raise ValueError(
+            f"{where} holds runs of {sorted(methods)}, which are not one variant's arms "
+            f"({'; '.join(f'{name}: {list(arms)}' for name, arms in VARIANTS.items())})"
+        )
+    return matching[0]
+
+
+def analyze(results_dir: Path, n_seeds: int = N_SEEDS, allow_incomplete: bool = False) -> dict[str, Any]:
+    """The registered analysis of the study in ``results_dir`` (``gp0.6/runs`` and ``four0.5/runs``).
+
+    :raises ValueError: a setting without runs, runs of both variants, or (unless ``allow_incomplete``) an arm with
+        fewer than ``n_seeds`` finished runs
+    """
+    results_dir = Path(results_dir)
+    settings: dict[str, dict[str, Any]] = {}
+    variants = set()
+    missing: dict[str, int] = {}
+    for key, folder in SETTINGS.items():
+        runs_dir = results_dir / folder / "runs"
+        records = load_results(runs_dir) if runs_dir.is_dir() else {}
+        by_method: dict[str, list[dict[str, Any]]] = {}
+        for _, record in sorted(records.items()):
+            by_method.setdefault(record.get("method"), []).append(run_metrics(record))
+        variant = _variant_of(set(by_method), runs_dir)
+        variants.add(variant)
+        arms = VARIANTS[variant]
+        for arm in arms:
+            if len(by_method.get(arm, [])) < n_seeds:
+                missing[f"{arm} in {folder}"] = n_seeds - len(by_method.get(arm, []))
+        one, four, dqn = (by_method.get(arm, []) for arm in arms)
+        settings[key] = {
+            "folder": folder,
+            "arms": {arm: {"summary": arm_summary(by_method.get(arm, [])), "runs": by_method.get(arm, [])} for arm in arms},
+            "primary": compare(four, one),
+            "DQN_k4_vs_IQN_k4": compare(dqn, four),
+        }
+    if len(variants) > 1:
+        raise ValueError(f"the settings hold different variants ({sorted(variants)}); the registration runs one")
+    if missing and not allow_incomplete:
+        raise ValueError(
+            f"the study is incomplete (runs missing: {missing}); wait for the sweeps, or pass --allow-incomplete for a "
+            "partial analysis"
+        )
+    variant = variants.pop()
+    p_values = {key: (entry["primary"] or {}).get("welch", {}).get("p_value", math.nan) for key, entry in settings.items()}
+    for key, adjusted in holm(p_values).items():
+        settings[key]["primary_holm_p"] = adjusted
+    decision: dict[str, Any] = {}
+    if not missing:
+        a, b = settings["A"]["primary"]["welch"], settings["B"]["primary"]["welch"]
+        four_runs = settings["A"]["arms"][VARIANTS[variant][1]]["runs"]
+        decision = {
+            "A_interval_above_0": bool(math.isfinite(a["low"]) and a["low"] > 0),
+            "B_interval_below_0": bool(math.isfinite(b["high"]) and b["high"] < 0),
+            "goal_seeds": {
+                run["seed"]: bool(run["SR_worst"] >= GOAL_SR and run["SR_drop_worst"] >= GOAL_DROP) for run in four_runs
+            },
+        }
+        decision["history_wins"] = decision["A_interval_above_0"] and not decision["B_interval_below_0"]
+        decision["goal_met"] = bool(four_runs) and all(decision["goal_seeds"].values())
+    return {
+        "study": "perception",
+        "variant": variant,
+        "arms": list(VARIANTS[variant]),
+        "complete": not missing,
+        "missing": missing,
+        "rule": {"fallen_sr": FALLEN_SR, "goal_sr": GOAL_SR, "goal_drop": GOAL_DROP},
+        "settings": settings,
+        "decision": decision,
+    }
+
+
+def _number(value: float | None, digits: int = 2) -> str:
+    return format_number(value, digits) if value is not None and math.isfinite(value) else "n/a"
+
+
+def _difference_text(comparison: dict[str, Any] | None) -> str:
+    if comparison is None:
+        return "fewer than 2 runs"
+    welch, paired = comparison["welch"], comparison["paired"]
+    text = (
+        f"{format_signed(welch['mean'])} [{_number(welch['low'])}, {_number(welch['high'])}], "
+        f"p = {_number(welch['p_value'], 3)} (Welch, {welch['n_first']} vs {welch['n_second']} runs)"
+    )
+    if paired is not None:
+        text += (
+            f"; paired by seed {format_signed(paired['mean'])} [{_number(paired['low'])}, {_number(paired['high'])}], "
+            f"p = {_number(paired['p_value'], 3)}"
+        )
+    return text
+
+
+def markdown_tables(analysis: dict[str, Any]) -> str:
+    title = f"# Perception study: analysis ({analysis['variant']} settings)"
+    if not analysis["complete"]:
+        title += f" (INCOMPLETE: {analysis['missing']})"
+    lines = [
+        title,
+        "",
+        "Made by `python -m sb3_driqn.experiments.analysis.perception_study` as `PREREGISTRATION.md` says. Greedy,",
+        "final models, the held-out grid (100 scenarios, each under every condition of its setting).",
+        "",
+        "| setting | arm | runs | worst-condition SR, mean | lowest seed | mean SR | fallen | "
+        "sonar drop under noise (worst) | clean − blanked |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for key, entry in analysis["settings"].items():
+        for arm, arm_entry in entry["arms"].items():
+            summary = arm_entry["summary"]
+            lines.append(
+                f"| {key} ({entry['folder']}) | {arm} | {summary['n_runs']} | {_number(summary['SR_worst_mean'])} | "
+                f"{_number(summary['SR_worst_min'])} | {_number(summary['SR_mean'])} | {summary['fallen']} | "
+                f"{_number(summary['SR_drop_worst_mean'])} | {_number(summary['SR_drop_clean_vs_blanked_mean'])} |"
+            )
+    lines += ["", "| setting | arm | seed | worst-condition SR | mean SR | fallen | sonar drop, worst | clean − blanked |"]
+    lines += ["|---|---|---|---|---|---|---|---|"]
+    for key, entry in analysis["settings"].items():
+        for arm, arm_entry in entry["arms"].items():
+            for run in arm_entry["runs"]:
+                lines.append(
+                    f"| {key} | {arm} | {run['seed']} | {_number(run['SR_worst'])} | {_number(run['SR'])} | "
+                    f"{'yes' if run['fallen'] else 'no'} | {_number(run['SR_drop_worst'])} | "
+                    f"{_number(run['SR_drop_clean_vs_blanked'])} |"
+                )
+    k1, k4, dqn = analysis["arms"]
+    lines += ["", f"Primary, {k4} − {k1} in worst-condition SR (Holm over the two settings):", ""]
+    for key, entry in analysis["settings"].items():
+        lines.append(f"- {key}: {_difference_text(entry['primary'])}; Holm-adjusted p = {_number(entry['primary_holm_p'], 3)}")
+    lines += ["", f"{dqn} − {k4} (descriptive):", ""]
+    for key, entry in analysis["settings"].items():
+        lines.append(f"- {key}: {_difference_text(entry['DQN_k4_vs_IQN_k4'])}")
+    decision = analysis["decision"]
+    if decision:
+        lines += [
+            "",
+            f"History wins (A above 0, B not below 0): {'yes' if decision['history_wins'] else 'no'}. "
+            f"Goal (every {k4} seed in A: worst-condition SR ≥ {GOAL_SR} and sonar drop under noise ≥ {GOAL_DROP}): "
+            f"{'met' if decision['goal_met'] else 'not met'} "
+            f"({sum(decision['goal_seeds'].values())} of {len(decision['goal_seeds'])} seeds).",
+        ]
+    return "\n".join(lines) + "\n"
+
+
+def sentences(analysis: dict[str, Any]) -> list[str]:
+    if not analysis["complete"]:
+        return [f"PARTIAL analysis: runs missing {analysis['missing']}; nothing is decided."]
+    decision = analysis["decision"]
+    return [
+        f"Variant: {analysis['variant']} settings. History wins by the registered rule: "
+        f"{'yes' if decision['history_wins'] else 'no'}. Goal: {'met' if decision['goal_met'] else 'not met'}."
+    ]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("results_dir", type=Path, help="the study's results directory (results/perception-study)")
+    parser.add_argument("--allow-incomplete", action="store_true", help="analyse with runs missing (partial, decides nothing)")
+    args = parser.parse_args(argv)
+    try:
+        analysis = analyze(args.results_dir, allow_incomplete=args.allow_incomplete)
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    write_analysis(args.results_dir / "analysis", analysis, markdown_tables(analysis), sentences(analysis))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
