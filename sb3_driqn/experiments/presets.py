@@ -41,6 +41,7 @@ __all__ = [
     "STABILITY_CONFIRM_METHODS",
     "PERCEPTION_STUDY_METHODS",
     "PERCEPTION_STABLE_STUDY_METHODS",
+    "N_ENVS_CHECK_METHODS",
     "NoiseSetting",
     "MethodSpec",
     "TableSpec",
@@ -570,6 +571,9 @@ INFERRED_GROUPS_STUDY_METHODS = ("IQN", "DRIQN", "DRIQN-inferred")
 
 #: The arms of the perception study (issue 34): IQN on one frame (Table 1's IQN), IQN and DQN on the last 4 frames.
 PERCEPTION_STUDY_METHODS = ("IQN", "IQN-k4", "DQN-k4")
+#: The arm of the n_envs learning check (issue 37 item 1, ``results/n-envs-check/PREREGISTRATION.md``), run with
+#: ``--n-envs 4`` (and 1) and ``--methods``: IQN-soft if the stability confirmation adopts it, else IQN.
+N_ENVS_CHECK_METHODS = ("IQN", "IQN-soft")
 #: The same arms on the stable settings (the soft target update), which the perception study's registration
 #: (``results/perception-study/PREREGISTRATION.md``) runs if the stability confirmation adopts them.
 PERCEPTION_STABLE_STUDY_METHODS = ("IQN-soft", "IQN-soft-k4", "DQN-k4")
@@ -644,6 +648,13 @@ STUDIES: dict[str, TableSpec] = {
             "Perception study: one frame against the last 4, four noise types at 0.5, on the held-out grid",
             NoiseSetting(FOUR_CONDITIONS, 0.5),
             PERCEPTION_STUDY_METHODS,
+        ),
+        _study(
+            "n-envs-gp0.6",
+            "Learning check of n_envs: IQN (stable or paper settings) on 1 and on 4 environments, gaussian + poisson "
+            "at 0.6, on the held-out grid",
+            NoiseSetting(MAIN_CONDITIONS, 0.6),
+            N_ENVS_CHECK_METHODS,
         ),
         _study(
             "perception-stable-gp0.6",
