@@ -27,10 +27,11 @@ from typing import Any
 
 import numpy as np
 
+from sb3_driqn.experiments.analysis.shared import number_or_na as _number
 from sb3_driqn.experiments.analysis.shared import write_analysis
 from sb3_driqn.experiments.presets import N_ENVS_CHECK_METHODS, STUDIES
 from sb3_driqn.experiments.rundir import finished_runs
-from sb3_driqn.experiments.stats import format_number, format_signed, welch_difference
+from sb3_driqn.experiments.stats import format_signed, welch_difference
 
 STUDY = "n-envs-gp0.6"
 N_SEEDS = 5
@@ -120,10 +121,6 @@ def analyze(
         "same": _within(comparisons["SR_final"]) and _within(comparisons["SR_best"]),
         "steps_per_second_mean": {"4": speed[0], "1": speed[1]},
     }
-
-
-def _number(value: float | None, digits: int = 2) -> str:
-    return format_number(value, digits) if value is not None and math.isfinite(value) else "n/a"
 
 
 def markdown_tables(analysis: dict[str, Any]) -> str:

@@ -30,11 +30,14 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from sb3_driqn.experiments.analysis.shared import write_analysis
+from sb3_driqn.experiments.analysis.shared import (
+    difference_text,
+    finite_mean,
+    welch_and_paired,
+    write_analysis,
+)
+from sb3_driqn.experiments.analysis.shared import number_or_na as _number
 from sb3_driqn.experiments.presets import PERCEPTION_STABLE_STUDY_METHODS, PERCEPTION_STUDY_METHODS
-from sb3_driqn.experiments.stats import format_number, format_signed, paired_difference, welch_difference
 from sb3_driqn.experiments.sweep import load_results
 
 #: The settings' subdirectories of the study's results directory, in the registration's order (A, then B).
@@ -63,32 +66,17 @@ def run_metrics(record: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def _mean(values: list[float]) -> float:
-    finite = [value for value in values if math.isfinite(value)]
-    return float(np.mean(finite)) if finite else math.nan
-
-
 def arm_summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
     return {
         "n_runs": len(runs),
         "seeds": [run["seed"] for run in runs],
-        "SR_worst_mean": _mean([run["SR_worst"] for run in runs]),
+        "SR_worst_mean": finite_mean([run["SR_worst"] for run in runs]),
         "SR_worst_min": min((run["SR_worst"] for run in runs), default=math.nan),
-        "SR_mean": _mean([run["SR"] for run in runs]),
+        "SR_mean": finite_mean([run["SR"] for run in runs]),
         "fallen": sum(run["fallen"] for run in runs),
-        "SR_drop_worst_mean": _mean([run["SR_drop_worst"] for run in runs]),
-        "SR_drop_clean_vs_blanked_mean": _mean([run["SR_drop_clean_vs_blanked"] for run in runs]),
+        "SR_drop_worst_mean": finite_mean([run["SR_drop_worst"] for run in runs]),
+        "SR_drop_clean_vs_blanked_mean": finite_mean([run["SR_drop_clean_vs_blanked"] for run in runs]),
     }
-
-
-def compare(first: list[dict[str, Any]], second: list[dict[str, Any]], metric: str = "SR_worst") -> dict[str, Any] | None:
-    """``first - second`` in ``metric``: Welch over runs (primary), and paired by seed (secondary)."""
-    if len(first) < 2 or len(second) < 2:
-        return None
-    welch = welch_difference([run[metric] for run in first], [run[metric] for run in second])
-    by_seed = [{run["seed"]: run[metric] for run in side} for side in (first, second)]
-    paired = paired_difference(*by_seed) if len(set(by_seed[0]) & set(by_seed[1])) >= 2 else None
-    return {"welch": welch, "paired": paired}
 
 
 def holm(p_values: dict[str, float]) -> dict[str, float]:
@@ -140,8 +128,8 @@ def analyze(results_dir: Path, n_seeds: int = N_SEEDS, allow_incomplete: bool = 
         settings[key] = {
             "folder": folder,
             "arms": {arm: {"summary": arm_summary(by_method.get(arm, [])), "runs": by_method.get(arm, [])} for arm in arms},
-            "primary": compare(four, one),
-            "DQN_k4_vs_IQN_k4": compare(dqn, four),
+            "primary": welch_and_paired(four, one, "SR_worst"),
+            "DQN_k4_vs_IQN_k4": welch_and_paired(dqn, four, "SR_worst"),
         }
     if len(variants) > 1:
         raise ValueError(f"the settings hold different variants ({sorted(variants)}); the registration runs one")
@@ -179,26 +167,6 @@ def analyze(results_dir: Path, n_seeds: int = N_SEEDS, allow_incomplete: bool = 
     }
 
 
-def _number(value: float | None, digits: int = 2) -> str:
-    return format_number(value, digits) if value is not None and math.isfinite(value) else "n/a"
-
-
-def _difference_text(comparison: dict[str, Any] | None) -> str:
-    if comparison is None:
-        return "fewer than 2 runs"
-    welch, paired = comparison["welch"], comparison["paired"]
-    text = (
-        f"{format_signed(welch['mean'])} [{_number(welch['low'])}, {_number(welch['high'])}], "
-        f"p = {_number(welch['p_value'], 3)} (Welch, {welch['n_first']} vs {welch['n_second']} runs)"
-    )
-    if paired is not None:
-        text += (
-            f"; paired by seed {format_signed(paired['mean'])} [{_number(paired['low'])}, {_number(paired['high'])}], "
-            f"p = {_number(paired['p_value'], 3)}"
-        )
-    return text
-
-
 def markdown_tables(analysis: dict[str, Any]) -> str:
     title = f"# Perception study: analysis ({analysis['variant']} settings)"
     if not analysis["complete"]:
@@ -234,10 +202,10 @@ def markdown_tables(analysis: dict[str, Any]) -> str:
     k1, k4, dqn = analysis["arms"]
     lines += ["", f"Primary, {k4} − {k1} in worst-condition SR (Holm over the two settings):", ""]
     for key, entry in analysis["settings"].items():
-        lines.append(f"- {key}: {_difference_text(entry['primary'])}; Holm-adjusted p = {_number(entry['primary_holm_p'], 3)}")
+        lines.append(f"- {key}: {difference_text(entry['primary'])}; Holm-adjusted p = {_number(entry['primary_holm_p'], 3)}")
     lines += ["", f"{dqn} − {k4} (descriptive):", ""]
     for key, entry in analysis["settings"].items():
-        lines.append(f"- {key}: {_difference_text(entry['DQN_k4_vs_IQN_k4'])}")
+        lines.append(f"- {key}: {difference_text(entry['DQN_k4_vs_IQN_k4'])}")
     decision = analysis["decision"]
     if decision:
         lines += [

@@ -11,9 +11,18 @@ import numpy as np
 
 from sb3_driqn.common.io import atomic_write_json, atomic_write_text
 from sb3_driqn.experiments.plots import read_run_progress
-from sb3_driqn.experiments.stats import format_number
+from sb3_driqn.experiments.stats import format_number, format_signed, paired_difference, welch_difference
 
-__all__ = ["DIAGNOSTICS", "qp_diagnostics", "qp_table", "write_analysis"]
+__all__ = [
+    "DIAGNOSTICS",
+    "difference_text",
+    "finite_mean",
+    "number_or_na",
+    "qp_diagnostics",
+    "qp_table",
+    "welch_and_paired",
+    "write_analysis",
+]
 
 
 #: The QP diagnostics read from progress.csv (``train/<key>``), when the run logged them.
@@ -98,3 +107,43 @@ def write_analysis(stem: Path, analysis: dict[str, Any], markdown: str, lines: l
     atomic_write_json(stem.with_name(stem.name + ".json"), analysis)
     atomic_write_text(stem.with_name(stem.name + ".md"), markdown)
     print("\n".join(lines))
+
+
+def number_or_na(value: float | None, digits: int = 2) -> str:
+    """``value`` to ``digits`` decimals, or ``n/a`` for None and NaN."""
+    return format_number(value, digits) if value is not None and math.isfinite(value) else "n/a"
+
+
+def finite_mean(values: list[float]) -> float:
+    """The mean of the finite values (NaN when there is none)."""
+    finite = [value for value in values if math.isfinite(value)]
+    return float(np.mean(finite)) if finite else math.nan
+
+
+def welch_and_paired(first: list[dict[str, Any]], second: list[dict[str, Any]], metric: str) -> dict[str, Any] | None:
+    """``first - second`` in ``metric`` over two arms' runs (dicts with ``seed`` and ``metric``): Welch's interval and
+    the permutation test over runs (``"welch"``), and the paired difference by seed where at least 2 seeds are shared
+    (``"paired"``, else None); None with fewer than 2 runs a side."""
+    if len(first) < 2 or len(second) < 2:
+        return None
+    welch = welch_difference([run[metric] for run in first], [run[metric] for run in second])
+    by_seed = [{run["seed"]: run[metric] for run in side} for side in (first, second)]
+    paired = paired_difference(*by_seed) if len(set(by_seed[0]) & set(by_seed[1])) >= 2 else None
+    return {"welch": welch, "paired": paired}
+
+
+def difference_text(comparison: dict[str, Any] | None) -> str:
+    """One line for a :func:`welch_and_paired` result."""
+    if comparison is None:
+        return "fewer than 2 runs"
+    welch, paired = comparison["welch"], comparison["paired"]
+    text = (
+        f"{format_signed(welch['mean'])} [{number_or_na(welch['low'])}, {number_or_na(welch['high'])}], "
+        f"p = {number_or_na(welch['p_value'], 3)} (Welch, {welch['n_first']} vs {welch['n_second']} runs)"
+    )
+    if paired is not None:
+        text += (
+            f"; paired by seed {format_signed(paired['mean'])} [{number_or_na(paired['low'])}, "
+            f"{number_or_na(paired['high'])}], p = {number_or_na(paired['p_value'], 3)}"
+        )
+    return text

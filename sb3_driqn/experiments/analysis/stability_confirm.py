@@ -36,10 +36,15 @@ from typing import Any
 
 import numpy as np
 
-from sb3_driqn.experiments.analysis.shared import write_analysis
+from sb3_driqn.experiments.analysis.shared import (
+    difference_text,
+    finite_mean,
+    welch_and_paired,
+    write_analysis,
+)
+from sb3_driqn.experiments.analysis.shared import number_or_na as _number
 from sb3_driqn.experiments.analysis.stability_screen import fall_rate_upper_bound, run_metrics
 from sb3_driqn.experiments.presets import STABILITY_CONFIRM_METHODS, STUDIES
-from sb3_driqn.experiments.stats import format_number, format_signed, paired_difference, welch_difference
 from sb3_driqn.experiments.sweep import load_results
 
 STUDY = "stability-confirm"
@@ -89,11 +94,6 @@ def confirm_run_metrics(record: dict[str, Any], run_dir: Path) -> dict[str, Any]
     }
 
 
-def _mean(values: list[float]) -> float:
-    finite = [value for value in values if math.isfinite(value)]
-    return float(np.mean(finite)) if finite else math.nan
-
-
 def level_summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
     srs = [run["SR"] for run in runs]
     biases = [run["eval_value_bias_last"] for run in runs]
@@ -102,25 +102,15 @@ def level_summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
         "seeds": [run["seed"] for run in runs],
         "fallen": sum(run["fallen"] for run in runs),
         "learned": sum(run["learned"] for run in runs),
-        "SR_mean": _mean(srs),
+        "SR_mean": finite_mean(srs),
         "SR_worst_seed": min(srs, default=math.nan),
-        "SR_worst_condition_mean": _mean([run["SR_worst"] for run in runs]),
-        "spread_last_10_mean": _mean([run["spread_last_10"] for run in runs]),
+        "SR_worst_condition_mean": finite_mean([run["SR_worst"] for run in runs]),
+        "spread_last_10_mean": finite_mean([run["spread_last_10"] for run in runs]),
         "eval_value_bias_min": min((value for value in biases if math.isfinite(value)), default=math.nan),
         "eval_value_bias_max": max((value for value in biases if math.isfinite(value)), default=math.nan),
-        "heldout_value_bias_mean": _mean([run["value_bias"] for run in runs]),
-        "SR_drop_worst_under_noise_mean": _mean([run["SR_drop_worst_under_noise"] for run in runs]),
+        "heldout_value_bias_mean": finite_mean([run["value_bias"] for run in runs]),
+        "SR_drop_worst_under_noise_mean": finite_mean([run["SR_drop_worst_under_noise"] for run in runs]),
     }
-
-
-def _comparison(first: list[dict[str, Any]], second: list[dict[str, Any]]) -> dict[str, Any] | None:
-    """Welch's difference of the final SR over runs, and the paired one by seed (secondary)."""
-    if len(first) < 2 or len(second) < 2:
-        return None
-    welch = welch_difference([run["SR"] for run in first], [run["SR"] for run in second])
-    by_seed = [{run["seed"]: run["SR"] for run in side} for side in (first, second)]
-    paired = paired_difference(*by_seed) if len(set(by_seed[0]) & set(by_seed[1])) >= 2 else None
-    return {"welch": welch, "paired": paired}
 
 
 def targets(arm_levels: dict[float, dict[str, Any]], reference: dict[float, dict[str, Any]]) -> dict[str, Any]:
@@ -189,10 +179,10 @@ def analyze(results_dir: Path, n_seeds: int = N_SEEDS, allow_incomplete: bool = 
         for level, level_runs in by_level.items():
             entry = {"summary": level_summary(level_runs), "runs": level_runs, "vs_reference": None}
             if method != REFERENCE:
-                entry["vs_reference"] = _comparison(level_runs, runs[REFERENCE][level])
+                entry["vs_reference"] = welch_and_paired(level_runs, runs[REFERENCE][level], "SR")
             methods[method][level] = entry
     decisions = {arm: targets(methods[arm], methods[REFERENCE]) for arm in ARMS} if not missing else {}
-    between = {level: _comparison(runs["DRIQN-soft"][level], runs["IQN-soft"][level]) for level in wanted}
+    between = {level: welch_and_paired(runs["DRIQN-soft"][level], runs["IQN-soft"][level], "SR") for level in wanted}
     return {
         "study": STUDY,
         "complete": not missing,
@@ -209,27 +199,6 @@ def _str_keys(decision: dict[str, Any]) -> dict[str, Any]:
     return {
         key: ({str(k): v for k, v in value.items()} if isinstance(value, dict) else value) for key, value in decision.items()
     }
-
-
-def _number(value: float | None, digits: int = 2) -> str:
-    return format_number(value, digits) if value is not None and math.isfinite(value) else "n/a"
-
-
-def _difference_text(comparison: dict[str, Any] | None) -> str:
-    if comparison is None:
-        return "fewer than 2 runs"
-    welch = comparison["welch"]
-    text = (
-        f"{format_signed(welch['mean'])} [{_number(welch['low'])}, {_number(welch['high'])}], "
-        f"p = {_number(welch['p_value'], 3)} (Welch, {welch['n_first']} vs {welch['n_second']} runs)"
-    )
-    paired = comparison["paired"]
-    if paired is not None:
-        text += (
-            f"; paired by seed {format_signed(paired['mean'])} [{_number(paired['low'])}, {_number(paired['high'])}], "
-            f"p = {_number(paired['p_value'], 3)}"
-        )
-    return text
 
 
 def _yes(value: bool) -> str:
@@ -286,10 +255,10 @@ def markdown_tables(analysis: dict[str, Any]) -> str:
     for method, by_level in analysis["methods"].items():
         for level, entry in by_level.items():
             if method != REFERENCE:
-                lines.append(f"- {method} − DQN at {level}: {_difference_text(entry['vs_reference'])}")
+                lines.append(f"- {method} − DQN at {level}: {difference_text(entry['vs_reference'])}")
     lines += ["", "DRIQN-soft − IQN-soft (descriptive):", ""]
     for level, comparison in analysis["DRIQN-soft_vs_IQN-soft"].items():
-        lines.append(f"- at {level}: {_difference_text(comparison)}")
+        lines.append(f"- at {level}: {difference_text(comparison)}")
     if analysis["targets"]:
         lines += ["", "| arm | T1 no falls | T2 bias within ±20 | T3 spread ≤ 1.5x DQN | T4 SR ≥ DQN | confirmed | adopted |"]
         lines += ["|---|---|---|---|---|---|---|"]
