@@ -24,6 +24,7 @@ import torch
 from tqdm.auto import tqdm
 from usv_nav.planners import make_planner
 
+from sb3_driqn.cli import _positive_int
 from sb3_driqn.common.io import atomic_write_json
 from sb3_driqn.experiments.models import make_env_factory, model_frame_stack
 from sb3_driqn.experiments.presets import get_preset
@@ -56,16 +57,6 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--threads", type=_positive_int, default=1, help="torch threads (default 1)")
     return parser
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{text!r} must be a positive integer")
-    return value
 
 
 def run_demo(level: float | None = None, n_scenarios: int = 15, progress: bool = True) -> dict[str, Any]:

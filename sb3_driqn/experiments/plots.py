@@ -47,6 +47,7 @@ __all__ = [
     "plot_group_weights",
     "plot_learning_curves",
     "plot_training_diagnostics",
+    "read_greedy_evaluations",
     "plot_trajectories",
     "save_figure",
 ]
@@ -305,23 +306,6 @@ TRAINING_DIAGNOSTICS = (
 )
 
 
-def _greedy_evaluations(run_dir: Path, column: str) -> tuple[np.ndarray, np.ndarray]:
-    """``(timesteps, column)`` of the greedy rows of a run's ``evaluations.csv`` (empty cells and missing columns
-    left out)."""
-    import csv
-
-    path = run_dir / "evaluations.csv"
-    if not path.is_file():
-        raise FileNotFoundError(f"{path} does not exist: the run has no periodic evaluations")
-    steps, values = [], []
-    with path.open(newline="") as stream:
-        for row in csv.DictReader(stream):
-            if row.get("strategy") == "greedy" and row.get(column) not in (None, ""):
-                steps.append(float(row["timesteps"]))
-                values.append(float(row[column]))
-    return np.asarray(steps), np.asarray(values)
-
-
 def plot_training_diagnostics(
     runs: Mapping[str, Sequence[str | os.PathLike]],
     path: str | os.PathLike | None = None,
@@ -357,7 +341,7 @@ def plot_training_diagnostics(
             curves = []
             for run_dir, log in zip(run_dirs, logs):
                 if source == "evaluations":
-                    steps, values = _greedy_evaluations(Path(run_dir), column)
+                    steps, values = read_greedy_evaluations(run_dir, column)
                 else:
                     if column not in log or "time/total_timesteps" not in log:
                         continue
@@ -391,6 +375,28 @@ def plot_training_diagnostics(
             handles.setdefault(name, handle)
     caption = "Lines: mean over an arm's runs, not smoothed; bands: from the lowest to the highest run"
     return _finish_figure(figure, title, path, caption=caption, legend=(list(handles.values()), list(handles)))
+
+
+def read_greedy_evaluations(run_dir: str | os.PathLike, column: str = "SR") -> tuple[np.ndarray, np.ndarray]:
+    """``(timesteps, column)`` of the greedy rows of a run's ``evaluations.csv``, in order of steps (a stable sort:
+    rows of one step keep their order); rows with an empty cell, or a file without the column, give nothing.
+
+    :raises FileNotFoundError: the run has no ``evaluations.csv``
+    """
+    import csv
+
+    path = Path(run_dir) / "evaluations.csv"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} does not exist: the run has no periodic evaluations")
+    steps, values = [], []
+    with path.open(newline="") as stream:
+        for row in csv.DictReader(stream):
+            if row.get("strategy") == "greedy" and row.get(column) not in (None, ""):
+                steps.append(float(row["timesteps"]))
+                values.append(float(row[column]))
+    steps_array, values_array = np.asarray(steps), np.asarray(values)
+    order = np.argsort(steps_array, kind="stable")
+    return steps_array[order], values_array[order]
 
 
 def _one_value_per_step(steps: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -28,7 +28,6 @@ runs) unless ``--allow-incomplete``, which marks the output ``"complete": false`
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import sys
 from pathlib import Path
@@ -44,6 +43,7 @@ from sb3_driqn.experiments.analysis.shared import (
 )
 from sb3_driqn.experiments.analysis.shared import number_or_na as _number
 from sb3_driqn.experiments.analysis.stability_screen import fall_rate_upper_bound, run_metrics
+from sb3_driqn.experiments.plots import read_greedy_evaluations
 from sb3_driqn.experiments.presets import STABILITY_CONFIRM_METHODS, STUDIES
 from sb3_driqn.experiments.sweep import load_results
 
@@ -64,17 +64,10 @@ def levels() -> tuple[float, ...]:
 
 def periodic_value_bias(run_dir: Path) -> list[tuple[int, float]]:
     """``(timesteps, eval/value_bias)`` of the greedy rows of a run's ``evaluations.csv``, in order of steps (rows
-    without a value are left out)."""
-    path = run_dir / "evaluations.csv"
-    if not path.is_file():
+    without a value are left out; none without the file)."""
+    if not (run_dir / "evaluations.csv").is_file():
         return []
-    rows = []
-    with path.open(newline="") as stream:
-        for row in csv.DictReader(stream):
-            value = row.get("value_bias")
-            if row["strategy"] == "greedy" and value not in (None, ""):
-                rows.append((int(float(row["timesteps"])), float(value)))
-    return sorted(rows)
+    return [(int(steps), float(bias)) for steps, bias in zip(*read_greedy_evaluations(run_dir, "value_bias"))]
 
 
 def confirm_run_metrics(record: dict[str, Any], run_dir: Path) -> dict[str, Any]:

@@ -31,7 +31,6 @@ the output ``"complete": false``.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import sys
@@ -43,7 +42,7 @@ import numpy as np
 
 from sb3_driqn.common.io import atomic_write_json
 from sb3_driqn.experiments.analysis.shared import write_analysis
-from sb3_driqn.experiments.plots import read_run_progress
+from sb3_driqn.experiments.plots import read_greedy_evaluations, read_run_progress
 from sb3_driqn.experiments.presets import STABILITY_SCREEN_METHODS, STABILITY_SCREEN_SUITE, STUDIES, run_id
 from sb3_driqn.experiments.stats import format_number, format_signed, welch_difference
 from sb3_driqn.experiments.sweep import load_results
@@ -111,15 +110,10 @@ def evaluate_control(control_runs: Path, output_dir: Path, seeds: Sequence[int] 
 
 
 def periodic_greedy_sr(run_dir: Path) -> list[tuple[int, float]]:
-    """``(timesteps, SR)`` of the greedy rows of a run's ``evaluations.csv``, in order of steps."""
-    path = run_dir / "evaluations.csv"
-    if not path.is_file():
+    """``(timesteps, SR)`` of the greedy rows of a run's ``evaluations.csv``, in order of steps (none without it)."""
+    if not (run_dir / "evaluations.csv").is_file():
         return []
-    with path.open(newline="") as stream:
-        rows = [
-            (int(float(row["timesteps"])), float(row["SR"])) for row in csv.DictReader(stream) if row["strategy"] == "greedy"
-        ]
-    return sorted(rows)
+    return [(int(steps), float(sr)) for steps, sr in zip(*read_greedy_evaluations(run_dir, "SR"))]
 
 
 def training_tail(run_dir: Path, tail_steps: int = TAIL_STEPS) -> dict[str, float]:

@@ -20,7 +20,6 @@ Usage: ``python -m sb3_driqn.experiments.analysis.table2_exploratory results/tab
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import sys
@@ -30,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from sb3_driqn.common.io import atomic_write_json, to_jsonable
-from sb3_driqn.experiments.plots import read_run_progress
+from sb3_driqn.experiments.plots import read_greedy_evaluations, read_run_progress
 from sb3_driqn.experiments.protocol import BEST_HELDOUT_FILE
 from sb3_driqn.experiments.stats import paired_difference
 from sb3_driqn.experiments.sweep import load_results
@@ -71,12 +70,7 @@ def group_statistics(run_dir: Path, conditions: list[str]) -> dict[str, Any]:
 
 def greedy_evaluations(run_dir: Path) -> tuple[np.ndarray, np.ndarray]:
     """Steps and SR of the run's periodic greedy evaluations, in order."""
-    with open(run_dir / "evaluations.csv", newline="") as handle:
-        rows = [row for row in csv.DictReader(handle) if row["strategy"] == "greedy"]
-    steps = np.array([float(row["timesteps"]) for row in rows])
-    sr = np.array([float(row["SR"]) for row in rows])
-    order = np.argsort(steps, kind="stable")
-    return steps[order], sr[order]
+    return read_greedy_evaluations(run_dir, "SR")
 
 
 def late_training(run_dir: Path) -> dict[str, float]:
