@@ -1,7 +1,8 @@
 """sb3-contrib's tests/test_cnn.py (its QRDQN cases) for IQN and DRIQN.
 
 Adaptations: QRDQN's ``policy_kwargs["n_quantiles"]`` is IQN's ``n_quantiles``. ``test_feature_extractor_target_net``
-stops learning by replacing ``model.lr_schedule``, which DRIQN's body follows by default (since 0.2.0);
+seeds FakeImageEnv's observation space, checks the polyak update by its formula (see there), and stops learning by
+replacing ``model.lr_schedule``, which DRIQN's body follows by default (since 0.2.0);
 ``test_driqn_paper_decay_body_schedule_is_its_own`` checks that the paper's body schedule does not.
 """
 
@@ -72,6 +73,8 @@ def params_should_differ(params, other_params):
 @pytest.mark.parametrize("model_class", MODEL_LIST)
 def test_feature_extractor_target_net(model_class):
     env = FakeImageEnv(screen_height=40, screen_width=40, n_channels=1, discrete=True)
+    # Adaptation: FakeImageEnv draws its observations from an unseeded space; seed it so that the test is repeatable
+    env.observation_space.seed(0)
     kwargs = dict(
         buffer_size=250,
         learning_starts=100,
@@ -116,8 +119,13 @@ def test_feature_extractor_target_net(model_class):
     model._on_step()
 
     model.train(gradient_steps=1)
-    # Target should have changed now (due to polyak update)
-    params_should_differ(original_target_param, model.critic_target.parameters())
+    # Target should have changed now (due to polyak update). Adaptation: sb3-contrib's allclose-based check can miss
+    # a move of tau times one Adam step (IQN's Adam eps is QR-DQN's 0.01 / batch_size, so parameters with tiny
+    # gradients barely move); check the polyak formula and an exact change instead
+    target_after = model.critic_target.parameters()
+    for before, online, after in zip(original_target_param, original_param, target_after, strict=True):
+        assert th.allclose(after, (1 - model.tau) * before + model.tau * online, rtol=0, atol=1e-7)
+        assert not th.equal(after, before)
     # Critic should be the same
     params_should_match(original_param, model.critic.parameters())
 
