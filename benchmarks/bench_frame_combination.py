@@ -52,8 +52,9 @@ ENV_KWARGS = {"noise": ["gaussian", "poisson"], "level": 0.6}
 
 
 def build(frames: int, combination: str, seed: int, overrides: dict | None = None) -> IQN:
-    """IQN with the packaged navigation hyperparameters on ``frames`` frames combined by ``combination``."""
-    arguments = model_arguments(load_hyperparams("iqn", ENV_ID), {**(overrides or {}), "frame_stack": frames})
+    """IQN with the paper's navigation hyperparameters (the preset its measurement was made with) on ``frames``
+    frames combined by ``combination``."""
+    arguments = model_arguments(load_hyperparams("iqn", ENV_ID, preset="paper"), {**(overrides or {}), "frame_stack": frames})
     kwargs = dict(arguments.kwargs)
     if frames > 1:
         policy_kwargs = dict(kwargs["policy_kwargs"])

@@ -257,7 +257,8 @@ class PilotEvaluation(BaseCallback):
 
 def build(arm: str, env: Any, seed: int, total_timesteps: int) -> Any:
     algo = "dqn" if arm == "dqn" else "iqn"
-    arguments = model_arguments(load_hyperparams(algo, ENV_ID))
+    # the pilots change one thing at a time from the paper's hyperparameters
+    arguments = model_arguments(load_hyperparams(algo, ENV_ID, preset="paper"))
     kwargs = dict(arguments.kwargs)
     if arm == "dqn":
         return PilotDQN(arguments.policy, env, seed=seed, device="cpu", **kwargs)

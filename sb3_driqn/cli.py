@@ -61,7 +61,8 @@ from sb3_driqn.experiments.rundir import CHECKPOINT_DIR, RUN_CONFIG_FILE, run_fi
 from sb3_driqn.experiments.scheduling import ORDERS, start_order
 from sb3_driqn.experiments.sweep import BACKENDS, SweepTerminated, ensure_writable_directory, unit_state
 from sb3_driqn.experiments.tables import results_table
-from sb3_driqn.experiments.training import plan_resume, resume_run, run_n_envs, train_and_evaluate
+from sb3_driqn.experiments.training import plan_resume, recorded_preset, resume_run, run_n_envs, train_and_evaluate
+from sb3_driqn.hyperparams import DEFAULT_PRESET, HYPERPARAM_PRESETS
 from sb3_driqn.navigation.evaluation import evaluate_navigation
 from sb3_driqn.navigation.metrics import METRIC_NAMES, WORST_SR, condition_sr_column, summary_value
 from sb3_driqn.navigation.strategies import PLANNER_LABELS, default_strategies
@@ -234,6 +235,14 @@ def _add_train_command(commands: Any) -> None:
     _add_n_envs_argument(train, "(default: the hyperparameter file's n_envs, else 1); recorded with the run")
     train.add_argument("--timesteps", type=_positive_int, help="training steps (default: the hyperparameter file's)")
     train.add_argument("--hyperparams-file", type=Path, help="YAML file in rl-zoo format (default: the packaged one)")
+    train.add_argument(
+        "--preset",
+        dest="hyperparams_preset",
+        choices=sorted(HYPERPARAM_PRESETS),
+        default=DEFAULT_PRESET,
+        help="which packaged hyperparameters: default (the product's defaults, sb3_driqn/hyperparams/) or paper (the "
+        "paper's, which reproduce uses, sb3_driqn/hyperparams/paper/); recorded with the run (default: default)",
+    )
     train.add_argument(
         "--hyperparams", nargs="+", metavar="KEY:VALUE", help="override hyperparameters, e.g. learning_starts:1000"
     )
@@ -648,6 +657,8 @@ def _refuse_conflicting_resume_arguments(args: argparse.Namespace, config: dict[
                 differs(f"{flag} {key}:", item, recorded_overrides.get(key))
         elif dest in ("hyperparams_file", "tensorboard_log"):
             differs(flag, str(value), config.get(dest))
+        elif dest == "hyperparams_preset":
+            differs("--preset", value, recorded_preset(config))
         elif dest == "output":
             if Path(value).resolve() != Path(args.resume).resolve():
                 conflicts.append(f"{flag} {value} (the run is in {args.resume})")
@@ -664,13 +675,16 @@ def _refuse_conflicting_resume_arguments(args: argparse.Namespace, config: dict[
 
 
 def _default_train_output(args: argparse.Namespace, algo: str) -> Path:
-    """``runs/train/<algo>-<env>[-<noise>-<level>]-seed<seed>``: the noise conditions (joined by ``+``) and the
-    level are in the name on an environment that takes them, so that runs of different settings never share a
-    directory. The name keeps letters, digits and ``.+=-_`` only (``/`` of the id becomes ``-``)."""
+    """``runs/train/<algo>-<env>[-<noise>-<level>][-paper]-seed<seed>``: the noise conditions (joined by ``+``)
+    and the level are in the name on an environment that takes them, and ``paper`` with ``--preset paper``, so that
+    runs of different settings never share a directory. The name keeps letters, digits and ``.+=-_`` only (``/``
+    of the id becomes ``-``)."""
     parts = [args.algo, args.env.replace("/", "-")]
     noise_setting = _noise_and_level(algo, args)
     if noise_setting is not None:
         parts.extend(noise_setting)
+    if getattr(args, "hyperparams_preset", DEFAULT_PRESET) != DEFAULT_PRESET:
+        parts.append(args.hyperparams_preset)
     parts.append(f"seed{args.seed}")
     return Path("runs") / "train" / re.sub(r"[^A-Za-z0-9.+=_-]", "_", "-".join(parts))
 
@@ -694,7 +708,7 @@ def _noise_and_level(algo: str, args: argparse.Namespace) -> tuple[str, str] | N
         return None
     given = _env_kwargs(args)
     if given is None:
-        given = dict(load_hyperparams(algo, args.env, args.hyperparams_file).get("env_kwargs") or {})
+        given = dict(load_hyperparams(algo, args.env, args.hyperparams_file, args.hyperparams_preset).get("env_kwargs") or {})
     chosen = {**spec.kwargs, **given}
     defaults = {name: parameter.default for name, parameter in parameters.items()}
     noise = chosen.get("noise", defaults.get("noise"))
@@ -825,7 +839,12 @@ def _train(args: argparse.Namespace) -> int:
         _make_room_for_new_run(output, args.overwrite)
         args.run_dir = output
         total, learning_starts = training_budget(
-            algo, args.env, total_timesteps=args.timesteps, hyperparams_file=args.hyperparams_file, overrides=overrides
+            algo,
+            args.env,
+            total_timesteps=args.timesteps,
+            hyperparams_file=args.hyperparams_file,
+            overrides=overrides,
+            hyperparams_preset=args.hyperparams_preset,
         )
         warned = _warn_no_gradient_step(total, learning_starts, f"learning_starts={learning_starts}")
         with _said_once(warned), _sigterm_as_interrupt():
@@ -847,6 +866,7 @@ def _train_new(
         seed=args.seed,
         total_timesteps=args.timesteps,
         hyperparams_file=args.hyperparams_file,
+        hyperparams_preset=args.hyperparams_preset,
         overrides=overrides,
         eval_freq=args.eval_freq,
         n_eval_scenarios=args.eval_scenarios,

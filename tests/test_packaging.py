@@ -26,7 +26,9 @@ pytestmark = pytest.mark.slow
 
 def package_data() -> list[str]:
     """The files the code reads from the installed package, as paths inside it."""
-    data = [f"sb3_driqn/hyperparams/{path.name}" for path in sorted((ROOT / "sb3_driqn" / "hyperparams").glob("*.yml"))]
+    hyperparams = ROOT / "sb3_driqn" / "hyperparams"
+    data = [f"sb3_driqn/{path.relative_to(hyperparams.parent)}" for path in sorted(hyperparams.glob("**/*.yml"))]
+    assert any(path.startswith("sb3_driqn/hyperparams/paper/") for path in data), "the paper preset is package data"
     data += [f"sb3_driqn/models/{path.name}" for path in sorted((ROOT / "sb3_driqn" / "models").iterdir())]
     data += ["sb3_driqn/data/paper_results.json", "sb3_driqn/data/run_costs.json"]
     return data

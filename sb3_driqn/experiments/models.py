@@ -23,7 +23,7 @@ from usv_nav.history import FrameHistory, frame_history_of
 from sb3_driqn.common.io import read_json
 from sb3_driqn.driqn import DRIQN
 from sb3_driqn.experiments.rundir import CHECKPOINT_DIR, MODEL_FILE, RUN_CONFIG_FILE
-from sb3_driqn.hyperparams import ModelArguments, check_frame_stack, load_hyperparams, model_arguments
+from sb3_driqn.hyperparams import DEFAULT_PRESET, ModelArguments, check_frame_stack, load_hyperparams, model_arguments
 from sb3_driqn.iqn import IQN
 from sb3_driqn.iqn.iqn import check_training_schedule, read_model_data
 
@@ -348,6 +348,7 @@ def build_model(
     tensorboard_log: str | None = None,
     verbose: int = 0,
     device: str = "cpu",
+    hyperparams_preset: str = DEFAULT_PRESET,
 ) -> tuple[Any, dict[str, Any]]:
     """The model of ``algo`` for ``env`` with the hyperparameters of ``env_id``'s entry (plus ``overrides``).
 
@@ -360,9 +361,11 @@ def build_model(
     :param tensorboard_log: TensorBoard directory
     :param verbose: SB3 verbosity
     :param device: the torch device
+    :param hyperparams_preset: which packaged files without ``hyperparams_file``: ``"default"`` (the product's
+        defaults) or ``"paper"`` (the reproduction's; :data:`~sb3_driqn.hyperparams.HYPERPARAM_PRESETS`)
     :return: the model and the constructor arguments it got (for the record)
     """
-    arguments = resolve_hyperparameters(algo, env_id, hyperparams_file, overrides)
+    arguments = resolve_hyperparameters(algo, env_id, hyperparams_file, overrides, hyperparams_preset)
     return build_model_from_arguments(algo, env, arguments, env_id, seed, tensorboard_log, verbose, device)
 
 
@@ -405,10 +408,11 @@ def resolve_hyperparameters(
     env_id: str,
     hyperparams_file: str | os.PathLike | None = None,
     overrides: Mapping[str, Any] | None = None,
+    hyperparams_preset: str = DEFAULT_PRESET,
 ) -> ModelArguments:
-    """The constructor arguments of ``algo`` on ``env_id``: the entry of the packaged hyperparameter file (or of
-    ``hyperparams_file``) with ``overrides``."""
-    return model_arguments(load_hyperparams(algo, env_id, hyperparams_file), overrides)
+    """The constructor arguments of ``algo`` on ``env_id``: the entry of the packaged hyperparameter file of
+    ``hyperparams_preset`` (or of ``hyperparams_file``) with ``overrides``."""
+    return model_arguments(load_hyperparams(algo, env_id, hyperparams_file, hyperparams_preset), overrides)
 
 
 def default_learning_starts(algo: str) -> int:
@@ -427,11 +431,12 @@ def training_budget(
     total_timesteps: int | None = None,
     hyperparams_file: str | os.PathLike | None = None,
     overrides: Mapping[str, Any] | None = None,
+    hyperparams_preset: str = DEFAULT_PRESET,
 ) -> tuple[int, int]:
     """``(total_timesteps, learning_starts)`` of a :func:`train_and_evaluate` run with these arguments (the
     hyperparameter entry's values, with ``overrides``; ``learning_starts`` defaults to the algorithm's), so that a
     caller can tell before training whether any gradient step will be made (only after ``learning_starts`` steps)."""
     check_env_id(env_id)
-    arguments = resolve_hyperparameters(algo, env_id, hyperparams_file, overrides)
+    arguments = resolve_hyperparameters(algo, env_id, hyperparams_file, overrides, hyperparams_preset)
     total = int(total_timesteps if total_timesteps is not None else arguments.n_timesteps)
     return total, int(arguments.kwargs.get("learning_starts", default_learning_starts(algo)))

@@ -52,7 +52,7 @@ from sb3_driqn.experiments.protocol import (
     reevaluate_sonar_under_noise,
 )
 from sb3_driqn.experiments.reproduce import render_tables, row_summaries, table_columns, write_figures
-from sb3_driqn.experiments.rundir import HELDOUT_EVALUATION_FILE, finished_runs
+from sb3_driqn.experiments.rundir import HELDOUT_EVALUATION_FILE, finished_runs, read_run_config
 from sb3_driqn.experiments.stats import (
     INTERVALS,
     comparison_sentence,
@@ -63,6 +63,7 @@ from sb3_driqn.experiments.stats import (
 )
 from sb3_driqn.experiments.sweep import cpu_model, load_results
 from sb3_driqn.experiments.tables import load_paper_table, paper_table1_column, results_table, rows_from_summaries
+from sb3_driqn.hyperparams import RECORDED_PRESET_BEFORE_SPLIT
 from sb3_driqn.navigation.metrics import condition_sr_column, is_missing, summarize_by_noise_group
 from sb3_driqn.navigation.strategies import PLANNER_LABELS
 
@@ -484,6 +485,8 @@ def _runs_section(runs_dir: Path, setting: NoiseSetting, methods: Collection[str
     total = sum(sum(values) for values in times.values())
     return lines + [
         "",
+        _hyperparameters_line(runs_dir, setting, methods),
+        "",
         f"Sum of the wall times of the runs made in one go: {total / 3600:.2f} h (each run includes its periodic and "
         "final evaluations). A run resumed from a checkpoint records the time of its last segment only, so resumed runs "
         "are left out of the times.",
@@ -499,6 +502,34 @@ def _runs_section(runs_dir: Path, setting: NoiseSetting, methods: Collection[str
         + ".",
         "",
     ]
+
+
+def _hyperparameters_line(runs_dir: Path, setting: NoiseSetting, methods: Collection[str]) -> str:
+    """Which packaged hyperparameter preset the learned runs read (their ``run_config.json``; a run that records
+    none was made before the presets split and read what the paper preset holds), and each method's own changes."""
+    presets: dict[str, dict[str, int]] = {}
+    for run_dir, _, result in finished_runs(runs_dir, setting, methods):
+        try:
+            config = read_run_config(run_dir)
+        except ValueError:
+            continue  # a damaged run_config.json: the validation of the results names it
+        if not config or result["method"] not in METHODS or not METHODS[result["method"]].trained:
+            continue
+        preset = config.get("hyperparams_file") or config.get("hyperparams_preset", RECORDED_PRESET_BEFORE_SPLIT)
+        counts = presets.setdefault(result["method"], {})
+        counts[preset] = counts.get(preset, 0) + 1
+    if not presets:
+        return "Hyperparameters: no learned run records them."
+    parts = []
+    for method, counts in presets.items():
+        changes = ", ".join(f"{key}={value!r}" for key, value in METHODS[method].algo_kwargs.items())
+        read = " and ".join(f"{name} ({count} run{'s' * (count != 1)})" for name, count in sorted(counts.items()))
+        parts.append(f"{method}: {read}" + (f", with {changes}" if changes else ""))
+    return (
+        "Hyperparameters, by the preset each run read (`paper`: `sb3_driqn/hyperparams/paper/`, the reproduction's; "
+        "`default`: the product's defaults; a run made before the two split read what `paper` holds) and each "
+        "method's own changes: " + "; ".join(parts) + "."
+    )
 
 
 _GRID_NOTE = (

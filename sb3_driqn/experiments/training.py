@@ -62,7 +62,15 @@ from sb3_driqn.experiments.rundir import (
     read_run_config,
 )
 from sb3_driqn.experiments.sweep import SweepUnit
-from sb3_driqn.hyperparams import ModelArguments, check_n_envs, load_hyperparams
+from sb3_driqn.hyperparams import (
+    DEFAULT_PRESET,
+    PAPER_PRESET,
+    RECORDED_PRESET_BEFORE_SPLIT,
+    ModelArguments,
+    check_n_envs,
+    check_preset,
+    load_hyperparams,
+)
 from sb3_driqn.iqn.iqn import read_model_data
 from sb3_driqn.navigation.callbacks import NavigationEvalCallback
 from sb3_driqn.navigation.strategies import default_strategies
@@ -76,6 +84,7 @@ __all__ = [
     "plan_resume",
     "resolve_run_spec",
     "resume_run",
+    "recorded_preset",
     "run_identity",
     "run_n_envs",
     "train_and_evaluate",
@@ -134,6 +143,7 @@ def resolve_run_spec(
     gym_packages: Sequence[str] | None = None,
     n_eval_episodes: int | None = None,
     n_envs: int | None = None,
+    hyperparams_preset: str = DEFAULT_PRESET,
 ) -> RunSpec:
     """Validate the arguments of :func:`train_and_evaluate` and resolve them into a :class:`RunSpec`.
 
@@ -146,7 +156,7 @@ def resolve_run_spec(
     overrides = _n_envs_overrides(n_envs, overrides)
     import_gym_packages(gym_packages)
     check_env_id(env_id)
-    arguments = resolve_hyperparameters(algo, env_id, hyperparams_file, overrides)
+    arguments = resolve_hyperparameters(algo, env_id, hyperparams_file, overrides, check_preset(hyperparams_preset))
     total_timesteps = int(total_timesteps if total_timesteps is not None else arguments.n_timesteps)
     if total_timesteps < 1:
         raise ValueError(f"total_timesteps={total_timesteps!r} must be a positive integer")
@@ -159,6 +169,8 @@ def resolve_run_spec(
         "seed": seed,
         "total_timesteps": total_timesteps,
         "hyperparams_file": None if hyperparams_file is None else str(hyperparams_file),
+        # the packaged files' preset, by name (unused when hyperparams_file is given)
+        "hyperparams_preset": hyperparams_preset,
         "overrides": dict(overrides or {}),
         "eval_freq": eval_freq,
         "n_eval_scenarios": n_eval_scenarios,
@@ -204,11 +216,16 @@ _NOT_HASHED = ("n_timesteps", "env_kwargs", "n_envs")
 
 
 def hyperparameters_sha256(
-    algo: str, env_id: str, hyperparams_file: str | os.PathLike | None, overrides: Mapping[str, Any] | None
+    algo: str,
+    env_id: str,
+    hyperparams_file: str | os.PathLike | None,
+    overrides: Mapping[str, Any] | None,
+    hyperparams_preset: str = DEFAULT_PRESET,
 ) -> str:
     """The SHA-256 of the canonical JSON (sorted keys, no spaces) of the hyperparameter entry of ``algo`` on
-    ``env_id`` as read from its file, with ``overrides`` applied, without ``n_timesteps`` and ``env_kwargs``."""
-    entry = {**load_hyperparams(algo, env_id, hyperparams_file), **dict(overrides or {})}
+    ``env_id`` as read from its file (``hyperparams_file``, else the packaged one of ``hyperparams_preset``), with
+    ``overrides`` applied, without ``n_timesteps`` and ``env_kwargs``."""
+    entry = {**load_hyperparams(algo, env_id, hyperparams_file, hyperparams_preset), **dict(overrides or {})}
     entry = {key: value for key, value in entry.items() if key not in _NOT_HASHED}
     text = json.dumps(to_jsonable(entry), sort_keys=True, separators=(",", ":"), default=repr)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
@@ -227,7 +244,11 @@ def run_identity(config: Mapping[str, Any]) -> dict[str, Any]:
         "env_kwargs": dict(config.get("env_kwargs") or {}),
         "seed": config["seed"],
         "hyperparams_sha256": hyperparameters_sha256(
-            config["algo"], config["env_id"], config.get("hyperparams_file"), config.get("overrides")
+            config["algo"],
+            config["env_id"],
+            config.get("hyperparams_file"),
+            config.get("overrides"),
+            recorded_preset(config),
         ),
     }
     n_envs = run_n_envs(config)
@@ -236,10 +257,20 @@ def run_identity(config: Mapping[str, Any]) -> dict[str, Any]:
     return to_jsonable(identity)
 
 
+def recorded_preset(config: Mapping[str, Any]) -> str:
+    """The hyperparameter preset of a run from its recorded arguments (``run_config.json``): its
+    ``hyperparams_preset``, or for a run written before the presets split, which records none,
+    :data:`~sb3_driqn.hyperparams.RECORDED_PRESET_BEFORE_SPLIT` (the paper's: what the packaged files held then).
+
+    :raises ValueError: a recorded name that is not a packaged preset
+    """
+    return check_preset(config.get("hyperparams_preset", RECORDED_PRESET_BEFORE_SPLIT))
+
+
 def run_n_envs(config: Mapping[str, Any]) -> int:
     """The number of training environments of a run from its recorded arguments: the ``n_envs`` of its
     hyperparameter entry with its overrides (1 without one)."""
-    entry = {**load_hyperparams(config["algo"], config["env_id"], config.get("hyperparams_file"))}
+    entry = {**load_hyperparams(config["algo"], config["env_id"], config.get("hyperparams_file"), recorded_preset(config))}
     entry.update(config.get("overrides") or {})
     return check_n_envs(entry.get("n_envs"), "hyperparameter n_envs")
 
@@ -330,6 +361,7 @@ def train_and_evaluate(
     gym_packages: Sequence[str] | None = None,
     n_eval_episodes: int | None = None,
     n_envs: int | None = None,
+    hyperparams_preset: str = DEFAULT_PRESET,
 ) -> dict[str, Any]:
     """Train one model, evaluating it during training, then save it and evaluate it once more.
 
@@ -354,6 +386,8 @@ def train_and_evaluate(
     :param total_timesteps: training steps (default: the entry's ``n_timesteps``)
     :param hyperparams_file: another YAML file in the zoo format instead of the packaged one
     :param overrides: hyperparameters replacing the entry's
+    :param hyperparams_preset: which packaged files without ``hyperparams_file``: ``"default"`` (the product's
+        defaults) or ``"paper"`` (the reproduction's, which the reproduction sweeps use), recorded by name
     :param eval_freq: evaluate every this many steps (0: only the final evaluation)
     :param n_eval_scenarios: size of the evaluation suite (on another environment: the default ``n_eval_episodes``)
     :param eval_suite_seed: the suite's seed
@@ -412,6 +446,7 @@ def train_and_evaluate(
         gym_packages=gym_packages,
         n_eval_episodes=n_eval_episodes,
         n_envs=n_envs,
+        hyperparams_preset=hyperparams_preset,
     )
     output_dir = Path(output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
@@ -446,11 +481,30 @@ def _train_new_run(spec: RunSpec, output_dir: Path, progress_bar: bool) -> dict[
     return _finish_run(spec, output_dir, model, env, hyperparams, started, resumed_from=None, extended_from=None)
 
 
+def _check_checkpoint_hyperparameters(spec: RunSpec, output_dir: Path, manifest: Mapping[str, Any]) -> None:
+    """Refuse to resume a checkpoint whose hyperparameters' hash is not that of the run's entry as this version
+    reads it (its file, or its packaged preset, changed since the run started): the run would go on recorded under
+    hyperparameters it was not trained with. A checkpoint of an earlier version, without an identity, is not
+    compared."""
+    written = manifest.get("run_identity")
+    if not isinstance(written, Mapping) or spec.identity is None or "hyperparams_sha256" not in written:
+        return
+    if written["hyperparams_sha256"] != spec.identity["hyperparams_sha256"]:
+        source = spec.config["hyperparams_file"] or f"the packaged preset {spec.config['hyperparams_preset']!r}"
+        raise ValueError(
+            f"{output_dir}: the checkpoint's hyperparameters' SHA-256 {written['hyperparams_sha256'][:12]}... is not "
+            f"that of the run's entry in {source} as this version reads it ({spec.identity['hyperparams_sha256'][:12]}"
+            "...): the hyperparameters changed since the run started; resume it with the version that started it, "
+            "or start it anew (`sb3-driqn train ... --overwrite`)"
+        )
+
+
 def _resume_from_checkpoint(spec: RunSpec, output_dir: Path, progress_bar: bool) -> dict[str, Any]:
     """An unfinished run from its last checkpoint: model, buffer, environments and random states come from it."""
     checkpoint_dir = output_dir / CHECKPOINT_DIR
     manifest = checkpoint_summary(checkpoint_dir)
     _check_checkpoint_n_envs(spec, manifest)
+    _check_checkpoint_hyperparameters(spec, output_dir, manifest)
     env = _env_factory(spec)()  # only to tell its kind: the checkpoint has the training envs
     hyperparams = read_run_config(output_dir).get("hyperparams", {})
     callbacks = _start_run(spec, output_dir, env, hyperparams)
@@ -709,6 +763,8 @@ def plan_resume(output_dir: str | os.PathLike, *, total_timesteps: int | None = 
             "arguments of the run (a JSON object); the run cannot be resumed from it"
         )
     config.pop("hyperparams", None)
+    # a run written before the presets split records none: it used what the paper preset holds now
+    config["hyperparams_preset"] = recorded_preset(config)
     import_gym_packages(config.get("gym_packages"))  # the packages that register the run's environment id
     recorded_identity = config.pop("run_identity", None)
     config.pop("frame_stack", None)  # a record: the history is the hyperparameters' (overrides, file)
@@ -738,6 +794,7 @@ def plan_resume(output_dir: str | os.PathLike, *, total_timesteps: int | None = 
         total_timesteps=total,
         hyperparams_file=config.get("hyperparams_file"),
         overrides=config.get("overrides"),
+        hyperparams_preset=config["hyperparams_preset"],
     )
     config["total_timesteps"] = total
     if finished_steps is not None and (checkpoint_steps is None or checkpoint_steps <= finished_steps):
@@ -837,6 +894,7 @@ def execute_run(unit: SweepUnit, run_dir: Path) -> dict[str, Any]:
         record = train_and_evaluate(
             method.algo,
             run_dir,
+            hyperparams_preset=PAPER_PRESET,  # the reproduction's methods are the paper's entries plus their changes
             seed=int(config["seed"]),
             total_timesteps=int(config["total_timesteps"]),
             overrides=overrides,

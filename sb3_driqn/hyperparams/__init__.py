@@ -1,8 +1,11 @@
 """The packaged hyperparameter files (rl-baselines3-zoo's YAML format) and a reader that turns an entry into
 constructor arguments without rl_zoo3.
 
-``dqn.yml``, ``iqn.yml`` and ``driqn.yml`` hold one entry per environment id: the navigation presets with the
-original hyperparameters (METHOD section 3) and CartPole-v1. rl_zoo3 reads them as they are through
+``dqn.yml``, ``iqn.yml`` and ``driqn.yml`` hold one entry per environment id: the navigation entries and
+CartPole-v1. Two presets of them ship (:data:`HYPERPARAM_PRESETS`): ``"default"``, these files, the product's
+defaults, which ``sb3-driqn train`` reads; and ``"paper"``, the files in ``paper/``, the original hyperparameters
+(METHOD section 3) that the reproduction (``sb3-driqn reproduce``) always reads and ``train --preset paper`` asks
+for. A run records which it used (``run_config.json``'s ``hyperparams_preset``). rl_zoo3 reads them as they are through
 ``python -m sb3_driqn.zoo`` (see :mod:`sb3_driqn.zoo`); :func:`model_arguments` applies the same conversions
 as rl_zoo3 does (``policy_kwargs`` and ``replay_buffer_kwargs`` strings evaluated, ``lin_<x>`` learning-rate
 schedules, ``train_freq`` lists as tuples) so that ``sb3-driqn train`` and the sweeps use the same files.
@@ -21,10 +24,15 @@ import yaml
 
 __all__ = [
     "ALGORITHMS",
+    "DEFAULT_PRESET",
     "HYPERPARAMS_DIR",
+    "HYPERPARAM_PRESETS",
+    "PAPER_PRESET",
+    "RECORDED_PRESET_BEFORE_SPLIT",
     "ModelArguments",
     "check_frame_stack",
     "check_n_envs",
+    "check_preset",
     "evaluation_namespace",
     "frame_history_policy_kwargs",
     "hyperparams_path",
@@ -41,23 +49,49 @@ ALGORITHMS = ("dqn", "iqn", "driqn", "driqn-qp-only")
 _ZOO_KEYS = ("n_timesteps", "policy", "env_kwargs", "n_envs", "normalize", "frame_stack", "env_wrapper", "callback")
 
 
-def hyperparams_path(algo: str) -> Path:
-    """The packaged YAML file of ``algo`` (``"dqn"``, ``"iqn"`` or ``"driqn"``)."""
+#: The product's defaults: the files of this folder (``sb3-driqn train`` without ``--preset``).
+DEFAULT_PRESET = "default"
+#: The reproduction's hyperparameters, the paper's: the files of ``paper/``, never edited.
+PAPER_PRESET = "paper"
+#: The presets of packaged files, and the folder of each (relative to :data:`HYPERPARAMS_DIR`).
+HYPERPARAM_PRESETS = {DEFAULT_PRESET: ".", PAPER_PRESET: "paper"}
+#: The preset of a run whose ``run_config.json`` names none: it was written before the two presets split, when the
+#: packaged files held what ``paper/`` holds now.
+RECORDED_PRESET_BEFORE_SPLIT = PAPER_PRESET
+
+
+def check_preset(preset: Any) -> str:
+    """``preset`` if it names a packaged preset (:data:`HYPERPARAM_PRESETS`), else a ``ValueError`` naming them."""
+    if not isinstance(preset, str) or preset not in HYPERPARAM_PRESETS:
+        raise ValueError(
+            f"hyperparameter preset {preset!r} is not known; choose one of {sorted(HYPERPARAM_PRESETS)} "
+            f"({DEFAULT_PRESET!r}: the product's defaults, {PAPER_PRESET!r}: the paper's, for the reproduction)"
+        )
+    return preset
+
+
+def hyperparams_path(algo: str, preset: str = DEFAULT_PRESET) -> Path:
+    """The packaged YAML file of ``algo`` (``"dqn"``, ``"iqn"``, ``"driqn"`` or ``"driqn-qp-only"``) in ``preset``
+    (``"default"``: the product's defaults; ``"paper"``: the reproduction's)."""
     if algo not in ALGORITHMS:
         raise ValueError(f"algo={algo!r} has no packaged hyperparameter file; choose one of {list(ALGORITHMS)}")
-    return HYPERPARAMS_DIR / f"{algo}.yml"
+    return (HYPERPARAMS_DIR / HYPERPARAM_PRESETS[check_preset(preset)] / f"{algo}.yml").resolve()
 
 
-def load_hyperparams(algo: str, env_id: str, path: str | os.PathLike | None = None) -> dict[str, Any]:
+def load_hyperparams(
+    algo: str, env_id: str, path: str | os.PathLike | None = None, preset: str = DEFAULT_PRESET
+) -> dict[str, Any]:
     """The raw entry of ``env_id`` (a copy), as rl_zoo3 would read it.
 
     :param algo: the algorithm, to find the packaged file
     :param env_id: the environment id (the entry's key; for ``module:EnvId``, that key or else ``EnvId``'s); a
         ``default`` entry is used when there is one and ``env_id`` is missing, as rl_zoo3 does
     :param path: another YAML file in the same format instead of the packaged one
+    :param preset: which packaged files (:data:`HYPERPARAM_PRESETS`) when no ``path`` is given
     :raises ValueError: no entry for ``env_id``, or the file is not a mapping of entries
     """
-    path = Path(path) if path is not None else hyperparams_path(algo)
+    check_preset(preset)
+    path = Path(path) if path is not None else hyperparams_path(algo, preset)
     if not path.is_file():
         raise ValueError(f"hyperparameter file {path} does not exist")
     try:

@@ -66,6 +66,10 @@ def test_the_default_output_names_the_noise_and_the_level():
     assert default_output("--algo", "iqn", "--env", "usv_nav/MarineNavNoisy-Level0.4-v0") == (
         "runs/train/iqn-usv_nav-MarineNavNoisy-Level0.4-v0-gaussian+poisson-0.4-seed0"
     )
+    # the paper's hyperparameters are another setting: another directory
+    assert default_output("--algo", "iqn", "--preset", "paper") == (
+        "runs/train/iqn-usv_nav-MarineNavNoisy-v0-gaussian+poisson-0.6-paper-seed0"
+    )
     # environments without a noise argument keep the short name
     assert default_output("--algo", "iqn", "--env", "CartPole-v1") == "runs/train/iqn-CartPole-v1-seed0"
     assert default_output("--algo", "dqn", "--env", "usv_nav/MarineNav-v0") == "runs/train/dqn-usv_nav-MarineNav-v0-seed0"

@@ -33,9 +33,10 @@ ORIGINAL = {
 }
 
 
+@pytest.mark.parametrize("preset", ["default", "paper"])
 @pytest.mark.parametrize("algo", ALGORITHMS)
-def test_files_are_zoo_yaml_with_navigation_and_cartpole_entries(algo):
-    entries = yaml.safe_load(hyperparams_path(algo).read_text())
+def test_files_are_zoo_yaml_with_navigation_and_cartpole_entries(algo, preset):
+    entries = yaml.safe_load(hyperparams_path(algo, preset).read_text())
     for env_id in (*NAVIGATION_IDS, "CartPole-v1"):
         assert env_id in entries, f"{algo}.yml lacks {env_id}"
         entry = entries[env_id]
@@ -48,7 +49,7 @@ def test_files_are_zoo_yaml_with_navigation_and_cartpole_entries(algo):
 @pytest.mark.parametrize("algo", ALGORITHMS)
 @pytest.mark.parametrize("env_id", NAVIGATION_IDS)
 def test_navigation_entries_hold_the_original_hyperparameters(algo, env_id):
-    entry = load_hyperparams(algo, env_id)
+    entry = load_hyperparams(algo, env_id, preset="paper")  # the paper preset, which the reproduction reads
     assert float(entry["n_timesteps"]) == 1.5e6
     assert {key: entry[key] for key in ORIGINAL} == ORIGINAL
     if algo != "dqn":

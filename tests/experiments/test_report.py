@@ -69,6 +69,7 @@ def test_the_page_has_both_suites_the_paper_the_intervals_and_the_figures(sweep,
         assert heading in text, heading
     assert text.index("## Discussion") < text.index("## Figures")
     assert "Runs: APF 1, DQN 2, DRIQN 1." in text and "sb3-driqn x" in text and "torch " in text
+    assert "each method's own changes: DQN: paper (2 runs); DRIQN: paper (1 run)." in text, "the reproduction's preset"
     machine = f"{os.uname().nodename} ({cpu_model()})"
     assert f"Runs made on: {machine}: 4 runs (" in text and "This page was written on: " in text
     results = load_results(sweep / "runs")
