@@ -502,6 +502,39 @@ BAD_INPUTS: list[BadInput] = [
     ),
     BadInput(
         "algorithm",
+        "`DRIQN('MlpPolicy', env, group_weights='sagawa')`",
+        "ValueError",
+        "group_weights='sagawa' is not supported; choose one of ('qp', 'online') (the QP's weights, or Sagawa et al.'s "
+        "online group DRO weights)",
+        make_algorithm("DRIQN", group_weights="sagawa"),
+    ),
+    BadInput(
+        "algorithm",
+        "`DRIQN('MlpPolicy', env, group_weights='online', group_weights_step_size=0)`",
+        "ValueError",
+        "group_weights_step_size=0 must be a finite number > 0 (eta_q of the online group weights; Sagawa et al.'s "
+        "default 0.01)",
+        make_algorithm("DRIQN", group_weights="online", group_weights_step_size=0),
+    ),
+    BadInput(
+        "algorithm",
+        "`DRIQN('MlpPolicy', env, group_weights_step_size=0.1)` (without `group_weights='online'`)",
+        "ValueError",
+        "group_weights_step_size=0.1 is used only by group_weights='online' (here group_weights='qp', whose weights "
+        "come from the QP); drop it or set group_weights='online'",
+        make_algorithm("DRIQN", group_weights_step_size=0.1),
+    ),
+    BadInput(
+        "algorithm",
+        "`DRIQN('MlpPolicy', env, group_weights='online', substitution='whole_network')`",
+        "ValueError",
+        "substitution='whole_network' contradicts group_weights='online' (no QP, no substitution: every parameter "
+        "follows the gradient of sum_g q_g L_g); leave substitution at its default 'output_layer' or use "
+        "group_weights='qp'",
+        make_algorithm("DRIQN", group_weights="online", substitution="whole_network"),
+    ),
+    BadInput(
+        "algorithm",
         "`IQN('MlpPolicy', env, train_freq=0)` (or `--hyperparams train_freq:0`)",
         "ValueError",
         "train_freq=0 must be a positive integer (environment steps between training rounds) or a pair (n, 'step') or "

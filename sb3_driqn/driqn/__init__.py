@@ -1,9 +1,12 @@
-"""DRIQN: distributionally robust IQN (gradient substitution from the dual QP over noise groups)."""
+"""DRIQN: distributionally robust IQN (gradient substitution from the dual QP over noise groups); with
+``group_weights="online"``, Sagawa et al.'s online group DRO on the same grouped batches instead (not DRIQN)."""
 
 from sb3_driqn.driqn.driqn import (
     BODY_LOSSES,
     DRIQN,
+    GROUP_WEIGHTS,
     NO_SUBSTITUTION,
+    ONLINE_GROUP_WEIGHTS,
     PAPER_BODY_DECAY,
     SAME_AS_LEARNING_RATE,
     SUBSTITUTIONS,
@@ -19,7 +22,9 @@ from sb3_driqn.driqn.substitution import (
 __all__ = [
     "BODY_LOSSES",
     "DRIQN",
+    "GROUP_WEIGHTS",
     "NO_SUBSTITUTION",
+    "ONLINE_GROUP_WEIGHTS",
     "PAPER_BODY_DECAY",
     "SAME_AS_LEARNING_RATE",
     "SUBSTITUTIONS",

@@ -7,7 +7,9 @@ quadratic program ``min_{lambda in simplex} 1/2 eta lambda^T G G^T lambda - lamb
 (:mod:`sb3_driqn.common.qp`), and substitutes ``eta * G^T lambda`` for the output layer's gradient. The other
 layers follow the gradient of ``sum_j lambda_j f_j`` (or of the plain mean loss), times a shrink factor, with
 their own learning-rate schedule. ``substitution="whole_network"`` (DRIQN-W) takes G over all parameters.
-The specification is ``METHOD.md`` section 4.
+The specification is ``METHOD.md`` section 4. ``group_weights="online"`` is not DRIQN but an alternative to it on the
+same grouped batches and per-group losses: Sagawa et al.'s (2020) online group DRO weights
+(:mod:`sb3_driqn.common.group_dro`), no QP, every parameter trained on ``sum_j q_j f_j``.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from stable_baselines3.common.utils import FloatSchedule, LinearSchedule
 from torch import nn
 
 from sb3_driqn.common.buffers import GroupedDictReplayBuffer, GroupedReplayBuffer
+from sb3_driqn.common.group_dro import OnlineGroupWeightsStep, initial_log_weights, online_group_weights_step
 from sb3_driqn.common.grouping import EpisodeGrouper
 from sb3_driqn.common.guards import guarded_gradient_check, record_nonfinite_step
 from sb3_driqn.common.inferred_groups import InferredGroupReplayBuffer, observation_frames
@@ -46,7 +49,9 @@ __all__ = [
     "DRIQN",
     "GROUPING_MODES",
     "GROUP_BATCH_SPLIT",
+    "GROUP_WEIGHTS",
     "NO_SUBSTITUTION",
+    "ONLINE_GROUP_WEIGHTS",
     "QP_ONLY_CONTROL",
     "SUBSTITUTIONS",
     "default_body_learning_rate",
@@ -61,6 +66,16 @@ SUBSTITUTIONS = ("output_layer", "whole_network", NO_SUBSTITUTION)
 BODY_LOSSES = ("weighted", "mean")
 #: ``qp_eta`` value that ties eta to the optimizer's real step.
 AUTO_ETA = "auto"
+#: ``group_weights`` values: ``"qp"``, DRIQN's weights from the dual QP (the default), or ``"online"``, Sagawa et al.'s
+#: (2020) online group DRO weights (:mod:`sb3_driqn.common.group_dro`; no QP, no substitution).
+QP_GROUP_WEIGHTS = "qp"
+ONLINE_GROUP_WEIGHTS = "online"
+GROUP_WEIGHTS = (QP_GROUP_WEIGHTS, ONLINE_GROUP_WEIGHTS)
+#: ``group_weights_step_size`` by default: eta_q of Sagawa et al.'s released code.
+DEFAULT_GROUP_WEIGHTS_STEP_SIZE = 0.01
+#: The arguments that only shape the QP step or the substitution, at the defaults ``group_weights="online"`` needs:
+#: with them, DRIQN's update for fixed weights q is the gradient of ``sum_j q_j f_j`` over every parameter.
+_ONLINE_NEEDS_DEFAULTS = {"substitution": "output_layer", "body_loss": "weighted", "body_grad_scale": 1.0, "qp_eta": 1.0}
 #: ``group_batch_size`` value that splits ``batch_size`` over the groups.
 GROUP_BATCH_SPLIT = "split"
 #: ``body_learning_rate`` value that makes the body follow the output layer's ``learning_rate`` schedule (the
@@ -220,6 +235,8 @@ def _check_dro_arguments(
     body_grad_scale: Any,
     body_learning_rate: Any,
     n_steps: Any,
+    group_weights: Any = QP_GROUP_WEIGHTS,
+    group_weights_step_size: Any = DEFAULT_GROUP_WEIGHTS_STEP_SIZE,
 ) -> None:
     """DRIQN's own arguments, checked at the boundary (``ValueError`` naming the argument and what is allowed)."""
     if n_groups is not None and not (isinstance(n_groups, int | np.integer) and n_groups >= 1):
@@ -262,6 +279,31 @@ def _check_dro_arguments(
         raise ValueError(
             f"n_steps={n_steps!r}: DRIQN samples per-group one-step transitions; n-step returns are not supported"
         )
+    if not isinstance(group_weights, str) or group_weights not in GROUP_WEIGHTS:
+        raise ValueError(
+            f"group_weights={group_weights!r} is not supported; choose one of {GROUP_WEIGHTS} (the QP's weights, or "
+            "Sagawa et al.'s online group DRO weights)"
+        )
+    step_size = group_weights_step_size
+    if isinstance(step_size, bool) or not (isinstance(step_size, int | float) and np.isfinite(step_size) and step_size > 0):
+        raise ValueError(
+            f"group_weights_step_size={step_size!r} must be a finite number > 0 (eta_q of the online group weights; "
+            f"Sagawa et al.'s default {DEFAULT_GROUP_WEIGHTS_STEP_SIZE})"
+        )
+    if group_weights == QP_GROUP_WEIGHTS and step_size != DEFAULT_GROUP_WEIGHTS_STEP_SIZE:
+        raise ValueError(
+            f"group_weights_step_size={step_size!r} is used only by group_weights='online' (here group_weights='qp', "
+            "whose weights come from the QP); drop it or set group_weights='online'"
+        )
+    if group_weights == ONLINE_GROUP_WEIGHTS:
+        given = {"substitution": substitution, "body_loss": body_loss, "body_grad_scale": body_grad_scale, "qp_eta": qp_eta}
+        for name, default in _ONLINE_NEEDS_DEFAULTS.items():
+            if given[name] != default:
+                raise ValueError(
+                    f"{name}={given[name]!r} contradicts group_weights='online' (no QP, no substitution: every "
+                    f"parameter follows the gradient of sum_g q_g L_g); leave {name} at its default {default!r} or use "
+                    "group_weights='qp'"
+                )
 
 
 class DRIQN(IQN):
@@ -303,6 +345,17 @@ class DRIQN(IQN):
     :param body_loss: gradient of the layers below the output layer: ``"weighted"`` (of ``sum_j lambda_j f_j``)
         or ``"mean"`` (of the plain mean loss over all sampled transitions); unused with ``"whole_network"``
     :param body_grad_scale: shrink factor (>= 0) applied to the body's gradient; unused with ``"whole_network"``
+    :param group_weights: where the group weights come from: ``"qp"`` (DRIQN: lambda from the dual QP, the default)
+        or ``"online"``, which is not DRIQN but Sagawa et al.'s (2020) online group DRO (their Algorithm 1): weights
+        q on the simplex, uniform at the start, updated at every gradient step by ``q_g <- q_g exp(eta_q L_g)`` from
+        this step's group losses and renormalised, and every parameter trained on ``sum_g q_g L_g`` (no QP, no
+        substitution; :mod:`sb3_driqn.common.group_dro`). A group absent from a step (empty, or its loss not
+        finite) keeps its weight; the step's loss weights are q renormalised over the groups present. q is model
+        state (:attr:`online_group_weights`), saved with the model and in checkpoints; ``train/lambda_<g>`` logs the
+        step's weights. It needs ``substitution``, ``body_loss``, ``body_grad_scale`` and ``qp_eta`` at their
+        defaults (with them, DRIQN's update for fixed weights is that gradient); ``qp_backend`` is unused
+    :param group_weights_step_size: eta_q of ``group_weights="online"`` (a finite number > 0; Sagawa et al.'s default
+        0.01); only with ``"online"``
     :param body_learning_rate: learning rate of every parameter outside the output layer: ``"learning_rate"``
         (the default: the same schedule as ``learning_rate``, so that ``learning_rate`` sets the whole network's
         rate), a float, a schedule of the progress remaining (1 -> 0), or ``"paper_decay"`` for the paper's linear
@@ -340,6 +393,8 @@ class DRIQN(IQN):
         body_loss: str = "weighted",
         body_grad_scale: float = 1.0,
         body_learning_rate: float | Schedule | str | None = SAME_AS_LEARNING_RATE,
+        group_weights: str = QP_GROUP_WEIGHTS,
+        group_weights_step_size: float = DEFAULT_GROUP_WEIGHTS_STEP_SIZE,
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         n_steps: int = 1,
@@ -372,6 +427,8 @@ class DRIQN(IQN):
             body_grad_scale=body_grad_scale,
             body_learning_rate=body_learning_rate,
             n_steps=n_steps,
+            group_weights=group_weights,
+            group_weights_step_size=group_weights_step_size,
         )
         if replay_buffer_class is not None and not (
             isinstance(replay_buffer_class, type) and issubclass(replay_buffer_class, GroupedReplayBuffer)
@@ -400,6 +457,11 @@ class DRIQN(IQN):
         self.body_loss = body_loss
         self.body_grad_scale = float(body_grad_scale)
         self.body_learning_rate = body_learning_rate
+        self.group_weights = group_weights
+        self.group_weights_step_size = float(group_weights_step_size)
+        #: ``log q`` of ``group_weights="online"`` by group id (``-inf``: not known yet); ``None`` with the QP. Model
+        #: state: ``model.save`` keeps it (and so every checkpoint's ``model.zip``), ``_setup_model`` does not reset it.
+        self.group_log_weights = initial_log_weights(self.n_groups) if group_weights == ONLINE_GROUP_WEIGHTS else None
         #: Gradient steps whose QP answer came from a fallback (kept across save/load).
         self.n_qp_fallbacks = 0
         super().__init__(
@@ -460,6 +522,12 @@ class DRIQN(IQN):
         """``self.lr_schedule`` as it is when called: the body of ``body_learning_rate="learning_rate"`` follows a
         schedule replaced after construction (``model.lr_schedule = ...``) too."""
         return self.lr_schedule(progress_remaining)
+
+    @property
+    def online_group_weights(self) -> np.ndarray | None:
+        """The online group DRO weights q by group id (0 for an id not seen yet) of ``group_weights="online"``; ``None``
+        with ``group_weights="qp"``."""
+        return None if self.group_log_weights is None else np.exp(self.group_log_weights)
 
     def _output_parameters(self) -> list[nn.Parameter]:
         return list(self.policy.output_layer.parameters())
@@ -586,7 +654,8 @@ class DRIQN(IQN):
         return float((step_sizes * mass).sum()) / total if total > 0 else float(step_sizes.mean())
 
     def _gradient_step(self, batch_size: int) -> tuple[list[int], np.ndarray, float, SimplexQPResult, bool]:
-        """Sample, per-group losses and gradients, QP, gradient substitution, optimizer step.
+        """Sample, per-group losses and gradients, QP, gradient substitution, optimizer step (or, with
+        ``group_weights="online"``, the online weights' update and the backward pass of the weighted loss).
 
         :return: group ids, group losses, mean loss, the QP result, and whether the optimizer stepped
         """
@@ -601,7 +670,10 @@ class DRIQN(IQN):
         group_losses_value = group_losses.detach().cpu().numpy().astype(np.float64)
 
         self.policy.optimizer.zero_grad()
-        if self.substitution == NO_SUBSTITUTION:
+        online_update = None
+        if self.group_weights == ONLINE_GROUP_WEIGHTS:
+            result, online_update = self._online_weights_backward(group_ids, group_losses, group_losses_value, sizes, record)
+        elif self.substitution == NO_SUBSTITUTION:
             result = self._mean_loss_backward(group_losses, group_losses_value, sizes)
         elif self.substitution == "output_layer":
             result = self._output_layer_substitution(group_losses, group_losses_value, sizes, record)
@@ -619,6 +691,8 @@ class DRIQN(IQN):
         if not guarded_gradient_check(self, self.policy.parameters(), self.max_grad_norm, optimizer=self.policy.optimizer):
             return group_ids, group_losses_value, float("nan"), result, False
         self.policy.optimizer.step()
+        if online_update is not None:  # kept only for a step taken: a skipped step leaves q as it was
+            self.group_log_weights = online_update.log_weights
         valid = np.isfinite(group_losses_value)
         loss = float(np.average(group_losses_value[valid], weights=np.asarray(sizes)[valid]))
         return group_ids, group_losses_value, loss, result, True
@@ -639,6 +713,40 @@ class DRIQN(IQN):
         (finite * weights).sum().backward()
         objective = -float(shares @ np.nan_to_num(group_losses_value))
         return SimplexQPResult(shares, None, "mean_loss", "none", False, objective, 0.0, valid)
+
+    def _online_weights_backward(
+        self,
+        group_ids: list[int],
+        group_losses: th.Tensor,
+        group_losses_value: np.ndarray,
+        sizes: list[int],
+        record: LayerRecord,
+    ) -> tuple[SimplexQPResult, OnlineGroupWeightsStep]:
+        """``group_weights="online"`` (Sagawa et al. 2020, Algorithm 1): ``q_g <- q_g exp(eta_q f_g)`` from this step's
+        losses, renormalised, then one backward pass of ``sum_g q_g f_g`` (q renormalised over the groups with a finite
+        loss) through every parameter; no QP. The result's weights are those loss weights; the new q is returned for
+        :meth:`_gradient_step` to keep once the optimizer has stepped."""
+        self._last_group_gradients, self._last_qp_eta = None, float("nan")
+        update = online_group_weights_step(self.group_log_weights, group_ids, group_losses_value, self.group_weights_step_size)
+        valid = update.active
+        if not valid.any():
+            return SimplexQPResult(update.weights, None, "no_valid_groups", "none", False, float("nan"), 0.0, valid), update
+        device = group_losses.device
+        weights = th.as_tensor(update.weights, dtype=group_losses.dtype, device=device)
+        finite = th.where(th.as_tensor(valid, device=device), group_losses, th.zeros_like(group_losses))
+        handle = None
+        if not valid.all():  # cut the dropped groups' rows at the output layer, as the QP path does: 0 * NaN is NaN
+            _, layer_output = record.single()
+            rows = th.repeat_interleave(th.as_tensor(valid, device=device), th.as_tensor(sizes, device=device))
+            rows = rows.view((-1,) + (1,) * (layer_output.ndim - 1))
+            handle = layer_output.register_hook(lambda gradient: th.where(rows, gradient, th.zeros_like(gradient)))
+        try:
+            (finite * weights).sum().backward()  # the gradient of sum_g q_g f_g for every parameter
+        finally:
+            if handle is not None:
+                handle.remove()
+        objective = -float(update.weights @ np.nan_to_num(group_losses_value))
+        return SimplexQPResult(update.weights, None, "online", "online", False, objective, 0.0, valid), update
 
     def _solve(self, parameters: list[nn.Parameter], gradients: th.Tensor, group_losses_value: np.ndarray) -> SimplexQPResult:
         """The QP at this step's eta; keeps G and eta for the diagnostics."""

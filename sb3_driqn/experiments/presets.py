@@ -335,6 +335,16 @@ METHODS: dict[str, MethodSpec] = {
             algo_kwargs={**_QP_ONLY, "qp_eta": "auto"},
             description="the control with qp_eta='auto'",
         ),
+        # not DRIQN: Sagawa et al.'s (2020) online group DRO on the same group-balanced batches as IQN-balanced and
+        # DRIQN-QP-only, so that the three differ only in the group weights (batch shares, QP, online q)
+        MethodSpec(
+            "IQN-GroupDRO",
+            "driqn",
+            STRATEGIES,
+            algo_kwargs={**_QP_ONLY, "group_weights": "online", "group_weights_step_size": 0.01},
+            description="not DRIQN: IQN trained with Sagawa et al.'s (2020) online group DRO weights on group-balanced "
+            "batches (group_weights='online', eta_q 0.01; no QP)",
+        ),
         # the arms of the stability screen (issue 33): IQN with one change each, greedy only (the screen asks whether
         # the final greedy policy holds, not how the risk-aware strategies act)
         MethodSpec(

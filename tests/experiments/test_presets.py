@@ -132,6 +132,7 @@ def test_wrong_names_are_refused_with_the_allowed_values():
         "DRIQN-QP-only",
         "DRIQN-QP-only-auto",
         "IQN-balanced",
+        "IQN-GroupDRO",
         "DRIQN-inferred",
         *STABILITY_SCREEN_METHODS,
         "DRIQN-soft",
