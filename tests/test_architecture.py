@@ -14,6 +14,7 @@ FORBIDDEN = {
     "sb3_driqn/common": ("usv_nav", "sb3_driqn.navigation", "sb3_driqn.experiments"),
     "sb3_driqn/iqn": ("usv_nav", "sb3_driqn.navigation", "sb3_driqn.experiments"),
     "sb3_driqn/driqn": ("usv_nav", "sb3_driqn.navigation", "sb3_driqn.experiments"),
+    "sb3_driqn/dqn": ("usv_nav", "sb3_driqn.navigation", "sb3_driqn.experiments"),
     "sb3_driqn/navigation": ("sb3_driqn.experiments",),
     "envs/usv_nav": ("torch", "stable_baselines3", "sb3_driqn"),
 }
@@ -66,7 +67,7 @@ def test_importing_common_and_the_algorithms_loads_no_simulator_and_no_protocol(
     import sys
 
     code = (
-        "import sys, sb3_driqn, sb3_driqn.common.checkpoint, sb3_driqn.common.guards, sb3_driqn.common.buffers\n"
+        "import sys, sb3_driqn, sb3_driqn.dqn, sb3_driqn.common.checkpoint, sb3_driqn.common.guards, sb3_driqn.common.buffers\n"
         "print(sorted(m for m in sys.modules if m.split('.')[0] == 'usv_nav' or m.startswith(('sb3_driqn.navigation', "
         "'sb3_driqn.experiments'))))"
     )

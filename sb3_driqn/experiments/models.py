@@ -15,12 +15,12 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import usv_nav  # noqa: F401  (registers the usv_nav ids)
-from stable_baselines3 import DQN
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 from usv_nav.history import FrameHistory, frame_history_of
 
 from sb3_driqn.common.io import read_json
+from sb3_driqn.dqn import DQN
 from sb3_driqn.driqn import DRIQN
 from sb3_driqn.experiments.rundir import CHECKPOINT_DIR, MODEL_FILE, RUN_CONFIG_FILE
 from sb3_driqn.hyperparams import DEFAULT_PRESET, ModelArguments, check_frame_stack, load_hyperparams, model_arguments
