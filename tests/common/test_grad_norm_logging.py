@@ -1,4 +1,4 @@
-"""``train/grad_norm``: the total gradient norm before clipping, logged by IQN and DRIQN."""
+"""``train/grad_norm``: the total gradient norm before clipping, logged by IQN, DRIQN and sb3_driqn's DQN."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ from stable_baselines3.common.logger import Logger
 
 from sb3_driqn import DRIQN, IQN
 from sb3_driqn.common.guards import guarded_gradient_check
+from sb3_driqn.dqn import DQN
 
 
 def test_the_norm_left_on_the_model_is_the_one_before_clipping():
@@ -36,8 +37,8 @@ class RecordingLogger(Logger):
 
 
 @pytest.mark.filterwarnings("ignore:transition without info")
-@pytest.mark.parametrize("algo", [IQN, DRIQN])
-def test_iqn_and_driqn_log_the_gradient_norm_before_clipping(algo):
+@pytest.mark.parametrize("algo", [IQN, DRIQN, DQN])
+def test_iqn_driqn_and_dqn_log_the_gradient_norm_before_clipping(algo):
     kwargs = {"group_key": "unused"} if algo is DRIQN else {}
     model = algo("MlpPolicy", "CartPole-v1", learning_starts=50, train_freq=4, max_grad_norm=1e-3, seed=0, **kwargs)
     logger = RecordingLogger()
@@ -46,4 +47,6 @@ def test_iqn_and_driqn_log_the_gradient_norm_before_clipping(algo):
     norms = np.array(logger.history["train/grad_norm"])
     assert len(norms) > 10 and np.all(np.isfinite(norms))
     assert np.all(norms > 1e-3)  # before clipping: far above max_grad_norm, which every step was clipped to
-    assert "_last_gradient_norm" in model._excluded_save_params()
+    assert len(norms) == len(logger.history["train/loss"]), "one per training round"
+    if algo is not DQN:  # DQN's recorder lives in train() only
+        assert "_last_gradient_norm" in model._excluded_save_params()

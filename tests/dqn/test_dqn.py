@@ -1,12 +1,11 @@
-"""sb3_driqn's DQN: SB3's DQN, bit for bit, plus ``train/grad_norm`` (the gradient norm before clipping)."""
+"""sb3_driqn's DQN: SB3's DQN, bit for bit, plus ``train/grad_norm`` (the gradient norm before clipping; its logging is
+tested with IQN's and DRIQN's in tests/common/test_grad_norm_logging.py)."""
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 import stable_baselines3
 import torch as th
-from stable_baselines3.common.logger import Logger
 
 from sb3_driqn.common.gradient_norm import GradientNormRecorder
 from sb3_driqn.dqn import DQN
@@ -15,16 +14,6 @@ from sb3_driqn.experiments.models import algorithm_class
 TINY = dict(
     learning_starts=50, buffer_size=500, batch_size=16, train_freq=4, gradient_steps=2, policy_kwargs={"net_arch": [16]}
 )
-
-
-class RecordingLogger(Logger):
-    def __init__(self):
-        super().__init__(folder=None, output_formats=[])
-        self.history: dict[str, list[float]] = {}
-
-    def record(self, key, value, exclude=None):
-        self.history.setdefault(key, []).append(value)
-        super().record(key, value, exclude)
 
 
 def test_the_recorder_gives_the_norm_before_clipping_once_per_step():
@@ -55,16 +44,6 @@ def test_dqn_trains_as_sb3s_dqn_bit_for_bit():
     assert ours._n_updates == theirs._n_updates > 0
     for mine, reference in zip(ours.policy.state_dict().values(), theirs.policy.state_dict().values(), strict=True):
         assert th.equal(mine, reference)
-
-
-def test_dqn_logs_the_gradient_norm_before_clipping():
-    model = DQN("MlpPolicy", "CartPole-v1", seed=0, max_grad_norm=1e-3, **TINY)
-    logger = RecordingLogger()
-    model.set_logger(logger)
-    model.learn(200)
-    norms = logger.history["train/grad_norm"]
-    assert len(norms) == len(logger.history["train/loss"]) > 0
-    assert all(np.isfinite(norms)) and min(norms) > 1e-3, "before clipping: above the clip of 1e-3"
 
 
 def test_the_experiments_train_this_dqn_and_models_of_either_class_load_in_the_other(tmp_path):

@@ -4,15 +4,14 @@ SIGTERM, temporary files left by a killed ``report``, integer hyperparameters wr
 
 from __future__ import annotations
 
-import contextlib
 import errno
-import io
 import os
 import signal
 import time
 from pathlib import Path
 
 import pytest
+from cli_runner import run_cli
 
 import sb3_driqn.common.io as sb3_io
 from sb3_driqn.cli import main
@@ -36,13 +35,6 @@ CARTPOLE = (
     "batch_size:8",
     "--no-progress",
 )
-
-
-def run_cli(*argv: str) -> tuple[int, str, str]:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        status = main(list(argv))
-    return status, out.getvalue(), err.getvalue()
 
 
 def full_disk_text_writer(path, text, *, encoding="utf-8", make_parents=True):

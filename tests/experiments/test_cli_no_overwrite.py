@@ -4,8 +4,6 @@ another run and arguments that contradict the run, and an interrupted ``train`` 
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import shutil
 import signal
@@ -15,8 +13,9 @@ import time
 from pathlib import Path
 
 import pytest
+from cli_runner import run_cli
 
-from sb3_driqn.cli import _default_train_output, _interrupted_message, build_parser, main
+from sb3_driqn.cli import _default_train_output, _interrupted_message, build_parser
 from sb3_driqn.common.checkpoint import checkpoint_summary
 from sb3_driqn.experiments.training import hyperparameters_sha256, run_identity
 
@@ -40,13 +39,6 @@ TINY = (
     "policy_kwargs:{net_arch: [8]}",
     "--no-progress",
 )
-
-
-def run_cli(*argv: str) -> tuple[int, str, str]:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        status = main(list(argv))
-    return status, out.getvalue(), err.getvalue()
 
 
 def default_output(*argv: str) -> str:

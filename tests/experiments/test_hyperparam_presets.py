@@ -5,16 +5,14 @@ hyperparameters' hash as when it was written."""
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 from pathlib import Path
 
 import pytest
 import yaml
+from cli_runner import run_cli
 
 from sb3_driqn import hyperparams
-from sb3_driqn.cli import main
 from sb3_driqn.experiments.presets import build_units, get_preset
 from sb3_driqn.experiments.training import execute_run, recorded_preset, run_identity
 from sb3_driqn.hyperparams import ALGORITHMS, HYPERPARAM_PRESETS, check_preset, hyperparams_path, load_hyperparams
@@ -39,13 +37,6 @@ CARTPOLE = (
     "policy_kwargs:{net_arch: [8]}",
     "--no-progress",
 )
-
-
-def run_cli(*argv: str) -> tuple[int, str, str]:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        status = main(list(argv))
-    return status, out.getvalue(), err.getvalue()
 
 
 @pytest.fixture
