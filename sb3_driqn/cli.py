@@ -829,6 +829,11 @@ def _train(args: argparse.Namespace) -> int:
     import_gym_packages(args.gym_packages)
     if args.hyperparams_file is not None and not args.hyperparams_file.is_file():
         raise CommandError(f"hyperparameter file {args.hyperparams_file} does not exist")
+    if args.hyperparams_file is not None and args.hyperparams_preset != DEFAULT_PRESET:
+        raise CommandError(
+            f"--preset {args.hyperparams_preset} chooses packaged hyperparameters and --hyperparams-file "
+            f"{args.hyperparams_file} replaces them; give one (the paper's file is sb3_driqn/hyperparams/paper/<algo>.yml)"
+        )
     output = args.output or _default_train_output(args, algo)
     _writable_directory(output)
     if args.tensorboard_log is not None:

@@ -604,6 +604,25 @@ BAD_INPUTS: list[BadInput] = [
     ),
     BadInput(
         "YAML file",
+        "`--preset stable` (not a packaged preset)",
+        "exit status 2",
+        "sb3-driqn train: error: argument --preset: invalid choice: 'stable' (choose from 'default', 'paper') (see "
+        "sb3-driqn train --help)",
+        cli(*TRAIN, "--preset", "stable"),
+    ),
+    BadInput(
+        "YAML file",
+        "`--preset paper` with `--hyperparams-file mine.yml`",
+        "exit status 2",
+        "sb3-driqn train: error: --preset paper chooses packaged hyperparameters and --hyperparams-file <tmp>/mine.yml "
+        "replaces them; give one (the paper's file is sb3_driqn/hyperparams/paper/<algo>.yml)",
+        with_files(
+            {"mine.yml": "CartPole-v1:\n  n_timesteps: 100\n"},
+            cli(*TRAIN, "--preset", "paper", "--hyperparams-file", "{tmp}/mine.yml"),
+        ),
+    ),
+    BadInput(
+        "YAML file",
         '`policy_kwargs: "dict(net_arch=[64,"` in a YAML file',
         "exit status 2",
         "sb3-driqn train: error: hyperparameter policy_kwargs='dict(net_arch=[64,' could not be evaluated: "
