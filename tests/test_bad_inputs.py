@@ -117,6 +117,16 @@ def make_noisy(**kwargs: Any) -> Callable[[Path], Any]:
     return run
 
 
+def make_condition(condition: str, **kwargs: Any) -> Callable[[Path], Any]:
+    def run(tmp: Path) -> Any:
+        from usv_nav import MarineNavEnv
+        from usv_nav.noise import NOISE_CONDITIONS
+
+        return NOISE_CONDITIONS[condition](MarineNavEnv(), **kwargs)
+
+    return run
+
+
 def make_algorithm(algo: str, **kwargs: Any) -> Callable[[Path], Any]:
     def run(tmp: Path) -> Any:
         from sb3_driqn import DRIQN, IQN
@@ -294,7 +304,8 @@ def with_truncated_model(trigger: Callable[[Path], Any]) -> Callable[[Path], Any
 
 TRAIN = ("train", "--algo", "iqn", "--output", "{tmp}/out", "--no-progress")
 KNOWN_CONDITIONS = (
-    "['dead_sector', 'gaussian', 'none', 'occlusion', 'poisson', 'poisson_shot', 'salt_and_pepper', 'sonar_blanked']"
+    "['dead_sector', 'gaussian', 'none', 'occlusion', 'persistent_occlusion', 'poisson', 'poisson_shot', "
+    "'salt_and_pepper', 'salt_and_pepper_burst', 'sonar_blanked']"
 )
 
 BAD_INPUTS: list[BadInput] = [
@@ -419,6 +430,30 @@ BAD_INPUTS: list[BadInput] = [
         "ValueError",
         "options['noise_group']=5 is out of range; it must be in [0, 1], the index of one of ['gaussian', 'poisson']",
         reset_noisy_with({"noise_group": 5}),
+    ),
+    BadInput(
+        "noise",
+        "`make_noisy_env(noise=['salt_and_pepper_burst'], level=0.95)`",
+        "ValueError",
+        "level=0.95 for noise condition 'salt_and_pepper_burst' must be at most 0.888889 with burst_length=8 (the "
+        "long-run share of steps in a burst; each burst is followed by at least one clean step)",
+        make_noisy(noise=["salt_and_pepper_burst"], level=0.95),
+    ),
+    BadInput(
+        "noise",
+        "`SaltAndPepperBurstNoise(MarineNavEnv(), burst_length=0.5)`",
+        "ValueError",
+        "burst_length=0.5 for noise condition 'salt_and_pepper_burst' must be a finite number >= 1 (the mean number of "
+        "steps of a burst)",
+        make_condition("salt_and_pepper_burst", burst_length=0.5),
+    ),
+    BadInput(
+        "noise",
+        "`PersistentOcclusionNoise(MarineNavEnv(), duration=0)`",
+        "ValueError",
+        "duration=0 for noise condition 'persistent_occlusion' must be an integer >= 1 (the number of consecutive steps "
+        "an occlusion lasts)",
+        make_condition("persistent_occlusion", duration=0),
     ),
     # -- algorithm arguments -------------------------------------------------------------------------------------------
     BadInput(

@@ -2,11 +2,11 @@
 
 Natural sensor noise differs between environmental conditions and stays the same within one episode. This module
 gives one Gymnasium ``ObservationWrapper`` per noise condition (``gaussian``, ``poisson``, ``poisson_shot``,
-``salt_and_pepper``, ``occlusion``, ``dead_sector``, ``none``, and the diagnostic ``sonar_blanked``), a registry so
-that users can add conditions, and :class:`NoiseMixture`, which draws ONE condition per episode and labels every ``info`` with
-``noise_group`` (the index of the condition in the configured list) and ``noise_condition`` (its name), so that a
-grouped replay buffer can file each transition under its subgroup. The formulas are those of ``METHOD.md`` section 2;
-``docs/noise.md`` is the manual.
+``salt_and_pepper``, ``occlusion``, ``dead_sector``, ``salt_and_pepper_burst``, ``persistent_occlusion``, ``none``,
+and the diagnostic ``sonar_blanked``), a registry so that users can add conditions, and :class:`NoiseMixture`,
+which draws ONE condition per episode and labels every ``info`` with ``noise_group`` (the index of the condition in
+the configured list) and ``noise_condition`` (its name), so that a grouped replay buffer can file each transition
+under its subgroup. The formulas are those of ``METHOD.md`` section 2; ``docs/noise.md`` is the manual.
 
 Randomness: the noise never touches the environment's ``np_random``. Each ``reset(seed=...)`` (re)seeds a
 ``numpy.random.SeedSequence`` of the noise's own (the seed plus a fixed salt), from which every episode spawns an
@@ -34,8 +34,10 @@ __all__ = [
     "NoiseMixture",
     "ObservationNoise",
     "OcclusionNoise",
+    "PersistentOcclusionNoise",
     "PoissonNoise",
     "PoissonShotNoise",
+    "SaltAndPepperBurstNoise",
     "SaltAndPepperNoise",
     "SonarBlankedNoise",
     "make_noise_condition",
@@ -443,6 +445,208 @@ class DeadSectorNoise(ObservationNoise):
         return self.clip_to_space(corrupted)
 
 
+def _check_sector_fits(condition: ObservationNoise, width: int, what: str) -> int:
+    """The number of sonar beams, after checking that a contiguous sector of ``width`` beams fits in the sonar."""
+    num_beams = len(condition.sonar_indices)
+    if num_beams < width:
+        raise ValueError(f"{condition.condition_name} {what} {width} beams, but the sonar has only {num_beams}")
+    return num_beams
+
+
+class SaltAndPepperBurstNoise(ObservationNoise):
+    """The ``salt_and_pepper_burst`` condition: salt and pepper on a sector of the sonar, in bursts that last several
+    steps, so that a short history of frames cannot average it away.
+
+    A two-state Markov chain per episode (a Gilbert-Elliott channel) moves between clean steps and burst steps. After
+    a burst step the burst ends with probability ``b = 1 / burst_length``; after a clean step a burst starts with
+    probability ``a = level / (burst_length * (1 - level))``. Bursts therefore last ``burst_length`` steps on average
+    (geometric on 1, 2, ...), the clean gaps between them ``1 / a = burst_length * (1 - level) / level``, and the
+    long-run share of steps in a burst is ``a / (a + b) = level``. Each episode starts in the chain's stationary law
+    (already in a burst with probability ``level``), so every step, the first included, is in a burst with
+    probability ``level``, however short the episode.
+
+    When a burst starts it draws a contiguous sector of ``sector_beams`` = 3 sonar beams at a uniformly random position
+    and, for each of the sector's values, the lower or the upper bound of its range with equal odds (the replacement of
+    ``salt_and_pepper``). For the whole burst those values read those bounds, a stuck, saturated sector: every frame of
+    the burst shows the same wrong values, so neither averaging nor differencing frames recovers the true ones. Outside
+    bursts the observation is clean; the other beams and channels are never touched. With
+    ``corrupt_empty_beams=False`` the sector's empty beams stay ``(0, 0)``.
+
+    Every step draws the same random numbers (the transition, a sector and its bounds), used or not, so the stream's
+    position depends on the step alone. It acts on the sonar channel only, which must be selected. ``level`` must be in
+    ``[0, burst_length / (burst_length + 1)]``: a burst is followed by at least one clean step.
+
+    :param burst_length: the mean number of steps of a burst, a finite number >= 1; ``None`` (default) takes the
+        class attribute ``default_burst_length`` (8), which is what :class:`NoiseMixture` uses (a subclass that sets it
+        changes the default).
+    """
+
+    condition_name = "salt_and_pepper_burst"
+    max_level = 1.0
+    level_meaning = "the long-run share of steps in a burst, in [0, burst_length / (burst_length + 1)]"
+    sector_beams: ClassVar[int] = 3
+    default_burst_length: ClassVar[float] = 8.0
+
+    def __init__(
+        self,
+        env: gymnasium.Env,
+        level: float = 0.6,
+        channels: Sequence[str] | None = None,
+        corrupt_empty_beams: bool = True,
+        burst_length: float | None = None,
+    ) -> None:
+        gymnasium.utils.RecordConstructorArgs.__init__(
+            self, level=level, channels=channels, corrupt_empty_beams=corrupt_empty_beams, burst_length=burst_length
+        )
+        super().__init__(env, level=level, channels=channels, corrupt_empty_beams=corrupt_empty_beams)
+        length = self.default_burst_length if burst_length is None else burst_length
+        if isinstance(length, (bool, np.bool_)) or not isinstance(length, (int, float, np.integer, np.floating)):
+            raise ValueError(
+                f"burst_length={length!r} for noise condition {self.condition_name!r} must be a number >= 1 "
+                "(the mean number of steps of a burst)"
+            )
+        if not (math.isfinite(length) and length >= 1.0):
+            raise ValueError(
+                f"burst_length={length!r} for noise condition {self.condition_name!r} must be a finite number >= 1 "
+                "(the mean number of steps of a burst)"
+            )
+        self.burst_length = float(length)
+        largest_level = self.burst_length / (self.burst_length + 1.0)
+        if self.level > largest_level:
+            raise ValueError(
+                f"level={level!r} for noise condition {self.condition_name!r} must be at most {largest_level:g} with "
+                f"burst_length={self.burst_length:g} (the long-run share of steps in a burst; each burst is followed "
+                "by at least one clean step)"
+            )
+        self._require_sonar_channel(f"add 'sonar' to channels or drop {self.condition_name!r}")
+        self.num_beams = _check_sector_fits(self, self.sector_beams, "saturates sectors of")
+        #: probability that a burst starts after a clean step (a) and that it ends after a burst step (b)
+        self.start_probability = self.level / (self.burst_length * (1.0 - self.level))
+        self.end_probability = 1.0 / self.burst_length
+        # the burst in progress: its first beam (-1: none) and the bounds its sector's values read
+        self._burst_first_beam = -1
+        self._burst_values: np.ndarray = np.zeros(2 * self.sector_beams)
+
+    @property
+    def active_beams(self) -> np.ndarray:
+        """Indices of the sonar beams in the burst of the last corrupted observation (empty outside bursts)."""
+        if self._burst_first_beam < 0:
+            return np.zeros(0, dtype=np.int64)
+        return np.arange(self._burst_first_beam, self._burst_first_beam + self.sector_beams)
+
+    def _draw_burst(self, rng: np.random.Generator) -> tuple[float, int, np.ndarray]:
+        """The random numbers of one step: the transition's uniform, a sector's first beam and its values' bounds."""
+        switch = float(rng.random())
+        first_beam = int(rng.integers(0, self.num_beams - self.sector_beams + 1))
+        indices = self.sonar_indices[first_beam : first_beam + self.sector_beams].ravel()
+        upper = rng.random(indices.size) < 0.5
+        return switch, first_beam, np.where(upper, self.high[indices], self.low[indices])
+
+    def start_episode(self, rng: np.random.Generator) -> None:
+        # the state before the first step, drawn from the stationary law (geometric bursts are memoryless)
+        switch, first_beam, values = self._draw_burst(rng)
+        in_burst = switch < self.level
+        self._burst_first_beam = first_beam if in_burst else -1
+        self._burst_values = values
+
+    def corrupt(self, observation: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        switch, first_beam, values = self._draw_burst(rng)
+        if self._burst_first_beam >= 0:
+            if switch < self.end_probability:
+                self._burst_first_beam = -1
+        elif switch < self.start_probability:
+            self._burst_first_beam, self._burst_values = first_beam, values
+        clean = np.asarray(observation, dtype=np.float64)
+        corrupted = clean.copy()
+        if self._burst_first_beam >= 0:
+            sector = self.sonar_indices[self.active_beams].ravel()
+            corrupted[sector] = np.where(self.corruptible_mask(clean)[sector], self._burst_values, clean[sector])
+        return self.clip_to_space(corrupted)
+
+
+class PersistentOcclusionNoise(ObservationNoise):
+    """The ``persistent_occlusion`` condition: the occlusion of ``occlusion`` (a run of ``run_length`` = 3 contiguous
+    sonar beams reads "no reflection" ``(0, 0)``) that, once it starts, stays at the same beams for ``duration``
+    consecutive steps, so that a short history of frames cannot average it away.
+
+    At every step with no occlusion in progress, one starts with probability ``p = level`` at a uniformly random
+    position; it covers that step and the ``duration - 1`` next ones, and the step after its last may start the next.
+    The clean gaps between occlusions are then geometric on 0, 1, 2, ... with mean ``(1 - p) / p``, and the long-run
+    share of occluded steps is ``p * duration / (1 - p + p * duration)`` (``occluded_share``; ``p`` itself for
+    ``duration`` = 1, 1 for ``p`` = 1). Each episode starts in the stationary law (an occlusion already in progress
+    with the probability that share gives, its remaining steps uniform), so every step, the first included, is
+    occluded with probability ``occluded_share``.
+
+    Every step draws the same random numbers (a uniform and a position), used or not. It acts on the sonar channel
+    only, which must be selected; ``corrupt_empty_beams`` does not apply (an occluded beam reads like an empty one).
+    ``level`` must be in ``[0, 1]``.
+
+    :param duration: the number of consecutive steps an occlusion lasts, an integer >= 1; ``None`` (default) takes
+        the class attribute ``default_duration`` (10), which is what :class:`NoiseMixture` uses (a subclass that sets
+        it changes the default).
+    """
+
+    condition_name = "persistent_occlusion"
+    max_level = 1.0
+    level_meaning = "the probability per step that an occlusion starts when none is in progress, in [0, 1]"
+    run_length: ClassVar[int] = 3
+    default_duration: ClassVar[int] = 10
+
+    def __init__(
+        self,
+        env: gymnasium.Env,
+        level: float = 0.6,
+        channels: Sequence[str] | None = None,
+        corrupt_empty_beams: bool = True,
+        duration: int | None = None,
+    ) -> None:
+        gymnasium.utils.RecordConstructorArgs.__init__(
+            self, level=level, channels=channels, corrupt_empty_beams=corrupt_empty_beams, duration=duration
+        )
+        super().__init__(env, level=level, channels=channels, corrupt_empty_beams=corrupt_empty_beams)
+        steps = self.default_duration if duration is None else duration
+        if isinstance(steps, (bool, np.bool_)) or not isinstance(steps, (int, np.integer)) or steps < 1:
+            raise ValueError(
+                f"duration={steps!r} for noise condition {self.condition_name!r} must be an integer >= 1 "
+                "(the number of consecutive steps an occlusion lasts)"
+            )
+        self.duration = int(steps)
+        self._require_sonar_channel(f"add 'sonar' to channels or drop {self.condition_name!r}")
+        self.num_beams = _check_sector_fits(self, self.run_length, "hides")
+        #: the long-run share of occluded steps, p * duration / (1 - p + p * duration)
+        self.occluded_share = self.level * self.duration / (1.0 - self.level + self.level * self.duration)
+        # the occlusion in progress: its first beam (-1: none at the last step) and how many more steps it covers
+        self._first_beam = -1
+        self._remaining = 0
+
+    @property
+    def active_beams(self) -> np.ndarray:
+        """Indices of the sonar beams occluded in the last corrupted observation (empty when none)."""
+        if self._first_beam < 0:
+            return np.zeros(0, dtype=np.int64)
+        return np.arange(self._first_beam, self._first_beam + self.run_length)
+
+    def start_episode(self, rng: np.random.Generator) -> None:
+        # the state before the first step, drawn from the stationary law: in an occlusion with probability
+        # occluded_share, which then covers 0, 1, ..., duration - 1 more steps with equal odds
+        in_progress = rng.random() < self.occluded_share
+        remaining = int(rng.integers(0, self.duration))
+        first_beam = int(rng.integers(0, self.num_beams - self.run_length + 1))
+        self._remaining = remaining if in_progress else 0
+        self._first_beam = first_beam if in_progress else -1
+
+    def corrupt(self, observation: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        starts = rng.random() < self.level
+        first_beam = int(rng.integers(0, self.num_beams - self.run_length + 1))
+        if self._remaining == 0:
+            self._first_beam, self._remaining = (first_beam, self.duration) if starts else (-1, 0)
+        corrupted = np.array(observation, dtype=np.float64)
+        if self._remaining > 0:
+            self._remaining -= 1
+            corrupted[self.sonar_indices[self.active_beams].ravel()] = 0.0
+        return self.clip_to_space(corrupted)
+
+
 class SonarBlankedNoise(ObservationNoise):
     """The ``sonar_blanked`` condition (a diagnostic, in no preset): every sonar beam reads "no reflection" ``(0, 0)``
     at every step, the other channels are left as they are. Comparing a policy's success with clean observations and
@@ -503,6 +707,8 @@ for _condition in (
     SaltAndPepperNoise,
     OcclusionNoise,
     DeadSectorNoise,
+    SaltAndPepperBurstNoise,
+    PersistentOcclusionNoise,
     SonarBlankedNoise,
     NoNoise,
 ):

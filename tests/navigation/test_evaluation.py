@@ -215,3 +215,20 @@ def test_bad_input_errors(suite):
         noise_kwargs({"levels": 0.6})
     with pytest.raises(ValueError, match="not both"):
         evaluate_navigation(APFPlanner(), suite, noise="gaussian", env_factory=MarineNavEnv)
+
+
+def test_the_paired_grid_runs_the_persistent_conditions(suite):
+    """The persistent conditions keep their state per episode: on the grid two methods get the same noise on every
+    pair, and the result does not depend on how many environments are stepped side by side."""
+    noise = {"conditions": ["salt_and_pepper_burst", "persistent_occlusion"], "level": [0.5, 0.2]}
+    first, second = RecordingPolicy(action=7), RecordingPolicy(action=1)
+    evaluate_navigation(first, suite, noise=noise, seed=4, max_episode_steps=3, noise_groups="all")
+    evaluate_navigation(second, suite, noise=noise, seed=4, max_episode_steps=3, noise_groups="all")
+    np.testing.assert_array_equal(np.stack(first.observations[::3]), np.stack(second.observations[::3]))
+    one = evaluate_navigation(APFPlanner(), suite, noise=noise, seed=2, max_episode_steps=150, noise_groups="all")
+    every = evaluate_navigation(
+        APFPlanner(), suite, noise=noise, seed=2, max_episode_steps=150, noise_groups="all", n_envs=None
+    )
+    assert set(one.summary["SR_by_condition"]) == {"salt_and_pepper_burst", "persistent_occlusion"}
+    assert len({e.length for e in one.episodes}) > 1, "episodes of different lengths exercise the env queue"
+    assert [e.to_dict() for e in one.episodes] == [e.to_dict() for e in every.episodes]
