@@ -22,7 +22,7 @@ from usv_nav.noise import NOISY_ENV_PRESETS
 from sb3_driqn.experiments.sweep import SweepUnit
 from sb3_driqn.hyperparams import check_n_envs
 from sb3_driqn.navigation.strategies import DEFAULT_RISK_STRATEGIES, PLANNER_LABELS
-from sb3_driqn.navigation.suites import DEFAULT_HELDOUT_SUITE_SEED, STABILITY_SCREEN_SUITE_SEED
+from sb3_driqn.navigation.suites import DEFAULT_HELDOUT_SUITE_SEED, DRO_PILOT_SUITE_SEED, STABILITY_SCREEN_SUITE_SEED
 
 __all__ = [
     "MAIN_CONDITIONS",
@@ -42,6 +42,9 @@ __all__ = [
     "PERCEPTION_STUDY_METHODS",
     "PERCEPTION_STABLE_STUDY_METHODS",
     "N_ENVS_CHECK_METHODS",
+    "DRO_PILOT_SETTINGS",
+    "DRO_PILOT_METHODS",
+    "DRO_PILOT_SUITE",
     "NoiseSetting",
     "MethodSpec",
     "TableSpec",
@@ -596,6 +599,24 @@ STABILITY_SCREEN_SUITE = (100, STABILITY_SCREEN_SUITE_SEED)
 #: choice on IQN and on DRIQN, and DQN as the packaged reference that does not fall.
 STABILITY_CONFIRM_METHODS = ("IQN-soft", "DRIQN-soft", "DQN")
 
+#: The candidate settings of the DRO setting pilot (issue 35 item 1, ``results/dro-study-3/PILOT.md``), C1 to C4 in
+#: this order: gaussian 0.6 (Table 1's condition and level) beside a condition that a 4-frame history cannot average
+#: away, so that one group may stay harder for an agent trained on the mixture. C1: a dark sonar sector of
+#: round(0.4 * 11) = 4 of the 11 beams for a whole episode; C2: saturated 3-beam bursts in half of the steps (mean
+#: length 8); C3: 3-beam occlusions that start with probability 0.2 per free step and last 10 steps; C4: a rare sensor
+#: failure (a dark sector of 7 beams in 15% of the episodes). Equal weights but for C4.
+DRO_PILOT_SETTINGS = (
+    NoiseSetting(("gaussian", "dead_sector"), (0.6, 0.4), tag="gauss0.6+dead0.4"),
+    NoiseSetting(("gaussian", "salt_and_pepper_burst"), (0.6, 0.5), tag="gauss0.6+burst0.5"),
+    NoiseSetting(("gaussian", "persistent_occlusion"), (0.6, 0.2), tag="gauss0.6+pocc0.2"),
+    NoiseSetting(("gaussian", "dead_sector"), 0.6, weights=(0.85, 0.15), tag="gauss0.6+rare-dead0.6"),
+)
+#: The learners the pilot may run (one, with ``reproduce --methods``): the one the stability confirmation and the
+#: perception study adopt, IQN-soft-k4 if both adopt their change, else IQN-k4, IQN-soft or IQN.
+DRO_PILOT_METHODS = ("IQN-soft-k4", "IQN-k4", "IQN-soft", "IQN")
+#: The pilot's own grid: 100 scenarios from a seed that no other suite uses, each under both conditions of a setting.
+DRO_PILOT_SUITE = (100, DRO_PILOT_SUITE_SEED)
+
 
 def _study(
     key: str,
@@ -679,6 +700,14 @@ STUDIES: dict[str, TableSpec] = {
             "held-out grid",
             NoiseSetting(FOUR_CONDITIONS, 0.5),
             PERCEPTION_STABLE_STUDY_METHODS,
+        ),
+        _study(
+            "dro-pilot",
+            "DRO setting pilot: one learner on four candidate noise mixtures (gaussian 0.6 beside noise a 4-frame "
+            "history cannot average away), on the pilot's grid",
+            DRO_PILOT_SETTINGS,
+            DRO_PILOT_METHODS,
+            final_suite=DRO_PILOT_SUITE,
         ),
     )
 }

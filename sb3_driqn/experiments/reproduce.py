@@ -42,6 +42,7 @@ __all__ = [
     "render_tables",
     "reproduce",
     "row_summaries",
+    "setting_columns",
     "table_columns",
     "write_figures",
 ]
@@ -75,6 +76,18 @@ def row_summaries(
     return rows
 
 
+def setting_columns(settings: Sequence[NoiseSetting]) -> list[str | None]:
+    """The sub-column of each setting in a table: none for a table of one setting; the level (``"0.6"``, Table 1's
+    form) when every setting has one level and no two share it; else each setting's directory name (the settings of
+    the DRO setting pilot differ in their conditions and have a level per condition)."""
+    if len(settings) == 1:
+        return [None]
+    levels = [setting.level for setting in settings]
+    if all(not isinstance(level, tuple) for level in levels) and len({f"{level:g}" for level in levels}) == len(levels):
+        return [f"{level:g}" for level in levels]
+    return [setting.name for setting in settings]
+
+
 def collect_table(
     spec: TableSpec,
     results: Mapping[str, Mapping[str, Any]],
@@ -94,13 +107,13 @@ def collect_table(
     if source not in TABLE_SOURCES:
         raise ValueError(f"source={source!r} is not a table source; choose one of {list(TABLE_SOURCES)}")
     with_levels = len(spec.settings) > 1
+    keys = setting_columns(spec.settings)
     summaries: dict[str, dict[str | None, list]] = {}
     counts: dict[str, dict[str | None, int]] = {}
     for label in (spec.row_label(method, strategy) for method, strategy in spec.rows):
         summaries[label] = {}
         counts[label] = {}
-    for setting in spec.settings:
-        level_key = f"{setting.level:g}" if with_levels else None
+    for setting, level_key in zip(spec.settings, keys):
         found_by_row = row_summaries(spec, results, source, setting)
         for label in summaries:
             found = found_by_row.get(label, [])

@@ -19,6 +19,7 @@ __all__ = [
     "DEFAULT_EVAL_SUITE_SEED",
     "DEFAULT_HELDOUT_SUITE_SEED",
     "STABILITY_SCREEN_SUITE_SEED",
+    "DRO_PILOT_SUITE_SEED",
     "NOISE_GROUP_ASSIGNMENTS",
     "assign_noise_groups",
     "evaluation_episodes",
@@ -35,6 +36,10 @@ DEFAULT_HELDOUT_SUITE_SEED = 90_210_357
 #: The seed of the stability screen's grid (issue 33): the screen chooses among its arms, so it has a suite of its own
 #: that neither training, the periodic evaluations, the held-out suite nor any pilot uses.
 STABILITY_SCREEN_SUITE_SEED = 47_110_733
+#: The seed of the DRO setting pilot's grid (issue 35 item 1, ``results/dro-study-3/PILOT.md``): the pilot chooses the
+#: noise setting of the third DRO study, so it has a suite of its own that neither training, the periodic evaluations,
+#: the held-out suite nor the stability screen uses.
+DRO_PILOT_SUITE_SEED = 61_803_398
 #: How scenarios get their noise condition: "all" (every scenario under every condition: the paired grid),
 #: "round_robin" (scenario i -> i mod J) or "random" (drawn once from the seed); or an explicit list.
 NOISE_GROUP_ASSIGNMENTS = ("all", "round_robin", "random")

@@ -209,8 +209,8 @@ def test_studies_run_their_arms_on_their_setting():
         build_units(["dro-rare-hard"], preset, levels=[0.4])
     with pytest.raises(
         ValueError,
-        match=r"or a study: \['dro-gp0.6', 'dro-rare-hard', 'inferred-groups', 'n-envs-gp0.6', 'perception-four0.5', "
-        r"'perception-gp0.6', "
+        match=r"or a study: \['dro-gp0.6', 'dro-pilot', 'dro-rare-hard', 'inferred-groups', 'n-envs-gp0.6', "
+        r"'perception-four0.5', 'perception-gp0.6', "
         r"'perception-stable-four0.5', 'perception-stable-gp0.6', 'stability-confirm', 'stability-screen'\]",
     ):
         get_table("dro-study")
