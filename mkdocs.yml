@@ -33,6 +33,7 @@ nav:
   - "Table 3: DRIQN-W": table3.md
   - "DRO study: gaussian + poisson 0.6": dro-study-gp0.6.md
   - "DRO study: rare, hard condition": dro-study-rare-hard.md
+  - "What DRO changes here": dro.md
   - CLI reference: cli.md
   - Checkpoints and resume: checkpointing.md
   - Errors: errors.md
