@@ -319,18 +319,25 @@ def test_several_environments_label_their_own_transitions():
     assert model._n_updates > 0 and model.logger.name_to_value["train/qp_fallbacks"] == 0
 
 
-def test_non_finite_groups_are_dropped_and_all_non_finite_steps_are_skipped():
-    model = filled_model(n_groups=3, qp_backend="exact", max_grad_norm=0.5)
+def poison_first_rows(model, count: int) -> dict[str, int]:
+    """Make the per-sample loss of the first ``count`` rows of every batch NaN (with 8 samples per group, 8 rows are
+    the first group); the returned ``{"count": n}`` changes how many rows from the next step on."""
     original = model._compute_quantile_loss
-    bad_rows = {"count": 8}
+    bad_rows = {"count": count}
 
     def with_bad_rows(replay_data, reduction="mean"):
         per_sample = original(replay_data, reduction)
         poison = th.ones_like(per_sample)
-        poison[: bad_rows["count"]] = float("nan")  # the first group (8 samples each) becomes NaN
+        poison[: bad_rows["count"]] = float("nan")
         return per_sample * poison
 
     model._compute_quantile_loss = with_bad_rows
+    return bad_rows
+
+
+def test_non_finite_groups_are_dropped_and_all_non_finite_steps_are_skipped():
+    model = filled_model(n_groups=3, qp_backend="exact", max_grad_norm=0.5)
+    bad_rows = poison_first_rows(model, 8)  # the first group (8 samples each) becomes NaN
     before = [p.clone() for p in model.policy.parameters()]
     group_ids, losses, _, result, stepped = model._gradient_step(8)
     assert stepped and np.isnan(losses[0]) and result.weights[0] == 0 and result.weights[1:].sum() == pytest.approx(1)

@@ -17,7 +17,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from sb3_driqn import DRIQN
 from sb3_driqn.common.checkpoint import TrainingCheckpointCallback, resume_training
 from sb3_driqn.common.group_dro import initial_log_weights, online_group_weights_step
-from tests.driqn.test_driqn import SMALL, GroupedCartPole, _concatenate, filled_model, make_model
+from tests.driqn.test_driqn import SMALL, GroupedCartPole, _concatenate, filled_model, make_model, poison_first_rows
 
 
 def sagawa_update(weights: np.ndarray, losses: np.ndarray, step_size: float) -> np.ndarray:
@@ -122,16 +122,7 @@ def test_training_logs_the_steps_weights_as_lambda_and_solves_no_qp(tmp_path):
 def test_a_non_finite_group_is_dropped_and_keeps_its_weight_and_a_skipped_step_keeps_q():
     model = filled_model(group_weights="online", max_grad_norm=0.5)
     model.group_log_weights = np.log(np.array([0.2, 0.3, 0.5]))
-    original = model._compute_quantile_loss
-    bad_rows = {"count": 8}
-
-    def with_bad_rows(replay_data, reduction="mean"):
-        per_sample = original(replay_data, reduction)
-        poison = th.ones_like(per_sample)
-        poison[: bad_rows["count"]] = float("nan")  # the first group (8 samples each) becomes NaN
-        return per_sample * poison
-
-    model._compute_quantile_loss = with_bad_rows
+    bad_rows = poison_first_rows(model, 8)  # the first group (8 samples each) becomes NaN
     before = [p.clone() for p in model.policy.parameters()]
     _, losses, _, result, stepped = model._gradient_step(8)
     assert stepped and np.isnan(losses[0]) and result.weights[0] == 0
