@@ -63,7 +63,7 @@ from sb3_driqn.experiments.stats import (
 )
 from sb3_driqn.experiments.sweep import cpu_model, load_results
 from sb3_driqn.experiments.tables import load_paper_table, paper_table1_column, results_table, rows_from_summaries
-from sb3_driqn.hyperparams import RECORDED_PRESET_BEFORE_SPLIT
+from sb3_driqn.experiments.training import recorded_preset
 from sb3_driqn.navigation.metrics import condition_sr_column, is_missing, summarize_by_noise_group
 from sb3_driqn.navigation.strategies import PLANNER_LABELS
 
@@ -184,17 +184,17 @@ def environment_description() -> dict[str, Any]:
 
 
 def _run_times(
-    runs_dir: Path, setting: NoiseSetting | None = None, methods: Collection[str] | None = None
+    runs: Sequence[tuple[Path, dict[str, Any], dict[str, Any]]],
 ) -> tuple[dict[str, list[float]], dict[str, int], dict[str, int]]:
     """Wall time (s) of each finished run made in one go, by method (from the sweep's ``status.json``), the number
     of runs per method that were resumed from a checkpoint (their ``status.json`` times only the last segment), and
     the machines the runs were made on (``"host (CPU)"``, or the host alone where a run did not record its CPU, with
-    the number of runs: ``{machine: runs}``); only the runs of ``setting`` and of ``methods`` when they are given."""
+    the number of runs: ``{machine: runs}``), of ``runs`` (:func:`finished_runs`)."""
 
     times: dict[str, list[float]] = {}
     resumed: dict[str, int] = {}
     machines: dict[str, int] = {}
-    for run_dir, _, result in finished_runs(runs_dir, setting, methods):
+    for run_dir, _, result in runs:
         try:
             status = json.loads((run_dir / "status.json").read_text())
         except (OSError, ValueError):
@@ -469,7 +469,8 @@ def _table_sections(
 def _runs_section(runs_dir: Path, setting: NoiseSetting, methods: Collection[str], command: str | None) -> list[str]:
     """How the runs were made: the command, the wall times per method, the machines, the versions."""
     environment = environment_description()
-    times, resumed, machines = _run_times(runs_dir, setting, methods)
+    runs = finished_runs(runs_dir, setting, methods)  # read once: a damaged run is named once
+    times, resumed, machines = _run_times(runs)
     made_on = "; ".join(f"{machine}: {count} run{'s' * (count != 1)}" for machine, count in machines.items())
     lines = ["## How the runs were made", ""]
     if command:
@@ -485,7 +486,7 @@ def _runs_section(runs_dir: Path, setting: NoiseSetting, methods: Collection[str
     total = sum(sum(values) for values in times.values())
     return lines + [
         "",
-        _hyperparameters_line(runs_dir, setting, methods),
+        _hyperparameters_line(runs),
         "",
         f"Sum of the wall times of the runs made in one go: {total / 3600:.2f} h (each run includes its periodic and "
         "final evaluations). A run resumed from a checkpoint records the time of its last segment only, so resumed runs "
@@ -504,18 +505,21 @@ def _runs_section(runs_dir: Path, setting: NoiseSetting, methods: Collection[str
     ]
 
 
-def _hyperparameters_line(runs_dir: Path, setting: NoiseSetting, methods: Collection[str]) -> str:
-    """Which packaged hyperparameter preset the learned runs read (their ``run_config.json``; a run that records
-    none was made before the presets split and read what the paper preset holds), and each method's own changes."""
+def _hyperparameters_line(runs: Sequence[tuple[Path, dict[str, Any], dict[str, Any]]]) -> str:
+    """Which packaged hyperparameter preset the learned ``runs`` (:func:`finished_runs`) read (their
+    ``run_config.json``; a run that records none was made before the presets split and read what the paper preset
+    holds), and each method's own changes."""
     presets: dict[str, dict[str, int]] = {}
-    for run_dir, _, result in finished_runs(runs_dir, setting, methods):
+    for run_dir, _, result in runs:
+        if result["method"] not in METHODS or not METHODS[result["method"]].trained:
+            continue
         try:
             config = read_run_config(run_dir)
+            preset = (config.get("hyperparams_file") or recorded_preset(config)) if config else None
         except ValueError:
             continue  # a damaged run_config.json: the validation of the results names it
-        if not config or result["method"] not in METHODS or not METHODS[result["method"]].trained:
+        if preset is None:
             continue
-        preset = config.get("hyperparams_file") or config.get("hyperparams_preset", RECORDED_PRESET_BEFORE_SPLIT)
         counts = presets.setdefault(result["method"], {})
         counts[preset] = counts.get(preset, 0) + 1
     if not presets:

@@ -210,6 +210,7 @@ def test_a_study_page_has_its_arms_their_comparisons_with_iqn_and_their_qp_weigh
 
 def test_resumed_runs_are_counted_but_left_out_of_the_run_times_and_the_machines_are_named(tmp_path):
     from sb3_driqn.experiments.report import _run_times
+    from sb3_driqn.experiments.rundir import finished_runs
 
     runs = (
         ("a", "IQN", 800.0, None, {"host": "vm", "cpu": "AMD EPYC"}),
@@ -224,10 +225,10 @@ def test_resumed_runs_are_counted_but_left_out_of_the_run_times_and_the_machines
         (run / "result.json").write_text(json.dumps({"method": method, "setting": setting, "resumed_from": resumed_from}))
         (run / "unit.json").write_text(json.dumps({"run_id": name, "config": {}}))  # as every sweep writes it
         (run / "done").write_text("")
-    times, resumed, machines = _run_times(tmp_path)
+    times, resumed, machines = _run_times(finished_runs(tmp_path))
     assert times == {"IQN": [800.0], "DQN": [90.0]} and resumed == {"IQN": 1}
     assert machines == {"vm": 1, "vm (AMD EPYC)": 2}, "a run without a recorded CPU shows its host alone"
-    assert _run_times(tmp_path, methods=["DQN"])[2] == {"vm (AMD EPYC)": 1}
+    assert _run_times(finished_runs(tmp_path, methods=["DQN"]))[2] == {"vm (AMD EPYC)": 1}
 
 
 def test_a_sweep_at_two_levels_gets_one_page_per_level(tmp_path, capsys):
