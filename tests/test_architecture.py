@@ -67,7 +67,8 @@ def test_importing_common_and_the_algorithms_loads_no_simulator_and_no_protocol(
     import sys
 
     code = (
-        "import sys, sb3_driqn, sb3_driqn.dqn, sb3_driqn.common.checkpoint, sb3_driqn.common.guards, sb3_driqn.common.buffers\n"
+        "import sys, sb3_driqn, sb3_driqn.dqn, sb3_driqn.common.checkpoint, sb3_driqn.common.guards\n"
+        "import sb3_driqn.common.buffers\n"
         "print(sorted(m for m in sys.modules if m.split('.')[0] == 'usv_nav' or m.startswith(('sb3_driqn.navigation', "
         "'sb3_driqn.experiments'))))"
     )
