@@ -36,6 +36,7 @@ from sb3_driqn.driqn.substitution import (
     assign_flat_gradient,
     capture_layer_io,
     check_step_size_optimizer,
+    cut_dropped_group_rows,
     linear_group_gradients,
     optimizer_step_sizes,
     parameter_group_gradients,
@@ -674,7 +675,7 @@ class DRIQN(IQN):
         if self.group_weights == ONLINE_GROUP_WEIGHTS:
             result, online_update = self._online_weights_backward(group_ids, group_losses, group_losses_value, sizes, record)
         elif self.substitution == NO_SUBSTITUTION:
-            result = self._mean_loss_backward(group_losses, group_losses_value, sizes)
+            result = self._mean_loss_backward(group_losses, group_losses_value, sizes, record)
         elif self.substitution == "output_layer":
             result = self._output_layer_substitution(group_losses, group_losses_value, sizes, record)
         else:
@@ -698,10 +699,12 @@ class DRIQN(IQN):
         return group_ids, group_losses_value, loss, result, True
 
     def _mean_loss_backward(
-        self, group_losses: th.Tensor, group_losses_value: np.ndarray, sizes: list[int]
+        self, group_losses: th.Tensor, group_losses_value: np.ndarray, sizes: list[int], record: LayerRecord
     ) -> SimplexQPResult:
         """``substitution="none"``: backward of the mean loss over the transitions of the groups with a finite
-        loss, ``sum_j (b_j / sum b) f_j``; no QP. The returned weights are those shares (for the diagnostics)."""
+        loss, ``sum_j (b_j / sum b) f_j``; no QP. A group with a NaN loss is dropped: its rows are cut at the output
+        layer (:func:`~sb3_driqn.driqn.substitution.cut_dropped_group_rows`). The returned weights are those shares
+        (for the diagnostics)."""
         valid = np.isfinite(group_losses_value)
         self._last_group_gradients, self._last_qp_eta = None, float("nan")
         if not valid.any():
@@ -710,7 +713,8 @@ class DRIQN(IQN):
         shares /= shares.sum()
         weights = th.as_tensor(shares, dtype=group_losses.dtype, device=group_losses.device)
         finite = th.where(th.as_tensor(valid, device=group_losses.device), group_losses, th.zeros_like(group_losses))
-        (finite * weights).sum().backward()
+        with cut_dropped_group_rows(record, valid, sizes):
+            (finite * weights).sum().backward()
         objective = -float(shares @ np.nan_to_num(group_losses_value))
         return SimplexQPResult(shares, None, "mean_loss", "none", False, objective, 0.0, valid)
 
@@ -734,17 +738,8 @@ class DRIQN(IQN):
         device = group_losses.device
         weights = th.as_tensor(update.weights, dtype=group_losses.dtype, device=device)
         finite = th.where(th.as_tensor(valid, device=device), group_losses, th.zeros_like(group_losses))
-        handle = None
-        if not valid.all():  # cut the dropped groups' rows at the output layer, as the QP path does: 0 * NaN is NaN
-            _, layer_output = record.single()
-            rows = th.repeat_interleave(th.as_tensor(valid, device=device), th.as_tensor(sizes, device=device))
-            rows = rows.view((-1,) + (1,) * (layer_output.ndim - 1))
-            handle = layer_output.register_hook(lambda gradient: th.where(rows, gradient, th.zeros_like(gradient)))
-        try:
+        with cut_dropped_group_rows(record, valid, sizes):  # as the QP path does: 0 * NaN is NaN
             (finite * weights).sum().backward()  # the gradient of sum_g q_g f_g for every parameter
-        finally:
-            if handle is not None:
-                handle.remove()
         objective = -float(update.weights @ np.nan_to_num(group_losses_value))
         return SimplexQPResult(update.weights, None, "online", "online", False, objective, 0.0, valid), update
 

@@ -27,6 +27,7 @@ __all__ = [
     "assign_flat_gradient",
     "capture_layer_io",
     "check_step_size_optimizer",
+    "cut_dropped_group_rows",
     "linear_group_gradients",
     "optimizer_step_sizes",
     "parameter_group_gradients",
@@ -70,6 +71,33 @@ def capture_layer_io(layer: nn.Module) -> Iterator[LayerRecord]:
     handle = layer.register_forward_hook(hook)
     try:
         yield record
+    finally:
+        handle.remove()
+
+
+@contextmanager
+def cut_dropped_group_rows(record: LayerRecord, kept: Sequence[bool], sizes: Sequence[int]) -> Iterator[None]:
+    """Zero the output layer's upstream gradient on the rows of the groups not ``kept``, for the backward passes
+    inside the ``with`` block.
+
+    Weighting a dropped group's loss by 0 is not enough when that loss is NaN: ``0 * NaN`` is NaN, and the backward
+    pass would carry it into every parameter. Cutting the group's rows at the output layer keeps the NaN out of the
+    gradient, as the QP path does. With every group kept nothing is hooked, so the backward pass is unchanged.
+
+    :param record: the output layer's recorded forward call (:func:`capture_layer_io`)
+    :param kept: per group, whether its rows keep their gradient
+    :param sizes: per group, its number of rows (the batch is the groups' rows in order)
+    """
+    if all(bool(flag) for flag in kept):
+        yield
+        return
+    _, layer_output = record.single()
+    device = layer_output.device
+    rows = th.repeat_interleave(th.as_tensor(list(kept), device=device), th.as_tensor(list(sizes), device=device))
+    rows = rows.view((-1,) + (1,) * (layer_output.ndim - 1))
+    handle = layer_output.register_hook(lambda gradient: th.where(rows, gradient, th.zeros_like(gradient)))
+    try:
+        yield
     finally:
         handle.remove()
 

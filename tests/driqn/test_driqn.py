@@ -352,6 +352,32 @@ def test_non_finite_groups_are_dropped_and_all_non_finite_steps_are_skipped():
     assert all(th.equal(a, b) for a, b in zip(before, model.policy.parameters()))
 
 
+def test_the_mean_loss_control_drops_a_nan_group_instead_of_skipping_the_step():
+    """``substitution="none"`` (IQN-balanced): a group whose loss is NaN gets weight 0 and its rows are cut at the
+    output layer, so the step is taken on the other groups; before, ``0 * NaN`` reached every gradient and the step
+    was skipped. The step equals the mean-loss step over the other groups' rows alone."""
+    model = filled_model(n_groups=3, substitution="none", max_grad_norm=0.5)
+    model.policy.optimizer.step = lambda *args, **kwargs: None  # compare the gradients the step would apply
+    bad_rows = poison_first_rows(model, 8)  # the first group (8 samples each) becomes NaN
+    np_state, th_state = np.random.get_state(), th.random.get_rng_state()
+    _, losses, _, result, stepped = model._gradient_step(8)
+    assert stepped and np.isnan(losses[0]) and model.n_skipped_steps == 0
+    assert result.weights[0] == 0 and result.weights[1:] == pytest.approx([0.5, 0.5])
+    actual = [parameter.grad.clone() for parameter in model.quantile_net.parameters()]
+    assert all(th.isfinite(gradient).all() for gradient in actual)
+
+    bad_rows["count"] = 0
+    np.random.set_state(np_state)
+    th.random.set_rng_state(th_state)
+    batches = model.replay_buffer.sample_groups(8)
+    per_sample = model._compute_quantile_loss(_concatenate(batches), reduction="none")  # the same random fractions
+    model.policy.optimizer.zero_grad()
+    per_sample[8:].mean().backward()
+    th.nn.utils.clip_grad_norm_(model.quantile_net.parameters(), 0.5)
+    for gradient, parameter in zip(actual, model.quantile_net.parameters()):
+        assert th.allclose(gradient, parameter.grad, atol=1e-6)
+
+
 def test_a_model_saved_with_the_old_default_keeps_the_paper_decay_after_loading(tmp_path):
     """Before 0.2.0 ``body_learning_rate=None`` was the default and meant the paper's decay: a saved model (and
     its checkpoints) must resume with it, while a new model's default follows ``learning_rate``."""
