@@ -14,7 +14,7 @@ from typing import Any
 
 from sb3_driqn.common.io import atomic_output_path, atomic_write_json, sha256_file
 from sb3_driqn.experiments.models import model_frame_stack
-from sb3_driqn.experiments.presets import get_method
+from sb3_driqn.experiments.presets import NoiseSetting, choose_setting, get_method
 from sb3_driqn.experiments.protocol import best_checkpoint_heldout
 from sb3_driqn.experiments.rundir import finished_runs
 from sb3_driqn.iqn.iqn import read_model_data
@@ -42,13 +42,14 @@ def export_best_models(
     command: str = "",
     heldout: bool = True,
     n_envs: int = 5,
+    level: float | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Copy, per method, the best checkpoint of a sweep into ``output_dir`` and write its manifest.
 
-    Among the finished runs of ``method`` under ``runs_dir`` (one noise setting: the first method's), the run whose
-    ``best_model.json`` scores highest on the evaluation suite is chosen (:func:`_selection_key`); its
-    ``best_model.zip`` is copied as ``<algo>_<setting>.zip`` and evaluated on the run's held-out suite (each
-    strategy), so the manifest has a score the selection never saw
+    Among the finished runs of ``method`` under ``runs_dir`` of one noise setting (the methods' only one, or the one
+    at ``level``), the run whose ``best_model.json`` scores highest on the evaluation suite is chosen
+    (:func:`_selection_key`); its ``best_model.zip`` is copied as ``<algo>_<setting>.zip`` and evaluated on the
+    run's held-out suite (each strategy), so the manifest has a score the selection never saw
     (:func:`~sb3_driqn.experiments.protocol.best_checkpoint_heldout`: the run's ``best_heldout_evaluation.json``,
     made when missing).
 
@@ -58,29 +59,34 @@ def export_best_models(
     :param command: the sweep command, stored in the manifest
     :param heldout: add the checkpoint's scores on the run's held-out suite (when the run has one)
     :param n_envs: environments stepped side by side in the evaluation
+    :param level: the noise level whose runs are exported, for a directory with runs at several levels (the
+        stability confirmation's 0.6 and 0.4); ``None`` when the methods' runs have one noise setting
     :return: the manifest entries written
+    :raises ValueError: several noise settings and no ``level``, or a method without a finished run there
     """
     runs_dir, output_dir = Path(runs_dir), Path(output_dir)
-    finished = finished_runs(runs_dir)
+    finished = [run for run in finished_runs(runs_dir) if run[2]["method"] in methods]
+    if not finished:
+        raise ValueError(f"no finished run of {', '.join(methods)} under {runs_dir}; run the sweep first")
+    chosen = choose_setting((NoiseSetting.from_json(result["setting"]) for _, _, result in finished), runs_dir, level)
     entries: dict[str, dict[str, Any]] = {}
-    setting = None
     for method in methods:
         candidates = []
         for run_dir, config, result in finished:
             if result["method"] != method or not (run_dir / "best_model.json").is_file():
                 continue
-            if setting is None:
-                setting = result["setting"]
-            if result["setting"] != setting:
+            if NoiseSetting.from_json(result["setting"]) != chosen:
                 continue
             best = json.loads((run_dir / "best_model.json").read_text())
             candidates.append((_selection_key(best, int(result["seed"])), run_dir, config, result, best))
         if not candidates:
-            raise ValueError(f"no finished {method} run with a best_model.json under {runs_dir}; run the sweep first")
+            raise ValueError(
+                f"no finished {method} run of {chosen.name} with a best_model.json under {runs_dir}; run the sweep first"
+            )
         _, run_dir, config, result, best = max(candidates, key=lambda candidate: candidate[0])
         algo = get_method(method).algo
         run_config = json.loads((run_dir / "run_config.json").read_text())
-        name = f"{algo}_{'+'.join(setting['conditions'])}-{setting['level']:g}".replace("+", "_")
+        name = f"{algo}_{'+'.join(result['setting']['conditions'])}-{result['setting']['level']:g}".replace("+", "_")
         output_dir.mkdir(parents=True, exist_ok=True)
         with atomic_output_path(output_dir / f"{name}.zip") as temporary:
             shutil.copyfile(run_dir / "best_model.zip", temporary)

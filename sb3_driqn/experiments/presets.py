@@ -46,6 +46,7 @@ __all__ = [
     "DRO_PILOT_METHODS",
     "DRO_PILOT_SUITE",
     "NoiseSetting",
+    "choose_setting",
     "MethodSpec",
     "TableSpec",
     "ProtocolPreset",
@@ -244,6 +245,37 @@ def _json_value(value: Any) -> Any:
 def _tuple_if_list(value: Any) -> Any:
     return tuple(value) if isinstance(value, list) else value
 
+
+
+def choose_setting(settings: Iterable[NoiseSetting], where: Any, level: float | None = None) -> NoiseSetting:
+    """The one noise setting of ``settings`` (those of a directory's runs) that a page or an export covers: the only
+    one, or the uniform one at ``level``.
+
+    :param settings: the settings found
+    :param where: what holds them, for the error messages (a directory)
+    :param level: the noise level to choose, for runs at several levels (``reproduce --levels 0.6 0.4``)
+    :raises ValueError: several settings and no ``level``, or not exactly one uniform setting at ``level``
+    """
+    found = sorted(set(settings), key=lambda setting: setting.name)
+    if level is None:
+        if len(found) == 1:
+            return found[0]
+        raise ValueError(
+            f"{where} holds runs of {len(found)} noise settings ({', '.join(s.name for s in found)}); a page or an "
+            "export covers one: pass level= (--level) to choose it"
+        )
+    chosen = [setting for setting in found if setting.is_uniform and _close(setting.level, level)]
+    if len(chosen) != 1:
+        reason = "no" if not chosen else f"{len(chosen)}"
+        raise ValueError(
+            f"level={level:g}: {reason} noise settings of {where} at that level (found: {', '.join(s.name for s in found)})"
+        )
+    return chosen[0]
+
+
+def _close(a: float, b: float) -> bool:
+    """``numpy.isclose``'s test (the levels of runs read back from JSON)."""
+    return abs(float(a) - float(b)) <= 1e-8 + 1e-5 * abs(float(b))
 
 @dataclass(frozen=True)
 class MethodSpec:

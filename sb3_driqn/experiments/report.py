@@ -40,7 +40,7 @@ import numpy as np
 from sb3_driqn.common.io import atomic_write_text
 from sb3_driqn.experiments import plots
 from sb3_driqn.experiments.models import PLANNERS, TRAINABLE_ALGOS, algorithm_class
-from sb3_driqn.experiments.presets import METHODS, STRATEGIES, NoiseSetting, get_method, get_table
+from sb3_driqn.experiments.presets import METHODS, STRATEGIES, NoiseSetting, choose_setting, get_method, get_table
 from sb3_driqn.experiments.protocol import (
     BEST_HELDOUT_FILE,
     BEST_HELDOUT_SONAR_FILE,
@@ -236,24 +236,6 @@ def paper_rows_for(
     return {labels[key]: values for key, values in found.items() if key in labels}
 
 
-def _page_setting(records: Mapping[str, Any], runs_dir: Path, level: float | None) -> NoiseSetting:
-    """The one noise setting a page covers: the directory's only one, or the one at ``level``."""
-    settings = sorted({NoiseSetting.from_json(record["setting"]) for record in records.values()}, key=lambda s: s.name)
-    if level is None:
-        if len(settings) == 1:
-            return settings[0]
-        raise ValueError(
-            f"{runs_dir} holds runs of {len(settings)} noise settings ({', '.join(s.name for s in settings)}); a page "
-            "covers one: pass level= (--level) to choose it"
-        )
-    chosen = [setting for setting in settings if setting.is_uniform and np.isclose(setting.level, level)]
-    if len(chosen) != 1:
-        found = ", ".join(s.name for s in settings)
-        reason = "no" if not chosen else f"{len(chosen)}"
-        raise ValueError(f"level={level:g}: {reason} noise settings of {runs_dir} at that level (found: {found})")
-    return chosen[0]
-
-
 def _figure_link(path: Path, page: Path) -> str:
     return os.path.relpath(path, page.parent).replace(os.sep, "/")
 
@@ -304,7 +286,7 @@ def write_report(
     skipped = dict(records.skipped)  # damaged runs: named on the page, never left out in silence
     if not records:
         raise ValueError(f"no finished runs under {runs_dir}; run `sb3-driqn reproduce` first")
-    setting = _page_setting(records, runs_dir, level)
+    setting = choose_setting((NoiseSetting.from_json(record["setting"]) for record in records.values()), runs_dir, level)
     spec = get_table(table)
     # the table's methods alone: a directory can hold the runs of two tables (Table 3 beside Table 1 at 0.6)
     methods = set(spec.methods)

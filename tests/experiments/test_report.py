@@ -178,7 +178,7 @@ def test_export_keeps_the_seed_with_the_best_suite_score_and_its_held_out_score(
     path.write_bytes(path.read_bytes() + b"x")
     with pytest.raises(ValueError, match="does not match its SHA-256"):
         pretrained_path("dqn", tmp_path / "models")
-    with pytest.raises(ValueError, match="no finished IQN run"):
+    with pytest.raises(ValueError, match="no finished run of IQN"):
         export_best_models(runs, tmp_path / "other", methods=("IQN",))
 
 
@@ -254,6 +254,15 @@ def test_a_sweep_at_two_levels_gets_one_page_per_level(tmp_path, capsys):
     figures = sorted(path.name for path in (tmp_path / "figures").iterdir())
     assert "learning_curves_gaussian+poisson-0.4.png" in figures
     assert not any("0.6" in name for name in figures), figures
+
+    # the export of such a directory names the level too, and takes that level's run
+    with pytest.raises(ValueError, match=r"2 noise settings .*level="):
+        export_best_models(tmp_path / "levels/runs", tmp_path / "models", methods=("DQN",), heldout=False)
+    entries = export_best_models(tmp_path / "levels/runs", tmp_path / "models", methods=("DQN",), heldout=False, level=0.4)
+    assert entries["dqn"]["source_run"] == "DQN/gaussian+poisson-0.4/seed_0" and entries["dqn"]["env_kwargs"]["level"] == 0.4
+    assert entries["dqn"]["file"] == "dqn_gaussian_poisson-0.4.zip"
+    with pytest.raises(ValueError, match=r"level=0\.2: no noise settings"):
+        export_best_models(tmp_path / "levels/runs", tmp_path / "other", methods=("DQN",), level=0.2)
 
     assert cli_main(["report", str(tmp_path / "levels"), "--output", str(tmp_path / "p.md")]) == 2
     assert "--level" in capsys.readouterr().err and not (tmp_path / "p.md").exists()
