@@ -246,7 +246,6 @@ def _tuple_if_list(value: Any) -> Any:
     return tuple(value) if isinstance(value, list) else value
 
 
-
 def choose_setting(settings: Iterable[NoiseSetting], where: Any, level: float | None = None) -> NoiseSetting:
     """The one noise setting of ``settings`` (those of a directory's runs) that a page or an export covers: the only
     one, or the uniform one at ``level``.
@@ -276,6 +275,7 @@ def choose_setting(settings: Iterable[NoiseSetting], where: Any, level: float | 
 def _close(a: float, b: float) -> bool:
     """``numpy.isclose``'s test (the levels of runs read back from JSON)."""
     return abs(float(a) - float(b)) <= 1e-8 + 1e-5 * abs(float(b))
+
 
 @dataclass(frozen=True)
 class MethodSpec:
