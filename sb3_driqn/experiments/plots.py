@@ -29,12 +29,14 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
+from usv_nav.history import FrameHistory
 from usv_nav.planners import make_planner
 
 from sb3_driqn.common.io import atomic_output_path
+from sb3_driqn.experiments.models import model_frame_stack
 from sb3_driqn.experiments.stats import exponential_moving_average
 from sb3_driqn.navigation.callbacks import EvaluationHistory, load_evaluations
-from sb3_driqn.navigation.evaluation import NavigationEvaluation, evaluate_navigation
+from sb3_driqn.navigation.evaluation import NavigationEvaluation, evaluate_navigation, make_evaluation_env
 from sb3_driqn.navigation.metrics import METRIC_NAMES
 from sb3_driqn.navigation.strategies import PLANNER_LABELS
 from sb3_driqn.navigation.suites import evaluation_suite
@@ -585,6 +587,9 @@ def compare_trajectories(
 ) -> tuple[Figure, dict[str, NavigationEvaluation]]:
     """Run each policy once on ``scenario`` (same seed and noise for all) and plot the paths.
 
+    A model trained on an observation history (its recorded ``frame_stack``, :func:`usv_nav.history.FrameHistory`)
+    runs with the same history; with one seed the noise values at each step are the same for every policy.
+
     :param policies: ``{label: policy}`` (planners, SB3 models, IQN/DRIQN)
     :param scenario: the scenario
     :param env_kwargs: environment arguments
@@ -600,11 +605,10 @@ def compare_trajectories(
         label: evaluate_navigation(
             policy,
             [scenario],
-            env_kwargs=env_kwargs,
-            noise=noise,
             strategy=(strategies or {}).get(label, "greedy"),
             seed=seed,
             return_trajectories=True,
+            **_environment_arguments(policy, env_kwargs, noise),
         )
         for label, policy in policies.items()
     }
@@ -615,6 +619,16 @@ def compare_trajectories(
         scenario, evaluations, ax=ax, path=path, title=title, width=width, height=height, goal_radius=goal_radius
     )
     return figure, evaluations
+
+
+def _environment_arguments(policy: Any, env_kwargs: Mapping[str, Any] | None, noise: Any) -> dict[str, Any]:
+    """:func:`evaluate_navigation`'s environment arguments for ``policy``: ``env_kwargs`` and ``noise``, or for a
+    model of more than one frame (:func:`~sb3_driqn.experiments.models.model_frame_stack`) a factory adding that
+    history."""
+    frames = model_frame_stack(policy) if hasattr(policy, "__dict__") else 1
+    if frames <= 1:
+        return {"env_kwargs": env_kwargs, "noise": noise}
+    return {"env_factory": lambda: FrameHistory(make_evaluation_env(env_kwargs, noise), frames)}
 
 
 def _documentation_figure(folder: Path, scenario_index: int = 3) -> list[Path]:

@@ -187,6 +187,30 @@ def test_a_saved_model_loads_with_its_history_and_refuses_another(stacked_run):
         evaluate_navigation(model, evaluation_suite(1, seed=0), noise="gaussian")
 
 
+def test_the_trajectory_comparison_rebuilds_a_models_history(stacked_run):
+    """compare_trajectories (the docs' figures) runs a 4-frame model with its history, beside a planner on one frame,
+    on the same noise: its path is the one evaluate_navigation gives with an explicit FrameHistory."""
+    from usv_nav.planners import APFPlanner
+
+    from sb3_driqn.experiments.plots import compare_trajectories
+    from sb3_driqn.navigation.evaluation import make_evaluation_env
+
+    _, run_dir, _ = stacked_run
+    model = load_model(run_dir / "model.zip")
+    scenario = evaluation_suite(1, seed=0)[0]
+    noise = {"conditions": ["gaussian"], "level": 0.6}
+    _, evaluations = compare_trajectories({"k4": model, "APF": APFPlanner()}, scenario, noise=noise, seed=3)
+    direct = evaluate_navigation(
+        model,
+        [scenario],
+        seed=3,
+        return_trajectories=True,
+        env_factory=lambda: FrameHistory(make_evaluation_env(None, noise), 4),
+    )
+    np.testing.assert_array_equal(evaluations["k4"].episodes[0].trajectory, direct.episodes[0].trajectory)
+    assert evaluations["APF"].episodes[0].trajectory.shape[1] == 2
+
+
 def test_evaluate_model_rebuilds_the_history_and_refuses_another(stacked_run, tmp_path, capsys):
     _, run_dir, _ = stacked_run
     output = tmp_path / "evaluation.json"

@@ -97,3 +97,37 @@ def test_the_registration_names_the_analysis_the_seeds_and_both_variants_studies
     assert commands == ["perception-stable-gp0.6", "perception-stable-four0.5"]
     for folder in perception.SETTINGS.values():
         assert f"--output results/perception-study/{folder}" in registration
+
+
+def test_the_trajectory_figure_draws_both_iqn_arms_of_one_seed_on_the_periodic_suite(tmp_path, capsys):
+    """The docs page's figure (fixed before any run: seed 1000, scenario 3 of the periodic suite): the one-frame and
+    the 4-frame final models, each with its own history, one panel per condition; a missing arm is refused."""
+    import usv_nav  # noqa: F401
+
+    from sb3_driqn.experiments.models import build_model_from_arguments, make_env_factory
+    from sb3_driqn.experiments.presets import NoiseSetting
+    from sb3_driqn.hyperparams import load_hyperparams, model_arguments
+
+    env_id, level = "usv_nav/MarineNavNoisy-v0", 0.6
+    results = tmp_path / "perception"
+    setting = NoiseSetting(("gaussian", "poisson"), level)
+    one, four, _ = perception.VARIANTS["stable"]
+    for method, frames in ((one, 1), (four, 4)):
+        run_dir = results / "gp0.6" / "runs" / method / SETTINGS["gp0.6"] / f"seed_{perception.FIGURE_SEED}"
+        run_dir.mkdir(parents=True)
+        arguments = model_arguments({**load_hyperparams("iqn", env_id), "frame_stack": frames})
+        env = make_env_factory(env_id, {"noise": ["gaussian", "poisson"], "level": level}, frames)()
+        model, _ = build_model_from_arguments("iqn", env, arguments, env_id, seed=0)
+        model.save(run_dir / "model.zip")
+        record = {"method": method, "seed": perception.FIGURE_SEED, "setting": setting.to_json()}
+        (run_dir / "unit.json").write_text(json.dumps({"run_id": f"{method}/{SETTINGS['gp0.6']}/seed_1000", "config": {}}))
+        (run_dir / "result.json").write_text(json.dumps(record))
+        (run_dir / "run_config.json").write_text(json.dumps({"n_eval_scenarios": 15, "eval_suite_seed": 20240601}))
+        (run_dir / "done").write_text("")
+    written = perception.trajectory_figure(results, tmp_path / "figures" / "trajectories")
+    assert sorted(path.name for path in written) == ["trajectories.pdf", "trajectories.png"]
+    with pytest.raises(ValueError, match="outside the 15-scenario periodic suite"):
+        perception.trajectory_figure(results, tmp_path / "x", scenario_index=15)
+    with pytest.raises(ValueError, match=r"no finished IQN-soft run of seed 1001 .* needs both IQN arms"):
+        perception.trajectory_figure(results, tmp_path / "x", seed=1001)
+    assert not (tmp_path / "x.png").exists()

@@ -18,13 +18,16 @@ below 0. **Goal** (setting A): every IQN k = 4 seed reaches a worst-condition SR
 ``SR_drop_worst`` of at least 0.2.
 
 Usage: ``python -m sb3_driqn.experiments.analysis.perception_study results/perception-study`` writes
-``analysis.json`` and ``analysis.md`` there. It refuses an incomplete study (an arm with fewer than 5 finished runs
-in a setting) unless ``--allow-incomplete``, which marks the output ``"complete": false`` and decides nothing.
+``analysis.json`` and ``analysis.md`` there; ``--trajectories PATH`` also draws the docs page's trajectory figure
+(:func:`trajectory_figure`, fixed before any run: nothing in it is chosen from the outcomes). It refuses an
+incomplete study (an arm with fewer than 5 finished runs in a setting) unless ``--allow-incomplete``, which marks the
+output ``"complete": false`` and decides nothing.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
 from pathlib import Path
@@ -37,7 +40,7 @@ from sb3_driqn.experiments.analysis.shared import (
     write_analysis,
 )
 from sb3_driqn.experiments.analysis.shared import number_or_na as _number
-from sb3_driqn.experiments.presets import PERCEPTION_STABLE_STUDY_METHODS, PERCEPTION_STUDY_METHODS
+from sb3_driqn.experiments.presets import PERCEPTION_STABLE_STUDY_METHODS, PERCEPTION_STUDY_METHODS, NoiseSetting
 from sb3_driqn.experiments.sweep import load_results
 
 #: The settings' subdirectories of the study's results directory, in the registration's order (A, then B).
@@ -48,6 +51,10 @@ N_SEEDS = 5
 FALLEN_SR = 0.3
 GOAL_SR = 0.85
 GOAL_DROP = 0.2
+#: The trajectory figure of the docs page, fixed before any run: setting A's first seed, and scenario 3 of the
+#: periodic evaluation suite (the suite the runs were evaluated on during training, never the held-out grid).
+FIGURE_SEED = 1000
+FIGURE_SCENARIO = 3
 
 
 def run_metrics(record: dict[str, Any]) -> dict[str, Any]:
@@ -228,17 +235,76 @@ def sentences(analysis: dict[str, Any]) -> list[str]:
     ]
 
 
+def trajectory_figure(
+    results_dir: Path, path: Path, seed: int = FIGURE_SEED, scenario_index: int = FIGURE_SCENARIO
+) -> list[Path]:
+    """The docs page's trajectories: setting A's final IQN models of one seed, on the current frame and on the last
+    4 frames, on one scenario of the runs' periodic evaluation suite, one panel per condition of the setting; both
+    models see the same noise values at every step (one evaluation seed, the environments' common random numbers).
+
+    :param results_dir: the study's results directory (``results/perception-study``)
+    :param path: the figure's path without suffix (PNG and PDF are written)
+    :param seed: the training seed whose models are drawn
+    :param scenario_index: the scenario of the periodic suite
+    :return: the files written
+    :raises ValueError: no finished run of an IQN arm with that seed, or a scenario index outside the suite
+    """
+    import matplotlib.pyplot as plt
+
+    from sb3_driqn.experiments.models import load_model
+    from sb3_driqn.experiments.plots import compare_trajectories, save_figure
+    from sb3_driqn.navigation.suites import evaluation_suite
+
+    runs_dir = Path(results_dir) / SETTINGS["A"] / "runs"
+    records = load_results(runs_dir) if runs_dir.is_dir() else {}
+    variant = _variant_of({record.get("method") for record in records.values()}, runs_dir)
+    models, run_ids = {}, {}
+    for arm, frames in zip(VARIANTS[variant][:2], ("current frame", "last 4 frames")):
+        found = [run_id for run_id, record in sorted(records.items()) if (record.get("method"), record["seed"]) == (arm, seed)]
+        if not found:
+            raise ValueError(f"no finished {arm} run of seed {seed} under {runs_dir}; the figure needs both IQN arms")
+        models[f"{arm}, {frames}"] = load_model(runs_dir / found[0] / "model.zip")
+        run_ids[arm] = found[0]
+    config = json.loads((runs_dir / run_ids[VARIANTS[variant][0]] / "run_config.json").read_text())
+    n_scenarios, suite_seed = int(config["n_eval_scenarios"]), int(config["eval_suite_seed"])
+    if not 0 <= scenario_index < n_scenarios:
+        raise ValueError(f"scenario_index={scenario_index} is outside the {n_scenarios}-scenario periodic suite")
+    scenario = evaluation_suite(n_scenarios, seed=suite_seed)[scenario_index]
+    setting = NoiseSetting.from_json(records[run_ids[VARIANTS[variant][0]]]["setting"])
+    figure, axes = plt.subplots(1, len(setting.conditions), figsize=(5.5 * len(setting.conditions), 6.0), squeeze=False)
+    for ax, condition, level in zip(axes[0], setting.conditions, setting.levels):
+        compare_trajectories(
+            models,
+            scenario,
+            noise={"conditions": [condition], "level": level},
+            seed=suite_seed,
+            ax=ax,
+            title=f"{condition} noise at {level:g}",
+        )
+    figure.suptitle(f"Seed {seed}, scenario {scenario_index} of the periodic suite (seed {suite_seed}), greedy")
+    figure.tight_layout()
+    written = save_figure(figure, path)
+    plt.close(figure)
+    return written
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("results_dir", type=Path, help="the study's results directory (results/perception-study)")
     parser.add_argument("--allow-incomplete", action="store_true", help="analyse with runs missing (partial, decides nothing)")
+    parser.add_argument(
+        "--trajectories", type=Path, metavar="PATH", help="also draw the docs page's trajectory figure (PATH without suffix)"
+    )
     args = parser.parse_args(argv)
     try:
         analysis = analyze(args.results_dir, allow_incomplete=args.allow_incomplete)
+        written = trajectory_figure(args.results_dir, args.trajectories) if args.trajectories is not None else []
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     write_analysis(args.results_dir / "analysis", analysis, markdown_tables(analysis), sentences(analysis))
+    for path in written:
+        print(f"figure: {path}")
     return 0
 
 
