@@ -483,15 +483,35 @@ def previous_attempts(status: Mapping[str, Any]) -> list[dict[str, Any]]:
 
 
 def total_elapsed(status: Mapping[str, Any]) -> float | None:
-    """The wall time of all of a finished run's attempts, in seconds (``None`` when an attempt's time is unknown,
-    e.g. a lost one, or a status written before 0.2.0 for a run that took more than one attempt)."""
+    """The wall time of all of a finished run's attempts, in seconds (``None`` when an attempt's time is unknown or
+    only estimated, e.g. a lost one, or a status written before 0.2.0 for a run that took more than one attempt)."""
     attempts = previous_attempts(status)
     if not attempts or int(status.get("attempt", 1)) != len(attempts):
         return None
+    if any(entry.get("state") == "lost" for entry in attempts):
+        return None  # its end is at best estimated, and the next attempt redid the work after its last checkpoint
     times = [entry.get("elapsed_s") for entry in attempts]
     if any(not isinstance(value, int | float) for value in times):
         return None
     return float(sum(times))
+
+
+def _with_lost_attempt_time(attempts: list[dict[str, Any]], run_dir: Path) -> list[dict[str, Any]]:
+    """The attempts, the last one's end estimated when it was lost (its process died without a word): the time of
+    the newest file it wrote in ``run_dir`` (its training log, evaluations and checkpoints are written as it goes),
+    recorded as ``last_seen`` with ``elapsed_s`` up to it and ``elapsed_estimated: true``."""
+    if not attempts or attempts[-1].get("state") != "lost" or "elapsed_s" in attempts[-1]:
+        return attempts
+    started = attempts[-1].get("started")
+    if not isinstance(started, int | float):
+        return attempts
+    ignored = {STATUS_FILE, UNIT_FILE}
+    times = [path.stat().st_mtime for path in run_dir.rglob("*") if path.is_file() and path.name not in ignored]
+    last_seen = max((value for value in times if value >= started), default=None)
+    if last_seen is None:
+        return attempts
+    estimate = {"last_seen": last_seen, "elapsed_s": last_seen - started, "elapsed_estimated": True}
+    return [*attempts[:-1], {**attempts[-1], **estimate}]
 
 
 def _read_status(run_dir: Path) -> dict[str, Any]:
@@ -630,7 +650,7 @@ def run_unit(run_function: RunFunction, unit: SweepUnit, run_dir: str | os.PathL
         "host": os.uname().nodename,
         "cpu": cpu_model(),
         "pid": os.getpid(),
-        "attempts": previous_attempts(previous),
+        "attempts": _with_lost_attempt_time(previous_attempts(previous), run_dir),
     }
     atomic_write_json(run_dir / STATUS_FILE, status)
     try:

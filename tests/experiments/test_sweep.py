@@ -106,6 +106,39 @@ def test_attempts_of_a_status_written_before_they_were_kept():
     assert previous_attempts({}) == []
 
 
+def test_a_lost_attempt_gets_its_time_estimated_from_its_newest_file(tmp_path):
+    """A worker killed with the machine leaves its status "running"; the next attempt records it as lost, with the
+    time of the newest file it wrote (here its training log, 120 s after its start) as ``last_seen``. The run's
+    total time stays unknown: that end is an estimate, and the work after the last checkpoint was done twice."""
+    from sb3_driqn.experiments.sweep import run_unit
+
+    unit = make_units(1)[0]
+    run_dir = tmp_path / "out" / unit.run_id
+    run_dir.mkdir(parents=True)
+    started = 1_000_000.0
+    (run_dir / "status.json").write_text(json.dumps({"state": "running", "attempt": 1, "started": started, "pid": 1}))
+    log = run_dir / "progress.csv"
+    log.write_text("time/total_timesteps\n100\n")
+    os.utime(log, (started + 120.0, started + 120.0))
+    stale = run_dir / "old_file.txt"  # written before that attempt began: not its activity
+    stale.write_text("x")
+    os.utime(stale, (started - 50.0, started - 50.0))
+    assert run_unit(double_or_fail, unit, run_dir).status == "done"
+    status = json.loads((run_dir / "status.json").read_text())
+    lost, done = previous_attempts(status)
+    assert lost == {
+        "attempt": 1,
+        "state": "lost",
+        "started": started,
+        "pid": 1,
+        "last_seen": started + 120.0,
+        "elapsed_s": 120.0,
+        "elapsed_estimated": True,
+    }
+    assert done["state"] == "done" and done["attempt"] == 2
+    assert total_elapsed(status) is None
+
+
 def test_interrupted_run_stays_unfinished_and_is_restarted(tmp_path):
     units = make_units(3, {1: {"interrupt": True}})
     with pytest.raises(KeyboardInterrupt):
