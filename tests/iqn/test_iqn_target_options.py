@@ -109,9 +109,13 @@ def test_the_options_train_save_and_load(algo, tmp_path):
 
 
 def test_models_saved_before_the_options_load_with_the_papers_target():
-    from sb3_driqn.pretrained import load_pretrained
+    from pathlib import Path
 
-    model = load_pretrained("iqn")
+    from sb3_driqn import DRIQN
+
+    # a model saved at 6f4c0f2, before next_action and advantage_learning existed (a DRIQN: an IQN subclass)
+    fixture = Path(__file__).resolve().parents[1] / "fixtures" / "run-before-issue32" / "model.zip"
+    model = DRIQN.load(fixture)
     assert model.next_action == "target" and model.advantage_learning == 0.0
 
 
