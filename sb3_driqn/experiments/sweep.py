@@ -505,8 +505,15 @@ def _with_lost_attempt_time(attempts: list[dict[str, Any]], run_dir: Path) -> li
     started = attempts[-1].get("started")
     if not isinstance(started, int | float):
         return attempts
-    ignored = {STATUS_FILE, UNIT_FILE}
-    times = [path.stat().st_mtime for path in run_dir.rglob("*") if path.is_file() and path.name not in ignored]
+    times = []
+    for path in run_dir.rglob("*"):
+        if path.name in (STATUS_FILE, UNIT_FILE):  # written by this attempt's start and by the new one
+            continue
+        try:
+            if path.is_file():
+                times.append(path.stat().st_mtime)
+        except OSError:  # gone meanwhile (a rotated checkpoint): it says nothing of the end
+            continue
     last_seen = max((value for value in times if value >= started), default=None)
     if last_seen is None:
         return attempts
