@@ -50,6 +50,7 @@ __all__ = [
     "plot_learning_curves",
     "plot_training_diagnostics",
     "read_greedy_evaluations",
+    "run_band",
     "plot_trajectories",
     "save_figure",
 ]
@@ -340,29 +341,17 @@ def plot_training_diagnostics(
             read_run_progress(run_dir) if any(source == "progress" for source, _, _ in panels) else {} for run_dir in run_dirs
         ]
         for axis, (source, column, _) in zip(axes[0], panels):
-            curves = []
+            series = []
             for run_dir, log in zip(run_dirs, logs):
                 if source == "evaluations":
-                    steps, values = read_greedy_evaluations(run_dir, column)
-                else:
-                    if column not in log or "time/total_timesteps" not in log:
-                        continue
-                    steps, values = _one_value_per_step(log["time/total_timesteps"], log[column])
-                if len(steps) < 2:
-                    continue
-                grid = np.arange(grid_step, steps.max() + 1, grid_step, dtype=float)
-                curve = np.interp(grid, steps, values, left=np.nan, right=np.nan)
-                curves.append((grid, curve))
-            if not curves:
+                    series.append(read_greedy_evaluations(run_dir, column))
+                elif column in log and "time/total_timesteps" in log:
+                    series.append(_one_value_per_step(log["time/total_timesteps"], log[column]))
+            band = run_band(series, grid_step)
+            if band is None:
                 continue
-            length = max(len(grid) for grid, _ in curves)
-            grid = np.arange(1, length + 1, dtype=float) * grid_step
-            stacked = np.full((len(curves), length), np.nan)
-            for row, (_, curve) in enumerate(curves):
-                stacked[row, : len(curve)] = curve
-            with _ignore_empty_slices(), np.errstate(invalid="ignore"):
-                mean, low, high = np.nanmean(stacked, 0), np.nanmin(stacked, 0), np.nanmax(stacked, 0)
-            label = f"{arm} ({len(curves)} run{'s' if len(curves) > 1 else ''})"
+            grid, mean, low, high, n_runs = band
+            label = f"{arm} ({n_runs} run{'s' if n_runs > 1 else ''})"
             axis.plot(grid, mean, color=color, linewidth=1.6, label=label)
             axis.fill_between(grid, low, high, color=color, alpha=0.15, linewidth=0)
     handles: dict[str, Any] = {}
@@ -377,6 +366,29 @@ def plot_training_diagnostics(
             handles.setdefault(name, handle)
     caption = "Lines: mean over an arm's runs, not smoothed; bands: from the lowest to the highest run"
     return _finish_figure(figure, title, path, caption=caption, legend=(list(handles.values()), list(handles)))
+
+
+def run_band(
+    series: Sequence[tuple[np.ndarray, np.ndarray]], grid_step: int = 10_000
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int] | None:
+    """Several runs' ``(steps, values)`` on a common grid of ``grid_step`` steps (linear interpolation within each
+    run's own range, no extrapolation): ``(grid, mean, lowest, highest, runs used)``, or ``None`` when no run has two
+    points. What :func:`plot_training_diagnostics` draws per arm."""
+    curves = []
+    for steps, values in series:
+        if len(steps) < 2:
+            continue
+        grid = np.arange(grid_step, steps.max() + 1, grid_step, dtype=float)
+        curves.append(np.interp(grid, steps, values, left=np.nan, right=np.nan))
+    if not curves:
+        return None
+    length = max(len(curve) for curve in curves)
+    stacked = np.full((len(curves), length), np.nan)
+    for row, curve in enumerate(curves):
+        stacked[row, : len(curve)] = curve
+    with _ignore_empty_slices(), np.errstate(invalid="ignore"):
+        mean, low, high = np.nanmean(stacked, 0), np.nanmin(stacked, 0), np.nanmax(stacked, 0)
+    return np.arange(1, length + 1, dtype=float) * grid_step, mean, low, high, len(curves)
 
 
 def read_greedy_evaluations(run_dir: str | os.PathLike, column: str = "SR") -> tuple[np.ndarray, np.ndarray]:

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sb3_driqn.experiments.plots import read_greedy_evaluations
+from sb3_driqn.experiments.plots import read_greedy_evaluations, run_band
 from sb3_driqn.experiments.presets import STABILITY_CONFIRM_METHODS, NoiseSetting
 
 #: The confirmation's level that the pilot shares.
@@ -73,23 +73,14 @@ def value_bias_before_after(confirm_dir: Path, pilot_run: Path, path: Path, leve
     label = "IQN, paper settings (hard update): the pilot's seed 100, its own 30-scenario suite"
     axis.plot(steps, values, color="black", linestyle="--", marker="o", markersize=3, label=label)
     for index, method in enumerate(STABILITY_CONFIRM_METHODS):
-        runs = [
-            (run_steps, run_values)
-            for run_steps, run_values in arm_value_bias(confirm_dir, method, level)
-            if len(run_steps) > 1
-        ]
-        if not runs:
+        band = run_band(arm_value_bias(confirm_dir, method, level), GRID_STEP)
+        if band is None:
             raise ValueError(
                 f"no finished {method} run at level {level:g} under {confirm_dir}: the confirmation is incomplete"
             )
-        grid = np.arange(GRID_STEP, max(run_steps.max() for run_steps, _ in runs) + 1, GRID_STEP, dtype=float)
-        curves = np.vstack(
-            [np.interp(grid, run_steps, run_values, left=np.nan, right=np.nan) for run_steps, run_values in runs]
-        )
-        color = f"C{index}"
-        with np.errstate(all="ignore"):
-            axis.plot(grid, np.nanmean(curves, axis=0), color=color, label=f"{method} ({len(runs)} seeds, periodic suite)")
-            axis.fill_between(grid, np.nanmin(curves, axis=0), np.nanmax(curves, axis=0), color=color, alpha=0.15)
+        grid, mean, low, high, n_runs = band
+        axis.plot(grid, mean, color=f"C{index}", label=f"{method} ({n_runs} seeds, periodic suite)")
+        axis.fill_between(grid, low, high, color=f"C{index}", alpha=0.15)
     axis.axhline(0.0, color="grey", linewidth=0.8)
     axis.axhspan(-20, 20, color="grey", alpha=0.08, label="the confirmation's target: within ±20")
     axis.set_xlabel("training steps")
